@@ -1,0 +1,14 @@
+"""harvestvs: hybrid, uncalibrated, adaptive visual-servoing tracking control for fruit harvesting.
+
+Data flows one way: scene -> sensors -> perception -> controller -> actuators -> physics.
+The controller side (:mod:`harvestvs.camera`, :mod:`harvestvs.robot`, :mod:`harvestvs.servo`)
+never imports MuJoCo; :mod:`harvestvs.sim` is the digital twin.
+"""
+
+from harvestvs import _gl
+
+_gl.configure()
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]
