@@ -69,7 +69,7 @@ def bench_render_in_this_process(quick: bool) -> list[tuple[str, float, str, str
         data = orchard.make_data()
         with Renderer(orchard.model) as r:
             r.render(data, "right_eih_cam")
-            t = median_time(lambda r=r: r.render(data, "right_eih_cam", depth=True), 5 if quick else 20, 3)
+            t = median_time(lambda r=r, data=data: r.render(data, "right_eih_cam", depth=True), 5 if quick else 20, 3)
         rows.append((f"render RGB+depth {w}x{h} [{backend}]", 1.0 / t, "frames/s", "eye-in-hand camera"))
     return rows
 
@@ -83,7 +83,9 @@ def bench_render(quick: bool) -> list[tuple[str, float, str, str]]:
         cmd = [sys.executable, __file__, "--render-only"] + (["--quick"] if quick else [])
         res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
         if res.returncode != 0:
-            rows.append((f"render [{backend}]", float("nan"), "frames/s", "backend failed: " + res.stderr.strip()[-80:]))
+            rows.append(
+                (f"render [{backend}]", float("nan"), "frames/s", "backend failed: " + res.stderr.strip()[-80:])
+            )
             continue
         rows.extend(tuple(r) for r in json.loads(res.stdout.strip().splitlines()[-1]))
     return rows

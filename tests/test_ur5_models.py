@@ -105,3 +105,13 @@ def test_bad_joint_vector_is_clear_error():
         kin.flange_pose(np.zeros(5))
     with pytest.raises(ValueError, match="non-finite"):
         kin.flange_pose(np.array([0, 0, np.nan, 0, 0, 0]))
+
+
+def test_fast_kinematics_equals_dh(rng):
+    fk = pm.FastKinematics()
+    for _ in range(10):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        T, J = fk(q)
+        T_dh, J_dh = kin.geometric_jacobian(q)
+        np.testing.assert_allclose(T, T_dh, atol=1e-12)
+        np.testing.assert_allclose(J, J_dh, atol=1e-12)

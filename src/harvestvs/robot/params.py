@@ -36,7 +36,7 @@ class LinkInertia:
     """
 
     mass: float
-    com: tuple[float, float, float]
+    com: tuple[float, ...]
     inertia: tuple[tuple[float, ...], ...]
 
     def inertia_matrix(self) -> Array:

@@ -62,3 +62,23 @@ def flange_pose(model: pin.Model, data: pin.Data, q: Array) -> Array:
     """``T_b_e`` [m] from pinocchio's forward kinematics."""
     pin.framesForwardKinematics(model, data, q)
     return np.asarray(data.oMf[model.getFrameId(FLANGE_FRAME)].homogeneous)
+
+
+class FastKinematics:
+    """Flange pose and geometric Jacobian through pinocchio (same DH model, ~10x faster than numpy).
+
+    ``__call__(q)`` returns ``(T_be, J_b)`` like :func:`harvestvs.robot.kinematics.geometric_jacobian`,
+    with ``J_b = [v; w]`` of the flange origin in the base frame.
+    """
+
+    def __init__(self, params: UR5Params = UR5) -> None:
+        self.model = build_model(params)
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(FLANGE_FRAME)
+
+    def __call__(self, q: Array) -> tuple[Array, Array]:
+        m, d = self.model, self.data
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacement(m, d, self.frame)
+        J = pin.getFrameJacobian(m, d, self.frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        return np.asarray(d.oMf[self.frame].homogeneous), np.asarray(J)

@@ -1,0 +1,100 @@
+"""Slotine-Li dynamics regressor of the UR5 (spec section 4, the paper's Property 3).
+
+Model ``H(q) q_dd + C(q, q_d) q_d + g(q) + F q_d = tau`` with the Christoffel ``C`` (so that
+``H_dot - 2C`` is skew), rotor armature inside ``H`` and viscous friction ``F``. The regressor
+
+    Y_d(q, q_d, q_d_r, q_dd_r) theta_d = H q_dd_r + C(q, q_d) q_d_r + g + F q_d_r
+
+is built from the standard torque regressor ``R(q, v, a)`` (``tau = R pi``, 10 inertial
+parameters per link, pinocchio's ``computeJointTorqueRegressor``). The Coriolis term is the
+symmetric bilinear form of ``c(v) = C(q, v) v``; polarizing with ``v +- w`` cancels gravity:
+
+    C(q, q_d) q_d_r = 1/4 [R(q, q_d + q_d_r, 0) - R(q, q_d - q_d_r, 0)] pi
+    Y_d = [ R(q, 0, q_dd_r) + 1/4 (R(q, q_d + q_d_r, 0) - R(q, q_d - q_d_r, 0)) | diag(q_dd_r) | diag(q_d_r) ]
+
+``theta_d`` (72) = 10 inertial parameters per link in pinocchio's order
+``(m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)`` (inertia about the joint frame
+origin), then 6 armatures [kg m^2], then 6 viscous coefficients [N m s/rad].
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+
+from harvestvs.robot.params import UR5, LinkInertia, UR5Params
+from harvestvs.robot.pinocchio_model import build_model
+from harvestvs.transforms import Array
+
+N_INERTIAL = 10
+P_DYN = 72
+
+
+class DynamicsRegressor:
+    """``Y_d(q, q_d, q_d_r, q_dd_r)`` for a 6-joint arm; holds a pinocchio model of the kinematic structure only.
+
+    The pinocchio model's inertias do not enter the regressor (only the kinematics does), so the
+    controller knows nothing it should not.
+    """
+
+    def __init__(self, params: UR5Params = UR5) -> None:
+        self.model = build_model(params)
+        self.model.armature[:] = 0.0
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        self._zero = np.zeros(self.n)
+
+    def __call__(self, q: Array, dq: Array, dq_r: Array, ddq_r: Array) -> Array:
+        """6x72 regressor; inputs [rad, rad/s, rad/s, rad/s^2], each of shape (6,)."""
+        n = self.n
+        if q.shape != (n,) or dq.shape != (n,) or dq_r.shape != (n,) or ddq_r.shape != (n,):
+            shapes = [np.shape(x) for x in (q, dq, dq_r, ddq_r)]
+            raise ValueError(f"q, dq, dq_r, ddq_r must each have shape ({n},), got {shapes}")
+        m, d, z = self.model, self.data, self._zero
+        out = np.zeros((n, N_INERTIAL * n + 2 * n))
+        ni = N_INERTIAL * n
+        r1 = pin.computeJointTorqueRegressor(m, d, q, z, ddq_r).copy()
+        r2 = pin.computeJointTorqueRegressor(m, d, q, dq + dq_r, z).copy()
+        r3 = pin.computeJointTorqueRegressor(m, d, q, dq - dq_r, z)
+        out[:, :ni] = r1 + 0.25 * (r2 - r3)
+        out.ravel()[ni :: out.shape[1] + 1] = ddq_r  # diagonal of the armature block
+        out.ravel()[ni + n :: out.shape[1] + 1] = dq_r  # diagonal of the damping block
+        return out
+
+
+def theta_d_from(params: UR5Params = UR5) -> Array:
+    """Pack ``theta_d`` (72) from the arm's physical parameters."""
+    model = build_model(params)
+    inertial = np.concatenate([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
+    return np.concatenate([inertial, np.asarray(params.armature, float), np.asarray(params.damping, float)])
+
+
+def perturb_params(params: UR5Params, rng: np.random.Generator, fraction: float = 0.5) -> UR5Params:
+    """Inertial parameters scaled by independent factors in ``[1 - fraction, 1 + fraction]``.
+
+    Masses, each centre-of-mass coordinate (as an offset of the link size), inertia diagonals,
+    armatures and damping; the result stays physically consistent (positive definite inertia).
+    """
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"perturbation fraction must be in [0, 1), got {fraction}")
+
+    def f(shape: int | tuple[int, ...] = ()) -> Array:
+        return 1.0 + rng.uniform(-fraction, fraction, shape)
+
+    links = []
+    for link in params.links:
+        inertia = np.diag(np.diag(link.inertia_matrix()) * f(3))
+        com = np.asarray(link.com) + fraction * 0.05 * rng.uniform(-1, 1, 3)
+        links.append(
+            LinkInertia(
+                float(link.mass * f()), tuple(float(c) for c in com), tuple(tuple(map(float, r)) for r in inertia)
+            )
+        )
+    return replace(
+        params,
+        links=tuple(links),
+        armature=tuple(float(a) for a in np.asarray(params.armature) * f(6)),
+        damping=tuple(float(b) for b in np.asarray(params.damping) * f(6)),
+    )
