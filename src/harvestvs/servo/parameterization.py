@@ -64,18 +64,24 @@ class ArmState:
         return cls(T_be[:3, :3], T_be[:3, 3], Jb[:3], Jb[3:])
 
 
-def _apply_neg_Dinv(y: Array, M: Array, sign: float = -1.0) -> Array:
-    """``sign * D(y_i)^-1 M_i`` for stacked points: ``y`` (3N,), ``M`` (N, 3, n) -> (3N, n).
-
-    ``D^-1 = [[1/d, 0, -u/d], [0, 1/d, -v/d], [0, 0, 1]]``.
-    """
+def _Dinv(y: Array) -> Array:
+    """``D(y_i)^-1 = [[1/d, 0, -u/d], [0, 1/d, -v/d], [0, 0, 1]]`` for stacked points -> (N, 3, 3)."""
     yy = y.reshape(-1, 3)
-    u, v, d = yy[:, 0, None], yy[:, 1, None], yy[:, 2, None]
-    out = np.empty_like(M)
-    out[:, 0] = (M[:, 0] - u * M[:, 2]) / d
-    out[:, 1] = (M[:, 1] - v * M[:, 2]) / d
-    out[:, 2] = M[:, 2]
-    return (sign * out).reshape(-1, M.shape[-1])
+    inv_d = 1.0 / yy[:, 2]
+    out = np.zeros((len(yy), 9))
+    out[:, 0] = out[:, 4] = inv_d
+    out[:, 2] = -yy[:, 0] * inv_d
+    out[:, 5] = -yy[:, 1] * inv_d
+    out[:, 8] = 1.0
+    return out.reshape(-1, 3, 3)
+
+
+def _apply_neg_Dinv(y: Array, M: Array, sign: float = -1.0) -> Array:
+    """``sign * D(y_i)^-1 M_i`` for stacked points: ``y`` (3N,), ``M`` (N, 3, n) -> (3N, n)."""
+    out = _Dinv(y) @ M
+    if sign != 1.0:
+        out *= sign
+    return out.reshape(-1, M.shape[-1])
 
 
 def _neg_DinvT(y: Array, r: Array, sign: float = -1.0) -> Array:
@@ -92,8 +98,11 @@ def _neg_DinvT(y: Array, r: Array, sign: float = -1.0) -> Array:
 
 def _h(y_f: Array) -> Array:
     """Homogeneous lifted fixed-camera coordinates ``h_i = (u_f d_f, v_f d_f, d_f, 1)``, (N, 4)."""
-    yb = lift(np.asarray(y_f, float).reshape(-1, 3))
-    return np.column_stack([yb, np.ones(len(yb))])
+    yy = np.asarray(y_f, float).reshape(-1, 3)
+    H = np.ones((len(yy), 4))
+    H[:, :3] = yy
+    H[:, :2] *= yy[:, 2:3]
+    return H
 
 
 # ---------------------------------------------------------------- hybrid Q: theta_k (117)
@@ -132,14 +141,24 @@ def theta_k_from(geom: HybridGeometry) -> Array:
     return np.hstack([geom.B, P]).ravel()
 
 
+# L[l, a, b] = sign * R[m, a] for the (l, b, m) of the axial vector of R M, as a gather of R's entries
+_AX_L, _AX_A, _AX_B, _AX_M, _AX_S = (
+    np.array(v)
+    for v in zip(
+        *[(l, a, b, m, sg) for a in range(3) for (l, b, m, sg) in
+          ((0, 1, 2, 1.0), (0, 2, 1, -1.0), (1, 0, 2, -1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (2, 1, 0, -1.0))],
+        strict=True,
+    )
+)  # fmt: skip
+_AX_DST = _AX_L * 9 + _AX_A * 3 + _AX_B
+_AX_SRC = _AX_M * 3 + _AX_A
+
+
 def _axial_map(R: Array) -> Array:
-    """``L`` (3, 9) with ``L @ vec(M) = s``, ``s`` the axial vector of ``R M`` taken as
-    ``(S21 - S12, S02 - S20, S10 - S01)``, ``S = R M``, for any 3x3 ``M``."""
-    L = np.empty((3, 3, 3))
-    L[:, :, 0] = 0.0
-    L[0, :, 0], L[0, :, 1], L[0, :, 2] = 0.0, R[2], -R[1]
-    L[1, :, 0], L[1, :, 1], L[1, :, 2] = -R[2], 0.0, R[0]
-    L[2, :, 0], L[2, :, 1], L[2, :, 2] = R[1], -R[0], 0.0
+    """``L`` (3, 9) with ``L @ vec(M) = s``, ``s = (S21 - S12, S02 - S20, S10 - S01)`` the axial
+    vector of ``S = R M``, for any 3x3 ``M``."""
+    L = np.zeros(27)
+    L[_AX_DST] = _AX_S * R.ravel()[_AX_SRC]
     return L.reshape(3, 9)
 
 

@@ -1,0 +1,42 @@
+"""Initial estimates from perturbed physical parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvestvs.robot.kinematics import geometric_jacobian
+from harvestvs.servo import parameterization as par
+from harvestvs.servo.estimates import Uncertainty, initial_estimates, pack_estimates, perturb_camera
+from harvestvs.servo.geometry import hybrid_jacobians
+from harvestvs.transforms import rotation_angle
+from servo_fixtures import make_setup
+
+
+def test_perturbation_stays_within_the_stated_uncertainty(rng):
+    s = make_setup(rng)
+    unc = Uncertainty()
+    for _ in range(20):
+        cam = perturb_camera(s.eih, rng, unc)
+        assert abs(cam.intrinsics.fu / s.eih.intrinsics.fu - 1) <= unc.intrinsics
+        assert abs(cam.depth_scale / s.eih.depth_scale - 1) <= unc.intrinsics
+        dR = cam.T_parent_cam[:3, :3].T @ s.eih.T_parent_cam[:3, :3]
+        assert rotation_angle(dR) <= np.deg2rad(unc.rotation_deg) + 1e-12
+        assert np.all(np.abs(cam.T_parent_cam[:3, 3] - s.eih.T_parent_cam[:3, 3]) <= unc.translation_m)
+
+
+def test_perturbed_Q_hat_keeps_the_direction_of_the_true_Q(rng):
+    """Perturbed physical parameters give a Q_hat whose joint-to-image map points the right way."""
+    s = make_setup(rng)
+    y, y_f = s.measure(s.q0, s.points(0.0, np.zeros(3)))
+    arm = par.ArmState.from_jacobian(*geometric_jacobian(s.q0))
+    Q, _ = hybrid_jacobians(s.geom, s.q0, y, y_f)
+    true = pack_estimates(s.eih, s.fixed)
+    np.testing.assert_allclose(par.Q_matrix(arm, y, y_f, true.theta_k), Q, rtol=1e-10, atol=1e-10)
+    for seed in range(10):
+        est = initial_estimates(s.eih, s.fixed, np.random.default_rng(seed))
+        Qh = par.Q_matrix(arm, y, y_f, est.theta_k)
+        # Q_hat^# Q has a positive-definite symmetric part: q_dot = Q_hat^# y_dot_r moves the image the right way
+        G = np.linalg.solve(Qh.T @ Qh, Qh.T) @ Q
+        assert np.linalg.eigvalsh(0.5 * (G + G.T)).min() > 0.05
+        assert np.linalg.norm(Qh - Q) / np.linalg.norm(Q) < 0.6
+        assert not np.allclose(est.theta_k, true.theta_k)
