@@ -1,0 +1,1 @@
+"""Experiments: the closed loop, metrics, run directories, the paper reproduction."""

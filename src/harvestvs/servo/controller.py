@@ -1,0 +1,300 @@
+"""Adaptive visual-servoing tracking controllers (spec sections 5 and 6; the paper's eq15-eq20).
+
+Hybrid controller (eye-in-hand + fixed camera), with ``dy = y - y_d``:
+
+    y_dot_r = y_dot_d - lam dy - W(q, y, y_f, y_f_dot) theta_m                          (9,)
+    Q_hat   = [Y(q, y, y_f, e_1) theta_k ... Y(e_6) theta_k]                           (9x6)
+    q_dot_r = (Q_hat^T Q_hat + eps^2 I)^-1 Q_hat^T y_dot_r,    eps = rel * sigma_max(Q_hat)
+    s       = q_dot - q_dot_r
+    tau     = Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - Q_hat^T K1 dy - K2 s
+    theta_d_dot = -Psi_d^-1 Y_d^T s
+    theta_k_dot = +Psi_k^-1 Y(q, y, y_f, q_dot)^T K1 dy
+    theta_m_dot = +Psi_m^-1 W(q, y, y_f, y_f_dot)^T K1 dy
+
+The reference (eye-in-hand only) controller drops the fixed camera: ``y_dot_r = y_dot_d - lam dy``
+and ``Q_hat`` from the 45-parameter eye-in-hand regressor. Units: pixels and millimetres in
+``y``, SI for joints and torques.
+
+Safeguards (all in :class:`ControllerConfig`): normalized and box-projected adaptation, damped
+pseudo-inverse, filtered ``q_ddot_r`` (dirty derivative, time constant ``ddq_r_tau``), joint
+reference speed limits, torque saturation at the UR5 ratings, adaptation frozen while saturated
+or while a feature is lost, a dead-zone on the kinematic adaptation. When a feature is lost
+(NaN, non-positive depth, or flagged invalid) the controller **holds**: ``tau = g_hat(q) - K2
+q_dot`` (estimated gravity plus damping), adaptation frozen, ``Diagnostics.features_ok = False``.
+
+No MuJoCo here: a controller takes an :class:`Observation` and a desired sample and returns a
+:class:`Command`, so the same object can drive a real arm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from harvestvs.robot.dynamics import DynamicsRegressor
+from harvestvs.robot.params import UR5, UR5Params
+from harvestvs.robot.pinocchio_model import FastKinematics
+from harvestvs.servo import parameterization as par
+from harvestvs.servo.adaptation import (
+    AdaptationConfig,
+    AdaptiveParameter,
+    dynamics_groups,
+    eih_groups,
+    hybrid_k_groups,
+    hybrid_m_groups,
+)
+from harvestvs.servo.estimates import Estimates
+from harvestvs.servo.trajectories import TrajectorySample
+from harvestvs.transforms import Array
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the controller sees at time ``t`` [s].
+
+    ``q`` [rad], ``dq`` [rad/s] (6,); ``y`` eye-in-hand features (9,) [px, px, mm]; ``y_f`` fixed-camera
+    features (9,) and ``dy_f`` their estimated rate (9,) [per s] (None for eye-in-hand-only use);
+    ``valid`` False when the sensor reports a lost feature.
+    """
+
+    t: float
+    q: Array
+    dq: Array
+    y: Array
+    y_f: Array | None = None
+    dy_f: Array | None = None
+    valid: bool = True
+
+
+class Diagnostics(NamedTuple):
+    """Per-step diagnostics. ``V`` is the measurable part of the Lyapunov function,
+    ``1/2 s^T H_hat s + 1/2 dy^T K1 dy`` (updated every ``diag_every`` steps, NaN before)."""
+
+    t: float
+    dy: Array
+    dy_norm: float
+    s: Array
+    dq_r: Array
+    cond_Q: float
+    V: float
+    saturated: bool
+    features_ok: bool
+    adapting: bool
+    theta_norms: tuple[float, ...]
+
+
+class Command(NamedTuple):
+    """Joint torques [N m] (6,) after saturation, and the diagnostics of the step."""
+
+    tau: Array
+    diag: Diagnostics
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains and safeguards. Defaults are the spec's prototype gains (section 7)."""
+
+    lam: float = 3.0
+    """Image error feedback [1/s]."""
+    K1: float | tuple[float, ...] = 2e-4
+    """Image-error stiffness (scalar or 9 diagonal entries) [N m per (px*px/rad)]."""
+    K2: tuple[float, ...] = (30.0, 30.0, 30.0, 4.0, 4.0, 4.0)
+    """Sliding-vector gain [N m s/rad]."""
+    dt: float = 1e-3
+    """Control period [s]."""
+    pinv_damping: float = 1e-3
+    """``eps = pinv_damping * sigma_max(Q_hat)`` of the damped pseudo-inverse."""
+    ddq_r_tau: float = 0.01
+    """Time constant [s] of the dirty derivative giving ``q_ddot_r``."""
+    speed_limit: tuple[float, ...] = tuple(0.8 * v for v in UR5.velocity_limit)
+    """Limit on ``|q_dot_r|`` [rad/s] (scaled uniformly to keep the direction)."""
+    torque_limit: tuple[float, ...] = UR5.torque_limit
+    deadzone_px: float = 0.5
+    """No kinematic adaptation while the RMS pixel error is below this [px]."""
+    freeze_when_saturated: bool = True
+    kinematic: AdaptationConfig = field(default_factory=AdaptationConfig)
+    mapping: AdaptationConfig = field(default_factory=AdaptationConfig)
+    dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5, box=0.8))
+    adapt: bool = True
+    """False: fixed estimates (e.g. the calibrated oracle)."""
+    diag_every: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("lam", "dt", "ddq_r_tau", "pinv_damping"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"ControllerConfig.{name} must be positive, got {v}")
+        if np.any(np.asarray(self.K1) <= 0) or np.size(self.K1) not in (1, 9):
+            raise ValueError(f"ControllerConfig.K1 must be a positive scalar or 9 values, got {self.K1}")
+        if len(self.K2) != 6 or min(self.K2) <= 0:
+            raise ValueError(f"ControllerConfig.K2 must be 6 positive values, got {self.K2}")
+        if self.diag_every < 1:
+            raise ValueError("ControllerConfig.diag_every must be >= 1")
+
+
+class _ServoBase:
+    """Everything the hybrid and reference controllers share (dynamics, safety, filtering)."""
+
+    kind: Literal["hybrid", "reference"]
+
+    def __init__(self, estimates: Estimates, config: ControllerConfig, params: UR5Params = UR5) -> None:
+        self.cfg = config
+        self.fk = FastKinematics(params)
+        self.Yd = DynamicsRegressor(params)
+        self.K1 = np.broadcast_to(np.asarray(config.K1, float), (9,)).copy()
+        self.K2 = np.asarray(config.K2, float)
+        self.tau_lim = np.asarray(config.torque_limit, float)
+        self.v_lim = np.asarray(config.speed_limit, float)
+        self.theta_d = AdaptiveParameter(estimates.theta_d, dynamics_groups(), config.dynamic)
+        self._dq_r_f: Array | None = None
+        self._steps = 0
+        self._cond = float("nan")
+        self._V = float("nan")
+
+    # subclass hooks -------------------------------------------------------------------------
+    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
+        raise NotImplementedError
+
+    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
+        raise NotImplementedError
+
+    def _features_ok(self, obs: Observation) -> bool:
+        y = obs.y
+        return bool(obs.valid and y is not None and np.shape(y) == (9,) and np.all(np.isfinite(y)) and np.all(y[2::3] > 0))
+
+    def theta_norms(self) -> tuple[float, ...]:
+        raise NotImplementedError
+
+    # the control law ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the filter state (call before a new run)."""
+        self._dq_r_f = None
+        self._steps = 0
+
+    def step(self, obs: Observation, ref: TrajectorySample) -> Command:
+        """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
+        q = np.asarray(obs.q, dtype=float)
+        dq = np.asarray(obs.dq, dtype=float)
+        if q.shape != (6,) or dq.shape != (6,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
+        cfg = self.cfg
+        self._steps += 1
+        zero = np.zeros(6)
+        if not self._features_ok(obs):
+            return self._hold(obs, q, dq)
+        T_be, Jb = self.fk(q)
+        arm = par.ArmState.from_jacobian(T_be, Jb)
+        dy = obs.y - ref.y
+        dy_r, Qh = self._reference(obs, arm, ref, dy)
+        A = Qh.T @ Qh
+        eps2 = cfg.pinv_damping**2 * np.trace(A)  # trace >= sigma_max^2: a cheap, safe bound
+        dq_r = np.linalg.solve(A + eps2 * np.eye(6), Qh.T @ dy_r)
+        over = float(np.max(np.abs(dq_r) / self.v_lim))
+        if over > 1.0:
+            dq_r /= over
+        if self._dq_r_f is None:
+            self._dq_r_f = dq_r.copy()
+        ddq_r = (dq_r - self._dq_r_f) / cfg.ddq_r_tau
+        self._dq_r_f += (cfg.dt / cfg.ddq_r_tau) * (dq_r - self._dq_r_f)
+        s = dq - dq_r
+        Yd = self.Yd(q, dq, dq_r, ddq_r)
+        K1dy = self.K1 * dy
+        tau = Yd @ self.theta_d.theta - Qh.T @ K1dy - self.K2 * s
+        saturated = bool(np.any(np.abs(tau) > self.tau_lim))
+        if saturated:
+            tau = np.clip(tau, -self.tau_lim, self.tau_lim)
+        adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)
+        if adapting:
+            self.theta_d.step(-(Yd.T @ s), cfg.dt)
+            if float(np.sqrt(np.mean(np.concatenate([dy[0::3], dy[1::3]]) ** 2))) > cfg.deadzone_px:
+                self._adapt_kinematics(obs, arm, K1dy)
+        if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
+            ev = np.linalg.eigvalsh(A)
+            self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
+            Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.theta_d.theta
+            self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)
+        diag = Diagnostics(
+            obs.t, dy, float(np.linalg.norm(dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self.theta_norms()
+        )
+        return Command(tau, diag)
+
+    def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
+        zero = np.zeros(6)
+        tau = self.Yd(q, zero, zero, zero) @ self.theta_d.theta - self.K2 * dq
+        saturated = bool(np.any(np.abs(tau) > self.tau_lim))
+        tau = np.clip(tau, -self.tau_lim, self.tau_lim)
+        self._dq_r_f = zero.copy()
+        nan9 = np.full(9, np.nan)
+        diag = Diagnostics(obs.t, nan9, float("nan"), dq.copy(), zero, self._cond, float("nan"), saturated, False, False, self.theta_norms())
+        return Command(tau, diag)
+
+
+class HybridController(_ServoBase):
+    """The paper's hybrid (eye-in-hand + fixed camera) adaptive tracking controller."""
+
+    kind = "hybrid"
+
+    def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
+        cfg = config or ControllerConfig()
+        super().__init__(estimates, cfg, params)
+        self.theta_k = AdaptiveParameter(estimates.theta_k, hybrid_k_groups(), cfg.kinematic)
+        self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping)
+
+    def _features_ok(self, obs: Observation) -> bool:
+        if not super()._features_ok(obs):
+            return False
+        yf, dyf = obs.y_f, obs.dy_f
+        if yf is None or dyf is None or np.shape(yf) != (9,) or np.shape(dyf) != (9,):
+            return False
+        return bool(np.all(np.isfinite(yf)) and np.all(np.isfinite(dyf)) and np.all(yf[2::3] > 0))
+
+    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
+        assert obs.y_f is not None and obs.dy_f is not None
+        Qh = par.Q_matrix(arm, obs.y, obs.y_f, self.theta_k.theta)
+        dy_r = ref.dy - self.cfg.lam * dy - par.J_times(arm, obs.y, obs.y_f, self.theta_m.theta, obs.dy_f)
+        return dy_r, Qh
+
+    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
+        assert obs.y_f is not None and obs.dy_f is not None
+        self.theta_k.step(par.Y_hybrid_T_dot(arm, obs.y, obs.y_f, np.asarray(obs.dq, float), K1dy), self.cfg.dt)
+        self.theta_m.step(par.W_hybrid_T_dot(arm, obs.y, obs.y_f, obs.dy_f, K1dy), self.cfg.dt)
+
+    def theta_norms(self) -> tuple[float, ...]:
+        return (
+            float(np.linalg.norm(self.theta_k.normalized)),
+            float(np.linalg.norm(self.theta_m.normalized)),
+            float(np.linalg.norm(self.theta_d.normalized)),
+        )
+
+
+class ReferenceController(_ServoBase):
+    """Eye-in-hand-only adaptive controller (the paper's comparison), same gains and safeguards."""
+
+    kind = "reference"
+
+    def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
+        cfg = config or ControllerConfig()
+        super().__init__(estimates, cfg, params)
+        self.theta_e = AdaptiveParameter(estimates.theta_e, eih_groups(), cfg.kinematic)
+
+    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
+        return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta)
+
+    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
+        self.theta_e.step(par.Y_eih_T_dot(arm, obs.y, np.asarray(obs.dq, float), K1dy), self.cfg.dt)
+
+    def theta_norms(self) -> tuple[float, ...]:
+        return (float(np.linalg.norm(self.theta_e.normalized)), 0.0, float(np.linalg.norm(self.theta_d.normalized)))
+
+
+def make_controller(
+    kind: Literal["hybrid", "reference"], estimates: Estimates, config: ControllerConfig | None = None
+) -> HybridController | ReferenceController:
+    """Controller by name, with a clear error for unknown names."""
+    if kind == "hybrid":
+        return HybridController(estimates, config)
+    if kind == "reference":
+        return ReferenceController(estimates, config)
+    raise ValueError(f"unknown controller {kind!r}; choose 'hybrid' or 'reference'")

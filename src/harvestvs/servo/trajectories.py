@@ -1,0 +1,136 @@
+"""Desired image trajectories with exact first and second derivatives (spec sections 5, 7).
+
+Nine numbers for six joints: a desired image is feasible only if it is the image of the three
+feature points under some camera motion. Trajectories here are built that way: a nominal fruit
+centre path ``p(t)`` [m] in the eye-in-hand optical frame, rigid feature offsets ``o_j`` [m] in
+that frame (fixed camera orientation relative to the fruit), projected through a camera model:
+
+    x_j(t) = p(t) + o_j,   y_j = (k1.x_j / z_j, k2.x_j / z_j, mu z_j)
+
+The cylindrical spiral of the paper moves the centre's image on a circle of radius ``r`` [px]
+(period ``T`` [s]) while its depth goes from ``d0`` to ``d1`` [depth unit] along a quintic
+``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` over ``t_approach`` [s], then holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from harvestvs.camera import RGBDCamera
+from harvestvs.transforms import Array
+
+
+@dataclass(frozen=True)
+class TrajectorySample:
+    """``y_d``, ``dy_d``, ``ddy_d`` (9,) each at one instant [px, px, depth unit; per s; per s^2]."""
+
+    y: Array
+    dy: Array
+    ddy: Array
+
+
+class ImageTrajectory(Protocol):
+    def __call__(self, t: float) -> TrajectorySample: ...
+
+
+def project_with_derivatives(cam: RGBDCamera, x: Array, dx: Array, ddx: Array) -> TrajectorySample:
+    """Exact ``y, dy, ddy`` of points ``x`` (N, 3) [m] moving with ``dx``, ``ddx`` in the optical frame.
+
+    With ``a = K x`` (rows ``a1, a2, z``): ``u = a1/z``, ``du = (da1 - u dz)/z``,
+    ``ddu = (dda1 - 2 du dz - u ddz)/z``; same for ``v``; ``d = mu z``.
+    """
+    K = cam.K
+    a, da, dda = x @ K.T, dx @ K.T, ddx @ K.T
+    z, dz, ddz = a[:, 2:3], da[:, 2:3], dda[:, 2:3]
+    if np.any(z <= cam.min_depth):
+        raise ValueError("desired trajectory puts a feature behind the camera")
+    uv = a[:, :2] / z
+    duv = (da[:, :2] - uv * dz) / z
+    dduv = (dda[:, :2] - 2 * duv * dz - uv * ddz) / z
+    mu = cam.depth_scale
+    y = np.hstack([uv, mu * z]).ravel()
+    dy = np.hstack([duv, mu * dz]).ravel()
+    ddy = np.hstack([dduv, mu * ddz]).ravel()
+    return TrajectorySample(y, dy, ddy)
+
+
+def quintic(tau: float) -> tuple[float, float, float]:
+    """Smooth step ``s``, ``ds/dtau``, ``d2s/dtau2`` on [0, 1] (flat outside)."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    return (
+        10 * tau**3 - 15 * tau**4 + 6 * tau**5,
+        30 * tau**2 - 60 * tau**3 + 30 * tau**4,
+        60 * tau - 180 * tau**2 + 120 * tau**3,
+    )
+
+
+@dataclass(frozen=True)
+class SpiralTrajectory:
+    """Cylindrical spiral of the fruit centre's image; features rigidly attached (feasible by construction).
+
+    ``camera``: the model the image is generated with; ``offsets`` (3, 3) [m]: feature points
+    relative to the fruit centre in the optical frame.
+    """
+
+    camera: RGBDCamera
+    offsets: Array
+    radius_px: float = 30.0
+    period_s: float = 4.0
+    depth_start: float = 550.0
+    depth_end: float = 300.0
+    approach_s: float = 12.0
+    phase: float = 0.0
+    centre_px: tuple[float, float] | None = None
+    """Centre of the image circle [px]; None: chosen so the spiral starts at the principal point."""
+
+    def __post_init__(self) -> None:
+        if self.period_s <= 0 or self.approach_s <= 0:
+            raise ValueError("spiral period and approach time must be positive")
+        if self.depth_start <= 0 or self.depth_end <= 0:
+            raise ValueError("spiral depths must be positive")
+        if np.shape(self.offsets) != (3, 3):
+            raise ValueError(f"offsets must be (3, 3) [m], got {np.shape(self.offsets)}")
+
+    def centre(self, t: float) -> tuple[Array, Array, Array]:
+        """Fruit centre ``p, dp, ddp`` [m] in the optical frame at ``t`` [s]."""
+        intr = self.camera.intrinsics
+        w = 2 * np.pi / self.period_s
+        th = w * t + self.phase
+        r = self.radius_px
+        if self.centre_px is None:
+            cu, cv = intr.u0 - r * np.cos(self.phase), intr.v0 - r * np.sin(self.phase)
+        else:
+            cu, cv = self.centre_px
+        c = np.array([cu + r * np.cos(th), cv + r * np.sin(th), 1.0])
+        dc = np.array([-r * w * np.sin(th), r * w * np.cos(th), 0.0])
+        ddc = np.array([-r * w * w * np.cos(th), -r * w * w * np.sin(th), 0.0])
+        s, ds, dds = quintic(t / self.approach_s)
+        mu = self.camera.depth_scale
+        z = (self.depth_start + (self.depth_end - self.depth_start) * s) / mu
+        dz = (self.depth_end - self.depth_start) * ds / self.approach_s / mu
+        ddz = (self.depth_end - self.depth_start) * dds / self.approach_s**2 / mu
+        Kinv = np.linalg.inv(self.camera.K)
+        n, dn, ddn = Kinv @ c, Kinv @ dc, Kinv @ ddc  # normalized ray (n_z = 1)
+        return z * n, dz * n + z * dn, ddz * n + 2 * dz * dn + z * ddn
+
+    def __call__(self, t: float) -> TrajectorySample:
+        p, dp, ddp = self.centre(t)
+        x = p[None] + np.asarray(self.offsets)
+        return project_with_derivatives(self.camera, x, np.broadcast_to(dp, x.shape), np.broadcast_to(ddp, x.shape))
+
+
+@dataclass(frozen=True)
+class StaticSetpoint:
+    """A constant desired image ``y`` (9,)."""
+
+    y: Array
+
+    def __call__(self, t: float) -> TrajectorySample:
+        z = np.zeros(9)
+        return TrajectorySample(np.asarray(self.y, float), z, z)
