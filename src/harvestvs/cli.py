@@ -52,6 +52,39 @@ def cmd_scene(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    """One closed-loop run: DIR/config.json first, then trajectory.npz and metrics.json."""
+    import dataclasses
+    import json
+
+    from tqdm import tqdm
+
+    from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+    from harvestvs.experiments.rundir import write_config, write_result
+    from harvestvs.sim.motions import MotionConfig
+
+    cfg = RunConfig(controller=args.controller, seed=args.seed, duration=args.duration, motion=MotionConfig(kind=args.motion))
+    if args.motion == "static" and args.trajectory is None:
+        cfg = dataclasses.replace(cfg, trajectory="spiral")
+    if args.trajectory is not None:
+        cfg = dataclasses.replace(cfg, trajectory=args.trajectory)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").unlink(missing_ok=True)  # a stale result must not look like this run's
+    write_config(out, cfg)
+    with tqdm(total=100, desc=f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}", unit="%", disable=args.quiet) as bar:
+
+        def progress(frac: float) -> None:
+            bar.update(round(100 * frac) - bar.n)
+
+        result = run_closed_loop(cfg, progress)
+    write_result(out, result)
+    keys = ("steady_rms_px", "steady_rms_depth_mm", "convergence_time_s", "saturation_fraction", "stable", "wall_time_s")
+    print(json.dumps({k: result.metrics[k] for k in keys}, indent=1))
+    print(f"wrote {out}/metrics.json and trajectory.npz")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="harvestvs", description=__doc__)
     p.add_argument("--version", action="version", version=f"harvestvs {harvestvs.__version__}")
@@ -64,6 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--apples-per-tree", type=int, default=5)
     s.add_argument("--settle", type=float, default=0.5, help="seconds of simulation (arms held) before rendering")
     s.set_defaults(func=cmd_scene)
+    r = sub.add_parser("run", help="one closed-loop visual-servoing run in the orchard")
+    r.add_argument("--controller", choices=["hybrid", "reference", "oracle"], default="hybrid")
+    r.add_argument("--motion", choices=["circle", "rectangle", "static"], default="circle")
+    r.add_argument("--trajectory", choices=["spiral", "static"], default=None, help="desired image (default: spiral)")
+    r.add_argument("--seed", type=int, default=0, help="scene and initial-estimate seed")
+    r.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
+    r.add_argument("--out", default="runs/run", help="run directory")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
     return p
 
 

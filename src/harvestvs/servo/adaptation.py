@@ -62,13 +62,16 @@ class AdaptiveParameter:
         self.gain = cfg.gamma * scale**2
         self.lo = theta0 - cfg.box * scale
         self.hi = theta0 + cfg.box * scale
-        self.at_bound = 0
 
     def step(self, direction: Array, dt: float) -> None:
         """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""
         self.theta += dt * self.gain * direction
         np.clip(self.theta, self.lo, self.hi, out=self.theta)
-        self.at_bound = int(np.count_nonzero((self.theta <= self.lo) | (self.theta >= self.hi)))
+
+    @property
+    def at_bound(self) -> int:
+        """How many entries sit on the box."""
+        return int(np.count_nonzero((self.theta <= self.lo) | (self.theta >= self.hi)))
 
     @property
     def normalized(self) -> Array:

@@ -152,6 +152,7 @@ class _ServoBase:
         self._steps = 0
         self._cond = float("nan")
         self._V = float("nan")
+        self._norms: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
@@ -208,16 +209,16 @@ class _ServoBase:
         adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)
         if adapting:
             self.theta_d.step(-(Yd.T @ s), cfg.dt)
-            if float(np.sqrt(np.mean(np.concatenate([dy[0::3], dy[1::3]]) ** 2))) > cfg.deadzone_px:
+            px2 = dy[0::3] @ dy[0::3] + dy[1::3] @ dy[1::3]
+            if px2 > 6.0 * cfg.deadzone_px**2:  # RMS over the 6 pixel coordinates above the dead-zone
                 self._adapt_kinematics(obs, arm, K1dy)
         if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
             ev = np.linalg.eigvalsh(A)
             self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
             Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.theta_d.theta
             self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)
-        diag = Diagnostics(
-            obs.t, dy, float(np.linalg.norm(dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self.theta_norms()
-        )
+            self._norms = self.theta_norms()
+        diag = Diagnostics(obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms)
         return Command(tau, diag)
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:

@@ -111,7 +111,7 @@ def _h(y_f: Array) -> Array:
 def psi_hybrid(arm: ArmState, y_f: Array, phi: Array) -> Array:
     """``psi_i`` (N, 39) for joint vector ``phi`` (6,)."""
     v, w = arm.Jv @ phi, arm.Jw @ phi
-    a = arm.R.T @ (v - np.cross(w, arm.t))
+    a = arm.R.T @ (v + skew(arm.t) @ w)  # v - w x t
     X = arm.R.T @ skew(w)
     H = _h(y_f)
     XH = np.einsum("ab,ic->iabc", X, H).reshape(len(H), 36)

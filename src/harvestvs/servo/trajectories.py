@@ -36,25 +36,26 @@ class ImageTrajectory(Protocol):
     def __call__(self, t: float) -> TrajectorySample: ...
 
 
-def project_with_derivatives(cam: RGBDCamera, x: Array, dx: Array, ddx: Array) -> TrajectorySample:
+def project_with_derivatives(cam: RGBDCamera, x: Array, dx: Array, ddx: Array, K: Array | None = None) -> TrajectorySample:
     """Exact ``y, dy, ddy`` of points ``x`` (N, 3) [m] moving with ``dx``, ``ddx`` in the optical frame.
 
     With ``a = K x`` (rows ``a1, a2, z``): ``u = a1/z``, ``du = (da1 - u dz)/z``,
     ``ddu = (dda1 - 2 du dz - u ddz)/z``; same for ``v``; ``d = mu z``.
     """
-    K = cam.K
+    K = cam.K if K is None else K
     a, da, dda = x @ K.T, dx @ K.T, ddx @ K.T
     z, dz, ddz = a[:, 2:3], da[:, 2:3], dda[:, 2:3]
-    if np.any(z <= cam.min_depth):
+    if z.min() <= cam.min_depth:
         raise ValueError("desired trajectory puts a feature behind the camera")
     uv = a[:, :2] / z
     duv = (da[:, :2] - uv * dz) / z
     dduv = (dda[:, :2] - 2 * duv * dz - uv * ddz) / z
     mu = cam.depth_scale
-    y = np.hstack([uv, mu * z]).ravel()
-    dy = np.hstack([duv, mu * dz]).ravel()
-    ddy = np.hstack([dduv, mu * ddz]).ravel()
-    return TrajectorySample(y, dy, ddy)
+    out = np.empty((3, len(x), 3))
+    out[0, :, :2], out[0, :, 2:] = uv, mu * z
+    out[1, :, :2], out[1, :, 2:] = duv, mu * dz
+    out[2, :, :2], out[2, :, 2:] = dduv, mu * ddz
+    return TrajectorySample(out[0].ravel(), out[1].ravel(), out[2].ravel())
 
 
 def quintic(tau: float) -> tuple[float, float, float]:
@@ -96,6 +97,8 @@ class SpiralTrajectory:
             raise ValueError("spiral depths must be positive")
         if np.shape(self.offsets) != (3, 3):
             raise ValueError(f"offsets must be (3, 3) [m], got {np.shape(self.offsets)}")
+        object.__setattr__(self, "_K", self.camera.K)
+        object.__setattr__(self, "_Kinv", np.linalg.inv(self.camera.K))
 
     def centre(self, t: float) -> tuple[Array, Array, Array]:
         """Fruit centre ``p, dp, ddp`` [m] in the optical frame at ``t`` [s]."""
@@ -115,14 +118,14 @@ class SpiralTrajectory:
         z = (self.depth_start + (self.depth_end - self.depth_start) * s) / mu
         dz = (self.depth_end - self.depth_start) * ds / self.approach_s / mu
         ddz = (self.depth_end - self.depth_start) * dds / self.approach_s**2 / mu
-        Kinv = np.linalg.inv(self.camera.K)
+        Kinv = self._Kinv  # type: ignore[attr-defined]
         n, dn, ddn = Kinv @ c, Kinv @ dc, Kinv @ ddc  # normalized ray (n_z = 1)
         return z * n, dz * n + z * dn, ddz * n + 2 * dz * dn + z * ddn
 
     def __call__(self, t: float) -> TrajectorySample:
         p, dp, ddp = self.centre(t)
         x = p[None] + np.asarray(self.offsets)
-        return project_with_derivatives(self.camera, x, np.broadcast_to(dp, x.shape), np.broadcast_to(ddp, x.shape))
+        return project_with_derivatives(self.camera, x, np.tile(dp, (3, 1)), np.tile(ddp, (3, 1)), self._K)  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
