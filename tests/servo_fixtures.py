@@ -65,3 +65,31 @@ def make_setup(rng: np.random.Generator, skew: float = np.pi / 2, mu_e: float = 
         [0.04 * (np.cos(np.pi / 4) * n + np.sin(np.pi / 4) * (np.cos(a) * e1 + np.sin(a) * e2)) for a in az]
     )
     return Setup(eih, fixed, HybridGeometry.from_cameras(eih, fixed), Q0.copy(), centre, offs)
+
+
+class RigidArm:
+    """A MuJoCo-free UR5 plant for controller tests: pinocchio ABA (armature included) plus viscous
+    damping, semi-implicit Euler at ``dt`` [s]."""
+
+    def __init__(self, q0: Array, dt: float = 1e-3) -> None:
+        import pinocchio as pin
+
+        from harvestvs.robot.params import UR5
+        from harvestvs.robot.pinocchio_model import build_model
+
+        self._pin = pin
+        self.model = build_model()
+        self.data = self.model.createData()
+        self.damping = np.asarray(UR5.damping)
+        self.q = np.asarray(q0, float).copy()
+        self.dq = np.zeros(6)
+        self.dt = dt
+
+    def step(self, tau: Array) -> None:
+        ddq = self._pin.aba(self.model, self.data, self.q, self.dq, np.asarray(tau) - self.damping * self.dq)
+        self.dq = self.dq + self.dt * ddq
+        self.q = self.q + self.dt * self.dq
+
+    def H(self) -> Array:
+        M = self._pin.crba(self.model, self.data, self.q)
+        return np.triu(M) + np.triu(M, 1).T

@@ -63,7 +63,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harvestvs.experiments.rundir import write_config, write_result
     from harvestvs.sim.motions import MotionConfig
 
-    cfg = RunConfig(controller=args.controller, seed=args.seed, duration=args.duration, motion=MotionConfig(kind=args.motion))
+    cfg = RunConfig(
+        controller=args.controller, seed=args.seed, duration=args.duration, motion=MotionConfig(kind=args.motion)
+    )
     if args.motion == "static" and args.trajectory is None:
         cfg = dataclasses.replace(cfg, trajectory="spiral")
     if args.trajectory is not None:
@@ -72,14 +74,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").unlink(missing_ok=True)  # a stale result must not look like this run's
     write_config(out, cfg)
-    with tqdm(total=100, desc=f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}", unit="%", disable=args.quiet) as bar:
+    with tqdm(
+        total=100, desc=f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}", unit="%", disable=args.quiet
+    ) as bar:
 
         def progress(frac: float) -> None:
             bar.update(round(100 * frac) - bar.n)
 
         result = run_closed_loop(cfg, progress)
     write_result(out, result)
-    keys = ("steady_rms_px", "steady_rms_depth_mm", "convergence_time_s", "saturation_fraction", "stable", "wall_time_s")
+    keys = (
+        "steady_rms_px",
+        "steady_rms_depth_mm",
+        "convergence_time_s",
+        "saturation_fraction",
+        "stable",
+        "wall_time_s",
+    )
     print(json.dumps({k: result.metrics[k] for k in keys}, indent=1))
     print(f"wrote {out}/metrics.json and trajectory.npz")
     return 0

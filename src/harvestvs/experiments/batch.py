@@ -46,7 +46,10 @@ def finished(root: Path, name: str) -> dict[str, Any] | None:
 
 
 def run_jobs(
-    jobs: Iterable[Job], root: Path, workers: int | None = None, on_done: Callable[[str, dict[str, Any]], None] | None = None
+    jobs: Iterable[Job],
+    root: Path,
+    workers: int | None = None,
+    on_done: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every job not finished yet under ``root``; returns metrics by job name (finished ones included)."""
     root = Path(root)

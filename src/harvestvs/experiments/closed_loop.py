@@ -81,7 +81,7 @@ class RunResult:
 
 def true_cameras(orchard: Orchard, data: mujoco.MjData) -> tuple[RGBDCamera, RGBDCamera]:
     """The servoing arm's eye-in-hand camera (T_e_c) and the fixed camera in that arm's base frame (T_b_f), depth in mm."""
-    eih = orchard.camera(f"right_eih_cam").model
+    eih = orchard.camera("right_eih_cam").model
     T_w_b = orchard.T_world_base(data, ARM)
     T_b_f = inv_T(T_w_b) @ camera_pose_world(orchard, data, "fixed_cam")
     fixed = orchard.camera("fixed_cam").model
@@ -128,7 +128,13 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
     if cfg.trajectory == "spiral":
         sp = cfg.spiral
         traj: Any = SpiralTrajectory(
-            eih_true, _offsets_in_camera(orchard, data), sp.radius_px, sp.period_s, sp.depth_start_mm, sp.depth_end_mm, sp.approach_s
+            eih_true,
+            _offsets_in_camera(orchard, data),
+            sp.radius_px,
+            sp.period_s,
+            sp.depth_start_mm,
+            sp.depth_end_mm,
+            sp.approach_s,
         )
         approach_end = sp.approach_s
     else:
@@ -143,13 +149,33 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
         raise ValueError(f"physics step {m.opt.timestep} s must equal the control period {dt} s")
     n_steps = round(cfg.duration / dt)
     n_log = n_steps // cfg.log_every + 1
-    log: dict[str, list[Any]] = {k: [] for k in ("t", "y", "y_d", "y_meas", "y_f", "tau", "q", "dq", "saturated", "cond_Q", "V", "features_ok", "theta_norms", "adapting")}
+    log: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t",
+            "y",
+            "y_d",
+            "y_meas",
+            "y_f",
+            "tau",
+            "q",
+            "dq",
+            "saturated",
+            "cond_Q",
+            "V",
+            "features_ok",
+            "theta_norms",
+            "adapting",
+        )
+    }
     sat_count = 0
     for k in range(n_steps + 1):
         t = k * dt
         motion.apply(data, t)
         frame = sensor.update(data, t)
-        obs = Observation(t, data.qpos[qadr].copy(), data.qvel[vadr].copy(), frame.y, frame.y_f, frame.dy_f, frame.valid)
+        obs = Observation(
+            t, data.qpos[qadr].copy(), data.qvel[vadr].copy(), frame.y, frame.y_f, frame.dy_f, frame.valid
+        )
         ref = traj(t)
         cmd = ctrl.step(obs, ref)
         data.ctrl[act] = cmd.tau
@@ -181,8 +207,13 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
             break  # diverged: stop, keep what was logged
     del n_log
     series = {key: np.asarray(v, dtype=float) for key, v in log.items()}
-    params = [p for p in (getattr(ctrl, n, None) for n in ("theta_k", "theta_m", "theta_e", "theta_d")) if p is not None]
-    bounded = all(np.all(np.isfinite(p.theta)) and np.all(p.theta >= p.lo - 1e-9) and np.all(p.theta <= p.hi + 1e-9) for p in params)
+    params = [
+        p for p in (getattr(ctrl, n, None) for n in ("theta_k", "theta_m", "theta_e", "theta_d")) if p is not None
+    ]
+    bounded = all(
+        np.all(np.isfinite(p.theta)) and np.all(p.theta >= p.lo - 1e-9) and np.all(p.theta <= p.hi + 1e-9)
+        for p in params
+    )
     metrics = compute_metrics(
         series["t"], series["y"], series["y_d"], series["tau"], series["saturated"], series["cond_Q"], series["features_ok"],
         bounded, cfg.steady_from, approach_end,

@@ -73,7 +73,9 @@ def compute_metrics(
         run = run + 1 if lo else 0
         longest = max(longest, run)
     steady_rms = float(np.sqrt(np.nanmean(px[steady] ** 2))) if steady.any() else float("nan")
-    stable = bool(finite and longest * dt <= 0.5 and np.isfinite(steady_rms) and steady_rms < 50.0 and estimates_bounded)
+    stable = bool(
+        finite and longest * dt <= 0.5 and np.isfinite(steady_rms) and steady_rms < 50.0 and estimates_bounded
+    )
     return {
         "steady_rms_px": steady_rms,
         "steady_max_px": float(np.nanmax(px[steady])) if steady.any() else float("nan"),

@@ -1,8 +1,8 @@
 """Run directories: the resolved config first, then the time series and the metrics, each written atomically.
 
-    DIR/config.json       resolved RunConfig + seed, package version, git revision (written before the run)
-    DIR/trajectory.npz    the logged time series (``t``, ``y``, ``y_d``, ``tau``, ...)
-    DIR/metrics.json      the run's metrics (written last: its presence means the run completed)
+DIR/config.json       resolved RunConfig + seed, package version, git revision (written before the run)
+DIR/trajectory.npz    the logged time series (``t``, ``y``, ``y_d``, ``tau``, ...)
+DIR/metrics.json      the run's metrics (written last: its presence means the run completed)
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def write_config(out: Path, cfg: RunConfig, extra: dict[str, Any] | None = None)
 
 def write_result(out: Path, result: RunResult) -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **result.series)
+    np.savez_compressed(buf, **result.series)  # type: ignore[arg-type]
     atomic_write_bytes(Path(out) / "trajectory.npz", buf.getvalue())
     write_json(Path(out) / "metrics.json", result.metrics)
 

@@ -119,6 +119,9 @@ class ControllerConfig:
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5, box=0.8))
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
+    square: bool = False
+    """Rigorous square variant: servo ``z = L y`` (6 numbers for 6 joints) with ``L = Q_hat(0)^#`` and
+    ``K1_z = Q_hat(0)^T K1 Q_hat(0)``, so ``(L Q_hat)(L Q_hat)^-1 = I`` and ``V_dot <= 0`` holds."""
     diag_every: int = 10
 
     def __post_init__(self) -> None:
@@ -153,6 +156,8 @@ class _ServoBase:
         self._cond = float("nan")
         self._V = float("nan")
         self._norms: tuple[float, ...] = (0.0, 0.0, 0.0)
+        self.L: Array | None = None
+        self.K1z: Array | None = None
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
@@ -163,16 +168,19 @@ class _ServoBase:
 
     def _features_ok(self, obs: Observation) -> bool:
         y = obs.y
-        return bool(obs.valid and y is not None and np.shape(y) == (9,) and np.all(np.isfinite(y)) and np.all(y[2::3] > 0))
+        return bool(
+            obs.valid and y is not None and np.shape(y) == (9,) and np.all(np.isfinite(y)) and np.all(y[2::3] > 0)
+        )
 
     def theta_norms(self) -> tuple[float, ...]:
         raise NotImplementedError
 
     # the control law ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the filter state (call before a new run)."""
+        """Forget the filter state and the square variant's ``L`` (call before a new run)."""
         self._dq_r_f = None
         self._steps = 0
+        self.L = self.K1z = None
 
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
@@ -189,9 +197,19 @@ class _ServoBase:
         arm = par.ArmState.from_jacobian(T_be, Jb)
         dy = obs.y - ref.y
         dy_r, Qh = self._reference(obs, arm, ref, dy)
-        A = Qh.T @ Qh
+        if cfg.square:
+            if self.L is None or self.K1z is None:
+                self.L = np.asarray(np.linalg.pinv(Qh), dtype=float)
+                self.K1z = Qh.T @ (self.K1[:, None] * Qh)
+            L, K1z = self.L, self.K1z
+            Qe, yre = L @ Qh, L @ dy_r
+            K1dy = L.T @ (K1z @ (L @ dy))  # enters the torque and the laws like K1 dy
+        else:
+            Qe, yre = Qh, dy_r
+            K1dy = self.K1 * dy
+        A = Qe.T @ Qe
         eps2 = cfg.pinv_damping**2 * np.trace(A)  # trace >= sigma_max^2: a cheap, safe bound
-        dq_r = np.linalg.solve(A + eps2 * np.eye(6), Qh.T @ dy_r)
+        dq_r = np.linalg.solve(A + eps2 * np.eye(6), Qe.T @ yre)
         over = float(np.max(np.abs(dq_r) / self.v_lim))
         if over > 1.0:
             dq_r /= over
@@ -201,7 +219,6 @@ class _ServoBase:
         self._dq_r_f += (cfg.dt / cfg.ddq_r_tau) * (dq_r - self._dq_r_f)
         s = dq - dq_r
         Yd = self.Yd(q, dq, dq_r, ddq_r)
-        K1dy = self.K1 * dy
         tau = Yd @ self.theta_d.theta - Qh.T @ K1dy - self.K2 * s
         saturated = bool(np.any(np.abs(tau) > self.tau_lim))
         if saturated:
@@ -216,9 +233,11 @@ class _ServoBase:
             ev = np.linalg.eigvalsh(A)
             self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
             Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.theta_d.theta
-            self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)
+            self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)  # = 1/2 dz^T K1_z dz in the square variant
             self._norms = self.theta_norms()
-        diag = Diagnostics(obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms)
+        diag = Diagnostics(
+            obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms
+        )
         return Command(tau, diag)
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
@@ -228,7 +247,19 @@ class _ServoBase:
         tau = np.clip(tau, -self.tau_lim, self.tau_lim)
         self._dq_r_f = zero.copy()
         nan9 = np.full(9, np.nan)
-        diag = Diagnostics(obs.t, nan9, float("nan"), dq.copy(), zero, self._cond, float("nan"), saturated, False, False, self.theta_norms())
+        diag = Diagnostics(
+            obs.t,
+            nan9,
+            float("nan"),
+            dq.copy(),
+            zero,
+            self._cond,
+            float("nan"),
+            saturated,
+            False,
+            False,
+            self.theta_norms(),
+        )
         return Command(tau, diag)
 
 

@@ -36,7 +36,9 @@ class ImageTrajectory(Protocol):
     def __call__(self, t: float) -> TrajectorySample: ...
 
 
-def project_with_derivatives(cam: RGBDCamera, x: Array, dx: Array, ddx: Array, K: Array | None = None) -> TrajectorySample:
+def project_with_derivatives(
+    cam: RGBDCamera, x: Array, dx: Array, ddx: Array, K: Array | None = None
+) -> TrajectorySample:
     """Exact ``y, dy, ddy`` of points ``x`` (N, 3) [m] moving with ``dx``, ``ddx`` in the optical frame.
 
     With ``a = K x`` (rows ``a1, a2, z``): ``u = a1/z``, ``du = (da1 - u dz)/z``,

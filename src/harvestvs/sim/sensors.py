@@ -79,7 +79,7 @@ class FeatureSensor:
     def true_features(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         """Noise-free (y, y_f) of the current physics state; None where a feature is not visible."""
         pts = data.site_xpos[self.site_ids]
-        out = []
+        out: list[Array | None] = []
         for name, cam in ((self.eih_name, self.eih), ("fixed_cam", self.fixed)):
             T = inv_T(camera_pose_world(self.orchard, data, name))
             x = pts @ T[:3, :3].T + T[:3, 3]

@@ -1,0 +1,125 @@
+"""The closed loop in the orchard: sensor, motions, and a short run that converges."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.holding import ArmHolder
+from harvestvs.sim.motions import CircleMotion, MotionConfig, RectangleMotion
+from harvestvs.sim.scene import build_orchard
+from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+
+SMALL = SceneConfig(apples_per_tree=1, n_trees=2)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return build_orchard(SMALL)
+
+
+def _step(orchard, data, motion, holders, t):
+    motion.apply(data, t)
+    for h in holders:
+        h.apply(data)
+    mujoco.mj_step(orchard.model, data)
+
+
+def test_sensor_holds_frames_at_its_rate_and_estimates_dy_f_from_differences(small):
+    data = small.make_data()
+    motion = CircleMotion(small, 0, MotionConfig(radius=0.05, frequency=0.5, ramp=0.2))
+    holders = [ArmHolder(small, k) for k in range(2)]
+    sensor = FeatureSensor(small, 1, 0, SensorConfig(rate_hz=30.0), np.random.default_rng(0))
+    frames, truth = [], []
+    for k in range(1500):
+        t = k * 1e-3
+        frames.append(sensor.update(data, t))
+        truth.append(sensor.true_features(data)[1])
+        _step(small, data, motion, holders, t)
+    times = np.array([f.t for f in frames])
+    assert len(np.unique(times)) == pytest.approx(1.5 * 30, abs=2)  # 30 Hz, held in between
+    assert all(f.valid for f in frames)
+    # dy_f vs the true rate of the fixed-camera image (central difference of the truth), after the filter settles
+    yf = np.array(truth)
+    true_rate = (yf[1100] - yf[1000]) / 0.1
+    est = frames[1050].dy_f
+    assert np.linalg.norm(est - true_rate) < 0.35 * np.linalg.norm(true_rate)
+    assert np.linalg.norm(true_rate) > 10.0  # the apple really moves in the fixed image [px/s]
+
+
+def test_sensor_latency_noise_and_dropout(small):
+    data = small.make_data()
+    clean = FeatureSensor(small, 1, 0, SensorConfig(), np.random.default_rng(0)).update(data, 0.0)
+    noisy = FeatureSensor(small, 1, 0, SensorConfig(pixel_noise=0.5, depth_noise=2.0), np.random.default_rng(0)).update(
+        data, 0.0
+    )
+    d = noisy.y - clean.y
+    assert 0 < np.abs(d[0::3]).max() < 3.0 and np.abs(d[2::3]).max() > 0
+    late = FeatureSensor(small, 1, 0, SensorConfig(latency_frames=1), np.random.default_rng(0))
+    assert not late.update(data, 0.0).valid  # nothing delivered yet
+    assert late.update(data, 1 / 30).valid
+    with pytest.raises(ValueError, match="dropout"):
+        SensorConfig(dropout=1.5)
+    lossy = FeatureSensor(small, 1, 0, SensorConfig(dropout=0.9), np.random.default_rng(1))
+    valid = [lossy.update(data, k / 30).valid for k in range(60)]
+    assert 0 < sum(valid) < 20
+
+
+def test_circle_drives_the_apple_and_rectangle_drives_the_base(small):
+    data = small.make_data()
+    holders = [ArmHolder(small, k) for k in range(2)]
+    circle = CircleMotion(small, 0, MotionConfig(radius=0.05, frequency=0.5, ramp=0.5))
+    apple0 = data.body(small.apples[0].body).xpos.copy()
+    path = []
+    for k in range(2500):
+        _step(small, data, circle, holders, k * 1e-3)
+        path.append(data.body(small.apples[0].body).xpos.copy())
+    p = np.array(path)[1000:]
+    assert np.ptp(p[:, 0]) > 0.07 and np.ptp(p[:, 2]) > 0.07  # ~2 r = 0.1 m on a circle in x-z
+    assert np.ptp(p[:, 1]) < 0.02
+    assert np.linalg.norm(p[-1] - apple0) < 0.2
+
+    data = small.make_data()
+    rect = RectangleMotion(small, MotionConfig(kind="rectangle", speed=0.08))
+    base = []
+    for k in range(3000):
+        _step(small, data, rect, holders, k * 1e-3)
+        base.append(data.body("mobile_base").xpos.copy())
+    b = np.array(base) - base[0]
+    assert b[:, 0].max() > 0.1 and b[:, 1].max() > 0.03  # along the wall, then towards it
+    assert np.abs(b[:, 2]).max() < 1e-3
+
+
+def test_short_closed_loop_run_converges_and_reports_metrics():
+    cfg = RunConfig(duration=6.0, seed=2, motion=MotionConfig(kind="circle"), scene=SMALL)
+    res = run_closed_loop(cfg)
+    m = res.metrics
+    assert m["stable"] and m["features_lost_fraction"] == 0.0
+    assert m["steady_rms_px"] < 4.0 and m["steady_rms_depth_mm"] < 5.0
+    assert m["saturation_fraction"] < 0.01
+    for key in (
+        "steady_max_px",
+        "convergence_time_s",
+        "final_error_px",
+        "final_error_mm",
+        "max_cond_Q",
+        "sim_time_s",
+        "wall_time_s",
+    ):
+        assert key in m
+    assert len(m["peak_torque_nm"]) == 6
+    assert res.series["y"].shape == (len(res.series["t"]), 9)
+
+
+def test_run_config_errors_are_clear():
+    with pytest.raises(ValueError, match="unknown controller"):
+        RunConfig(controller="pid")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown motion"):
+        MotionConfig(kind="zigzag")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="duration"):
+        dataclasses.replace(RunConfig(), duration=-1.0)

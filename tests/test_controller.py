@@ -1,0 +1,173 @@
+"""Controllers without MuJoCo: convergence, the Lyapunov function of the square variant, safe behaviour."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from harvestvs.servo.controller import (
+    ControllerConfig,
+    HybridController,
+    Observation,
+    ReferenceController,
+    make_controller,
+)
+from harvestvs.servo.estimates import initial_estimates, pack_estimates
+from harvestvs.servo.trajectories import StaticSetpoint, TrajectorySample
+from servo_fixtures import RigidArm, make_setup
+
+STILL = np.zeros(3)
+
+
+def _goal(setup, q_goal):
+    y, _ = setup.measure(q_goal, setup.points(0.0, STILL))
+    return y
+
+
+def _simulate(ctrl, setup, arm, ref, seconds, dt, record=None):
+    for k in range(round(seconds / dt)):
+        y, y_f = setup.measure(arm.q, setup.points(0.0, STILL))
+        obs = Observation(k * dt, arm.q.copy(), arm.dq.copy(), y, y_f, np.zeros(9))
+        cmd = ctrl.step(obs, ref(k * dt))
+        if record is not None:
+            record(ctrl, cmd, arm, y)
+        arm.step(cmd.tau)
+    y, _ = setup.measure(arm.q, setup.points(0.0, STILL))
+    return y
+
+
+@pytest.mark.parametrize("kind", ["hybrid", "reference"])
+def test_short_closed_loop_converges_from_perturbed_estimates(rng, kind):
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(3))
+    ctrl = make_controller(kind, est, ControllerConfig())
+    arm = RigidArm(setup.q0)
+    goal = _goal(setup, setup.q0 + np.array([0.03, -0.02, 0.02, 0.03, -0.03, 0.04]))
+    y0, _ = setup.measure(arm.q, setup.points(0.0, STILL))
+    e0 = np.linalg.norm((y0 - goal).reshape(3, 3)[:, :2], axis=1).max()
+    y = _simulate(ctrl, setup, arm, StaticSetpoint(goal), 3.0, 1e-3)
+    e = np.linalg.norm((y - goal).reshape(3, 3)[:, :2], axis=1).max()
+    assert e0 > 15.0
+    assert e < 0.12 * e0 and e < 2.0  # pixels, from > 15 px
+    assert np.all(np.abs(y - goal)[2::3] < 1.0)  # mm
+
+
+def test_lyapunov_function_decreases_in_the_ideal_square_case(rng):
+    """Square variant, exact sensing, no safeguard active: V = 1/2 s^T H s + 1/2 dz^T K1z dz + 1/2 sum dtheta^T Psi dtheta
+    is non-increasing and falls (the rigorous version of the paper's claim, spec section 5)."""
+    setup = make_setup(rng)
+    true = pack_estimates(setup.eih, setup.fixed)
+    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(5))
+    est = dataclasses.replace(est, theta_d=true.theta_d)  # dynamics exact: isolates the kinematic laws
+    inf = float("inf")
+    from harvestvs.servo.adaptation import AdaptationConfig
+
+    cfg = ControllerConfig(
+        square=True, dt=2e-4, ddq_r_tau=4e-4, pinv_damping=1e-9, deadzone_px=0.0, speed_limit=(inf,) * 6,
+        torque_limit=(inf,) * 6, kinematic=AdaptationConfig(box=inf), mapping=AdaptationConfig(box=inf),
+        dynamic=AdaptationConfig(gamma=0.5, box=inf),
+    )  # fmt: skip
+    ctrl = HybridController(est, cfg)
+    arm = RigidArm(setup.q0, dt=cfg.dt)
+    goal = _goal(setup, setup.q0 + np.array([0.02, -0.02, 0.01, 0.02, -0.02, 0.02]))
+    th_true = {"theta_k": true.theta_k, "theta_m": true.theta_m, "theta_d": true.theta_d}
+    V: list[float] = []
+    V_track: list[float] = []
+
+    def record(c, cmd, a, y):
+        if c.L is None:
+            return
+        dz = c.L @ (y - goal)
+        s = cmd.diag.s
+        v = 0.5 * s @ a.H() @ s + 0.5 * dz @ c.K1z @ dz
+        V_track.append(float(v))
+        for name, th in th_true.items():
+            p = getattr(c, name)
+            v += 0.5 * np.sum((p.theta - th) ** 2 / p.gain)
+        V.append(float(v))
+
+    _simulate(ctrl, setup, arm, StaticSetpoint(goal), 0.6, cfg.dt, record)
+    Va, Vt = np.asarray(V), np.asarray(V_track)
+    assert np.diff(Va).max() <= 1e-6 * Va[0]  # non-increasing, up to time-discretization error
+    assert Va[-1] < Va[0] - 0.5 * Vt[0]  # and it falls: most of the tracking energy is gone
+    assert Vt[-1] < 0.05 * Vt[0]
+
+
+def _obs(setup, **kw):
+    y, y_f = setup.measure(setup.q0, setup.points(0.0, STILL))
+    base = {"t": 0.0, "q": setup.q0, "dq": np.zeros(6), "y": y, "y_f": y_f, "dy_f": np.zeros(9)}
+    base.update(kw)
+    return Observation(**base)
+
+
+@pytest.mark.parametrize("bad", ["nan", "zero_depth", "invalid", "missing_fixed"])
+def test_lost_feature_holds_freezes_adaptation_and_flags(rng, bad):
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, rng)
+    ctrl = HybridController(est)
+    good = _obs(setup)
+    ref = TrajectorySample(good.y + 20.0, np.zeros(9), np.zeros(9))
+    ctrl.step(good, ref)  # a normal step first
+    th = (ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy(), ctrl.theta_d.theta.copy())
+    y = good.y.copy()
+    kw: dict = {"dq": np.full(6, 0.1)}
+    if bad == "nan":
+        y[4] = np.nan
+        kw["y"] = y
+    elif bad == "zero_depth":
+        y[2] = 0.0
+        kw["y"] = y
+    elif bad == "invalid":
+        kw["valid"] = False
+    else:
+        kw["y_f"] = None
+    cmd = ctrl.step(_obs(setup, **kw), ref)
+    assert not cmd.diag.features_ok and not cmd.diag.adapting
+    assert np.all(np.isfinite(cmd.tau))
+    np.testing.assert_array_equal(ctrl.theta_k.theta, th[0])
+    np.testing.assert_array_equal(ctrl.theta_m.theta, th[1])
+    np.testing.assert_array_equal(ctrl.theta_d.theta, th[2])
+    # the hold torque is estimated gravity minus damping: opposing the joint motion relative to gravity
+    tau_still = ctrl.step(_obs(setup, dq=np.zeros(6), valid=False), ref).tau
+    assert np.all((cmd.tau - tau_still) * 0.1 < 0)
+
+
+def test_saturation_freezes_adaptation_and_clips(rng):
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, rng)
+    ctrl = HybridController(est, ControllerConfig(torque_limit=(1.0,) * 6))
+    good = _obs(setup, dq=np.full(6, 0.5))
+    th = ctrl.theta_k.theta.copy()
+    cmd = ctrl.step(good, TrajectorySample(good.y + 40.0, np.zeros(9), np.zeros(9)))
+    assert cmd.diag.saturated and not cmd.diag.adapting
+    assert np.all(np.abs(cmd.tau) <= 1.0)
+    np.testing.assert_array_equal(ctrl.theta_k.theta, th)
+
+
+def test_estimates_stay_in_their_box_under_sustained_error(rng):
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, rng)
+    for ctrl in (HybridController(est), ReferenceController(est)):
+        obs = _obs(setup, dq=np.array([0.5, -0.4, 0.3, 0.6, -0.5, 0.4]), dy_f=np.full(9, 30.0))
+        ref = TrajectorySample(obs.y + 80.0, np.zeros(9), np.zeros(9))
+        for _ in range(3000):
+            ctrl.step(obs, ref)
+        for name in ("theta_k", "theta_m", "theta_e", "theta_d"):
+            p = getattr(ctrl, name, None)
+            if p is not None:
+                assert np.all(p.theta >= p.lo - 1e-12) and np.all(p.theta <= p.hi + 1e-12)
+                assert np.abs(p.normalized).max() <= p.cfg.box + 1e-12
+
+
+def test_bad_joint_state_and_config_are_clear_errors(rng):
+    setup = make_setup(rng)
+    ctrl = HybridController(pack_estimates(setup.eih, setup.fixed))
+    ref = TrajectorySample(np.zeros(9), np.zeros(9), np.zeros(9))
+    with pytest.raises(ValueError, match="joint state"):
+        ctrl.step(_obs(setup, q=np.full(6, np.nan)), ref)
+    with pytest.raises(ValueError, match="K2"):
+        ControllerConfig(K2=(1.0, 2.0))
+    with pytest.raises(ValueError, match="unknown controller"):
+        make_controller("pid", pack_estimates(setup.eih, setup.fixed))  # type: ignore[arg-type]
