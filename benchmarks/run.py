@@ -92,11 +92,15 @@ def bench_render(quick: bool) -> list[tuple[str, float, str, str]]:
 
 
 def bench_models(quick: bool) -> list[tuple[str, float, str, str]]:
-    try:
-        from benchmarks_models import rows as model_rows  # type: ignore[import-not-found]
-    except ImportError:
-        return []
+    from benchmarks_models import rows as model_rows  # type: ignore[import-not-found]
+
     return list(model_rows(quick))
+
+
+def bench_loop(quick: bool) -> list[tuple[str, float, str, str]]:
+    from benchmarks_loop import rows as loop_rows  # type: ignore[import-not-found]
+
+    return list(loop_rows(quick))
 
 
 def print_table(rows: list[tuple[str, float, str, str]]) -> None:
@@ -119,7 +123,7 @@ def main() -> int:
     if args.render_only:
         print(json.dumps(bench_render_in_this_process(args.quick)))
         return 0
-    rows = bench_physics(args.quick) + bench_render(args.quick) + bench_models(args.quick)
+    rows = bench_physics(args.quick) + bench_render(args.quick) + bench_models(args.quick) + bench_loop(args.quick)
     print_table(rows)
     return 0
 

@@ -150,3 +150,13 @@ def test_J_times_equals_W_theta(setup, rng):
     arm = _arm(q)
     th_m, phi = rng.normal(size=par.P_M), rng.normal(size=9)
     np.testing.assert_allclose(par.J_times(arm, y, y_f, th_m, phi), par.W_hybrid(arm, y, y_f, phi) @ th_m, rtol=1e-10)
+
+
+def test_combined_adaptation_directions_equal_the_separate_ones(setup, rng):
+    q = setup.q0 + rng.normal(0, 0.1, 6)
+    y, y_f = setup.measure(q, setup.points(0.4, MOTION))
+    arm = _arm(q)
+    dq, dyf, r = rng.normal(size=6), rng.normal(size=9), rng.normal(size=9)
+    dk, dm = par.hybrid_adaptation_directions(arm, y, y_f, dq, dyf, r)
+    np.testing.assert_allclose(dk, par.Y_hybrid(arm, y, y_f, dq).T @ r, rtol=1e-10)
+    np.testing.assert_allclose(dm, par.W_hybrid(arm, y, y_f, dyf).T @ r, rtol=1e-10)

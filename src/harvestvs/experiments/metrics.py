@@ -14,6 +14,7 @@ error ``d_j - d_d,j`` [mm], of the *true* image (noise-free projection of the ph
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -38,7 +39,14 @@ def moving_rms(t: Array, e2: Array, window: float) -> Array:
     return np.sqrt((c[idx + 1] - c[lo]) / (idx + 1 - lo))
 
 
-def compute_metrics(
+def compute_metrics(*args: Any, **kwargs: Any) -> dict[str, Any]:
+    """Metrics of one run (see the module docstring); NaN where a quantity is undefined (e.g. all features lost)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows give NaN metrics, not warnings
+        return _compute_metrics(*args, **kwargs)
+
+
+def _compute_metrics(
     t: Array,
     y: Array,
     y_d: Array,

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from harvestvs.robot.dynamics import DynamicsRegressor
 from harvestvs.robot.params import UR5, UR5Params
@@ -137,6 +138,14 @@ class ControllerConfig:
             raise ValueError("ControllerConfig.diag_every must be >= 1")
 
 
+def _finite_features(y: Array | None) -> bool:
+    """(9,) features, all finite (NaN/inf propagate through the sum), positive depths."""
+    if y is None:
+        return False
+    y = np.asarray(y, dtype=float)
+    return y.shape == (9,) and bool(np.isfinite(y.sum())) and float(y[2::3].min()) > 0.0
+
+
 class _ServoBase:
     """Everything the hybrid and reference controllers share (dynamics, safety, filtering)."""
 
@@ -186,7 +195,7 @@ class _ServoBase:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
-        if q.shape != (6,) or dq.shape != (6,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        if q.shape != (6,) or dq.shape != (6,) or not np.isfinite(q.sum() + dq.sum()):
             raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
         cfg = self.cfg
         self._steps += 1
@@ -209,7 +218,10 @@ class _ServoBase:
             K1dy = self.K1 * dy
         A = Qe.T @ Qe
         eps2 = cfg.pinv_damping**2 * np.trace(A)  # trace >= sigma_max^2: a cheap, safe bound
-        dq_r = np.linalg.solve(A + eps2 * np.eye(6), Qe.T @ yre)
+        Ad = A + eps2 * np.eye(6)
+        dq_r, info = lapack.dposv(Ad, Qe.T @ yre)[1:]  # Cholesky solve of the damped normal equations
+        if info != 0:
+            dq_r = np.linalg.lstsq(Ad, Qe.T @ yre, rcond=None)[0]
         over = float(np.max(np.abs(dq_r) / self.v_lim))
         if over > 1.0:
             dq_r /= over
@@ -275,12 +287,14 @@ class HybridController(_ServoBase):
         self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping)
 
     def _features_ok(self, obs: Observation) -> bool:
-        if not super()._features_ok(obs):
-            return False
-        yf, dyf = obs.y_f, obs.dy_f
-        if yf is None or dyf is None or np.shape(yf) != (9,) or np.shape(dyf) != (9,):
-            return False
-        return bool(np.all(np.isfinite(yf)) and np.all(np.isfinite(dyf)) and np.all(yf[2::3] > 0))
+        dyf = obs.dy_f
+        return (
+            super()._features_ok(obs)
+            and _finite_features(obs.y_f)
+            and dyf is not None
+            and dyf.shape == (9,)
+            and bool(np.isfinite(dyf.sum()))
+        )
 
     def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
         assert obs.y_f is not None and obs.dy_f is not None
@@ -290,8 +304,9 @@ class HybridController(_ServoBase):
 
     def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
         assert obs.y_f is not None and obs.dy_f is not None
-        self.theta_k.step(par.Y_hybrid_T_dot(arm, obs.y, obs.y_f, np.asarray(obs.dq, float), K1dy), self.cfg.dt)
-        self.theta_m.step(par.W_hybrid_T_dot(arm, obs.y, obs.y_f, obs.dy_f, K1dy), self.cfg.dt)
+        dk, dm = par.hybrid_adaptation_directions(arm, obs.y, obs.y_f, np.asarray(obs.dq, float), obs.dy_f, K1dy)
+        self.theta_k.step(dk, self.cfg.dt)
+        self.theta_m.step(dm, self.cfg.dt)
 
     def theta_norms(self) -> tuple[float, ...]:
         return (

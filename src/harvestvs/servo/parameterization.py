@@ -211,6 +211,16 @@ def W_hybrid_T_dot(arm: ArmState, y: Array, y_f: Array, phi: Array, r: Array) ->
     return np.einsum("ik,ij->kj", g, om).ravel()
 
 
+def hybrid_adaptation_directions(
+    arm: ArmState, y: Array, y_f: Array, dq: Array, dy_f: Array, r: Array
+) -> tuple[Array, Array]:
+    """``(Y(q, y, y_f, dq)^T r, W(q, y, y_f, dy_f)^T r)`` sharing the ``D(y)^-T r`` they both need."""
+    g = _neg_DinvT(np.asarray(y, float), np.asarray(r, float), sign=1.0)
+    dk = np.einsum("ik,ij->kj", -g, psi_hybrid(arm, y_f, dq)).ravel()
+    dm = np.einsum("ik,ij->kj", g, omega_m(arm, y_f, dy_f)).ravel()
+    return dk, dm
+
+
 def theta_m_from(geom: HybridGeometry) -> Array:
     """Pack ``theta_m`` (81) from the physical constants: ``B_ka G_bc``."""
     return np.einsum("ka,bc->kabc", geom.B, geom.G).ravel()

@@ -33,6 +33,9 @@ class SceneConfig:
     """Apple density [kg/m^3] (fresh apple flesh ~ 800)."""
     target_apple_pos: tuple[float, float, float] = (0.35, -0.06, 1.25)
     """Rest position [m, world] of the target apple's centre (apple 0), in front of the right arm."""
+    target_clearance: float = 0.16
+    """No branch or other apple comes closer than this to the target apple's centre [m]: room for
+    its motion and for the approaching camera."""
     stem_length: float = 0.035
     stem_stiffness: float = 0.02
     """Bending stiffness of each stem hinge [N m/rad]."""
@@ -75,7 +78,7 @@ class SceneConfig:
             raise bad("n_trees", "needs at least one tree")
         positive = (
             "tree_spacing", "tree_height", "apple_radius", "apple_mass_per_volume", "stem_length",
-            "stem_stiffness", "detach_force", "timestep", "arm_mount_height",
+            "stem_stiffness", "detach_force", "timestep", "arm_mount_height", "target_clearance",
         )  # fmt: skip
         for name in positive:
             val = getattr(self, name)

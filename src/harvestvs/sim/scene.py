@@ -133,9 +133,17 @@ def _add_camera(body: mujoco.MjsBody, name: str, T_parent_cv: Array, intr: Intri
     cam.principal_pixel = [intr.width / 2.0 - intr.u0, intr.height / 2.0 - intr.v0]
 
 
+def _segment_distance(p: Array, a: Array, b: Array) -> float:
+    """Distance [m] from point ``p`` to the segment ``a``-``b``."""
+    ab = b - a
+    t = float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0))
+    return float(np.linalg.norm(a + t * ab - p))
+
+
 def _fruit_wall(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator) -> list[tuple[Array, Array]]:
     """Trunks, posts, wires and branches; returns candidate hang points and their twig directions."""
     wb = spec.worldbody
+    target = np.asarray(cfg.target_apple_pos, dtype=float)
     xs = (np.arange(cfg.n_trees) - (cfg.n_trees - 1) / 2.0) * cfg.tree_spacing
     half = 0.5 * cfg.tree_spacing * cfg.n_trees
     for h in cfg.wire_heights:
@@ -150,11 +158,16 @@ def _fruit_wall(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator)
         _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[x, 0, 0, x, 0, cfg.tree_height],
               size=[0.045, 0, 0], material="bark")  # fmt: skip
         for _ in range(cfg.branches_per_tree):
-            z = rng.uniform(0.7, cfg.tree_height - 0.3)
-            side = rng.choice([-1.0, 1.0])
-            length = rng.uniform(0.25, 0.42)
-            tip = np.array([x + side * length, rng.uniform(-0.12, 0.02), z + rng.uniform(-0.1, 0.15)])
-            root = np.array([x, 0.0, z])
+            for _try in range(20):  # keep the target apple's surroundings clear
+                z = rng.uniform(0.7, cfg.tree_height - 0.3)
+                side = rng.choice([-1.0, 1.0])
+                length = rng.uniform(0.25, 0.42)
+                tip = np.array([x + side * length, rng.uniform(-0.12, 0.02), z + rng.uniform(-0.1, 0.15)])
+                root = np.array([x, 0.0, z])
+                if _segment_distance(target, root, tip) > cfg.target_clearance:
+                    break
+            else:
+                continue
             _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=np.r_[root, tip],
                   size=[0.012, 0, 0], material="bark")  # fmt: skip
             for s in np.linspace(0.3, 0.95, 4):
@@ -309,6 +322,8 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
         p, _ = hangs[k]
         centre = p - np.array([0.0, 0.0, cfg.stem_length + 0.9 * cfg.apple_radius + 0.01])
         if min(np.linalg.norm(centre - q) for q in placed) < 3.2 * cfg.apple_radius:
+            continue
+        if np.linalg.norm(centre - target) < cfg.target_clearance:
             continue
         placed.append(centre)
         apples.append(_add_apple(spec, cfg, len(apples), centre, rng))
