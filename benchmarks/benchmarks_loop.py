@@ -13,12 +13,11 @@ from run import median_time  # type: ignore[import-not-found]
 
 def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     sys.path.insert(0, "tests")
-    from servo_fixtures import make_setup  # type: ignore[import-not-found]
-
     from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
     from harvestvs.servo.controller import HybridController, Observation, ReferenceController
     from harvestvs.servo.estimates import initial_estimates
     from harvestvs.servo.trajectories import TrajectorySample
+    from servo_fixtures import make_setup  # type: ignore[import-not-found]
 
     rng = np.random.default_rng(0)
     s = make_setup(rng)
@@ -34,5 +33,10 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     t0 = time.perf_counter()
     res = run_closed_loop(RunConfig(duration=duration))
     wall = time.perf_counter() - t0
-    yield ("closed loop, ideal 30 Hz sensor, circle", duration / wall, "x realtime", f"{duration:g} s sim incl. scene build; target >= 10x")
+    yield (
+        "closed loop, ideal 30 Hz sensor, circle",
+        duration / wall,
+        "x realtime",
+        f"{duration:g} s sim incl. scene build; target >= 10x",
+    )
     del res

@@ -1,12 +1,22 @@
-"""The ``harvestvs`` command line: one thin entry point per command, each with a testable ``main``."""
+"""The ``harvestvs`` command line: one thin function per command over a testable library call.
+
+harvestvs scene      --seed N --out DIR [--export-xml PATH]
+harvestvs run        [CONFIG] [--set key=value ...] [--controller --motion --seed --duration] --out DIR [--video]
+harvestvs plot       RUN_DIR | REPRODUCE_DIR
+harvestvs reproduce  [CONFIG] --out DIR [--seeds N] [--duration S] [--workers W]
+harvestvs sweep      CONFIG --out DIR (--grid key=v1,v2 ... | --random N --param key=lo:hi ...) [--backend local|ray]
+harvestvs view       [CONFIG]
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import harvestvs
 
@@ -33,7 +43,6 @@ def cmd_scene(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.export_xml:
         xml = Path(args.export_xml)
-        xml.parent.mkdir(parents=True, exist_ok=True)
         # the model comes from MjSpec, not an XML file, so mj_saveLastXML has nothing to save: the
         # spec writes the same compiled model (meshes inline) and it reloads with MjModel.from_xml_path
         atomic_write_bytes(xml, orchard.spec.to_xml().encode())
@@ -52,37 +61,59 @@ def cmd_scene(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    """One closed-loop run: DIR/config.json first, then trajectory.npz and metrics.json."""
-    import dataclasses
-    import json
+def _base_dict(config: str | None) -> tuple[dict[str, Any], str]:
+    from harvestvs.experiments.config import read_toml
 
+    if config is None:
+        return {}, "<defaults>"
+    return read_toml(config), str(config)
+
+
+def _run_config(args: argparse.Namespace) -> Any:
+    from harvestvs.experiments.closed_loop import RunConfig
+    from harvestvs.experiments.config import apply_overrides, from_dict
+
+    base, where = _base_dict(args.config)
+    base.pop("reproduce", None)
+    sets = []
+    for flag, key in (
+        ("controller", "controller"),
+        ("seed", "seed"),
+        ("duration", "duration"),
+        ("trajectory", "trajectory"),
+    ):
+        if getattr(args, flag, None) is not None:
+            sets.append(f"{key}={json.dumps(getattr(args, flag))}")
+    if getattr(args, "motion", None) is not None:
+        sets.append(f"motion.kind={json.dumps(args.motion)}")
+    data = apply_overrides(base, sets + list(args.set or []), where)
+    return from_dict(RunConfig, data, where)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """One closed-loop run: DIR/config.json first, then trajectory.npz, metrics.json and figures."""
     from tqdm import tqdm
 
-    from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+    from harvestvs.experiments.closed_loop import run_closed_loop
+    from harvestvs.experiments.plots import run_figures
     from harvestvs.experiments.rundir import write_config, write_result
-    from harvestvs.sim.motions import MotionConfig
 
-    cfg = RunConfig(
-        controller=args.controller, seed=args.seed, duration=args.duration, motion=MotionConfig(kind=args.motion)
-    )
-    if args.motion == "static" and args.trajectory is None:
-        cfg = dataclasses.replace(cfg, trajectory="spiral")
-    if args.trajectory is not None:
-        cfg = dataclasses.replace(cfg, trajectory=args.trajectory)
+    cfg = _run_config(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").unlink(missing_ok=True)  # a stale result must not look like this run's
-    write_config(out, cfg)
+    write_config(out, cfg, {"source": args.config})
+    label = f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}"
     with tqdm(
-        total=100, desc=f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}", unit="%", disable=args.quiet
+        total=100, desc=label, unit="%", disable=args.quiet, bar_format="{l_bar}{bar}| {elapsed}<{remaining}"
     ) as bar:
 
         def progress(frac: float) -> None:
             bar.update(round(100 * frac) - bar.n)
 
-        result = run_closed_loop(cfg, progress)
+        result = run_closed_loop(cfg, progress, video=out / "run.mp4" if args.video else None, video_fps=args.video_fps)
     write_result(out, result)
+    run_figures(result.series, out / "figures", f"{cfg.controller}, {cfg.motion.kind}")
     keys = (
         "steady_rms_px",
         "steady_rms_depth_mm",
@@ -92,15 +123,111 @@ def cmd_run(args: argparse.Namespace) -> int:
         "wall_time_s",
     )
     print(json.dumps({k: result.metrics[k] for k in keys}, indent=1))
-    print(f"wrote {out}/metrics.json and trajectory.npz")
+    print(f"wrote {out}/ (config.json, trajectory.npz, metrics.json, figures/{', run.mp4' if args.video else ''})")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Redraw figures from saved data (a run directory or a reproduce directory)."""
+    from harvestvs.experiments.plots import comparison_figures, run_figures
+    from harvestvs.experiments.rundir import load_series
+
+    root = Path(args.run_dir)
+    if (root / "trajectory.npz").is_file():
+        cfg = json.loads((root / "config.json").read_text())["run"] if (root / "config.json").is_file() else {}
+        label = f"{cfg.get('controller', '')}, {cfg.get('motion', {}).get('kind', '')}".strip(", ")
+        paths = run_figures(load_series(root), root / "figures", label)
+    elif (root / "runs").is_dir():
+        paths = []
+        for motion in ("circle", "rectangle", "static"):
+            hy = sorted((root / "runs").glob(f"{motion}_hybrid_s*"))
+            re = sorted((root / "runs").glob(f"{motion}_reference_s*"))
+            if hy and re:
+                paths += comparison_figures(load_series(hy[0]), load_series(re[0]), motion, root / "figures")
+    else:
+        raise FileNotFoundError(f"{root} is neither a run directory (trajectory.npz) nor a reproduce directory (runs/)")
+    for p in paths:
+        print(p)
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Both motions x both controllers x N seeds, figures, summary.json and summary.md."""
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from harvestvs.experiments.closed_loop import RunConfig
+    from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
+    from harvestvs.experiments.reproduce import ReproduceConfig, markdown_table, reproduce
+
+    base, where = _base_dict(args.config)
+    rep = base.pop("reproduce", {})
+    run = from_dict(RunConfig, apply_overrides(base, list(args.set or []), where), where)
+    if args.duration is not None:
+        run = dataclasses.replace(run, duration=args.duration)
+    rep_cfg = from_dict(ReproduceConfig, {k: v for k, v in rep.items() if k != "run"}, f"{where} [reproduce]")
+    changes: dict[str, Any] = {"run": run}
+    if args.seeds is not None:
+        changes["seeds"] = args.seeds
+    if args.workers is not None:
+        changes["workers"] = args.workers
+    try:
+        rep_cfg = dataclasses.replace(rep_cfg, **changes)
+    except ValueError as err:
+        raise ConfigError(f"reproduce: {err}") from err
+    out = Path(args.out)
+    jobs = rep_cfg.jobs()
+    with tqdm(total=len(jobs), desc="reproduce", unit="run", disable=args.quiet) as bar:
+
+        def done(name: str, m: dict[str, Any]) -> None:
+            rms = m.get("steady_rms_px")
+            bar.set_postfix_str(f"{name}: {rms:.2f} px" if isinstance(rms, float) else name)
+            bar.update(1)
+
+        rows = reproduce(rep_cfg, out, on_done=done)
+    print(markdown_table(rows))
+    print(f"wrote {out}/summary.json, summary.md, figures/ and runs/")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from harvestvs.experiments.config import ConfigError, read_toml
+    from harvestvs.experiments.sweep import SweepSpec, base_from_file, parse_grid, parse_ranges, run_sweep
+
+    data = read_toml(args.config)
+    base, spec = base_from_file(data)
+    if args.grid:
+        spec = SweepSpec(grid=parse_grid(args.grid))
+    if args.random:
+        if not args.param:
+            raise ConfigError("--random N needs at least one --param key=lo:hi")
+        spec = SweepSpec(random=parse_ranges(args.param), n=args.random, seed=args.random_seed)
+    trials = spec.trials()
+    with tqdm(total=len(trials), desc="sweep", unit="trial", disable=args.quiet) as bar:
+        rows = run_sweep(base, spec, Path(args.out), str(args.config), args.backend, args.address, args.workers,
+                         on_done=lambda n, m: bar.update(1))  # fmt: skip
+    print(f"{len(rows)} trials in {args.out}/results.csv")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from harvestvs.experiments.view import view
+
+    view(_run_config(args))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="harvestvs", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="harvestvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--version", action="version", version=f"harvestvs {harvestvs.__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
+
     s = sub.add_parser("scene", help="render the orchard digital twin from every camera")
     s.add_argument("--seed", type=int, default=0, help="scene seed (layout, apple shapes and colours)")
     s.add_argument("--out", default="out/scene", help="output folder for the PNGs")
@@ -108,19 +235,62 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--apples-per-tree", type=int, default=5)
     s.add_argument("--settle", type=float, default=0.5, help="seconds of simulation (arms held) before rendering")
     s.set_defaults(func=cmd_scene)
+
+    def run_flags(r: argparse.ArgumentParser) -> None:
+        r.add_argument("config", nargs="?", default=None, help="experiment TOML (configs/*.toml); defaults if omitted")
+        r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
+        r.add_argument("--controller", choices=["hybrid", "reference", "oracle"], default=None)
+        r.add_argument("--motion", choices=["circle", "rectangle", "static"], default=None)
+        r.add_argument(
+            "--trajectory", choices=["spiral", "static"], default=None, help="desired image (default: spiral)"
+        )
+        r.add_argument("--seed", type=int, default=None, help="scene and initial-estimate seed")
+        r.add_argument("--duration", type=float, default=None, help="simulated seconds (default 20)")
+
     r = sub.add_parser("run", help="one closed-loop visual-servoing run in the orchard")
-    r.add_argument("--controller", choices=["hybrid", "reference", "oracle"], default="hybrid")
-    r.add_argument("--motion", choices=["circle", "rectangle", "static"], default="circle")
-    r.add_argument("--trajectory", choices=["spiral", "static"], default=None, help="desired image (default: spiral)")
-    r.add_argument("--seed", type=int, default=0, help="scene and initial-estimate seed")
-    r.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
+    run_flags(r)
     r.add_argument("--out", default="runs/run", help="run directory")
+    r.add_argument("--video", action="store_true", help="also write run.mp4 (overview + camera views)")
+    r.add_argument("--video-fps", type=float, default=10.0)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    pl = sub.add_parser("plot", help="redraw figures from a saved run (no re-simulation)")
+    pl.add_argument("run_dir")
+    pl.set_defaults(func=cmd_plot)
+
+    rp = sub.add_parser("reproduce", help="the paper: both motions x both controllers x N seeds, figures, summary")
+    rp.add_argument("config", nargs="?", default=None, help="TOML with a [reproduce] table and the run template")
+    rp.add_argument("--out", default="runs/reproduce")
+    rp.add_argument("--seeds", type=int, default=None, help="seeds per (motion, controller) (default 10)")
+    rp.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default 20)")
+    rp.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
+    rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a run-template key")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=cmd_reproduce)
+
+    sw = sub.add_parser("sweep", help="grid or Monte-Carlo study over run parameters (resumable)")
+    sw.add_argument("config", help="TOML: the base run plus an optional [sweep] table")
+    sw.add_argument("--out", default="runs/sweep")
+    sw.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="grid axis (repeatable)")
+    sw.add_argument("--random", type=int, default=0, metavar="N", help="N Monte-Carlo trials")
+    sw.add_argument("--param", action="append", metavar="KEY=LO:HI", help="random range (repeatable)")
+    sw.add_argument("--random-seed", type=int, default=0)
+    sw.add_argument("--backend", choices=["local", "ray"], default="local")
+    sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    sw.add_argument("--workers", type=int, default=None, help="local processes (default: every core)")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
+
+    v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
+    run_flags(v)
+    v.set_defaults(func=cmd_view)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from harvestvs._gl import RenderBackendError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
@@ -132,9 +302,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"harvestvs {args.command}: error: {msg}", file=sys.stderr)
         return 2
-    except harvestvs._gl.RenderBackendError as err:
+    except (RenderBackendError, RuntimeError) as err:
         print(f"harvestvs {args.command}: error: {err}", file=sys.stderr)
         return 3
+    except KeyboardInterrupt:
+        print(f"harvestvs {args.command}: interrupted; finished runs are kept and a rerun resumes", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

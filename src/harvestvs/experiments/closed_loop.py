@@ -9,7 +9,9 @@ its own rate with zero-order hold. Initial estimates come from perturbed physica
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Literal
 
 import mujoco
@@ -100,8 +102,19 @@ def _offsets_in_camera(orchard: Orchard, data: mujoco.MjData) -> Array:
     return (pts - centre) @ T[:3, :3].T
 
 
-def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
-    """Simulate one run; ``progress`` (optional) is called with the fraction done."""
+def run_closed_loop(
+    cfg: RunConfig,
+    progress: Any = None,
+    video: Path | None = None,
+    video_fps: float = 10.0,
+    hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
+) -> RunResult:
+    """Simulate one run.
+
+    ``progress`` (optional) is called with the fraction done; ``video`` writes an mp4; ``hook`` is
+    called at every logged sample with ``(orchard, data, t, y_d)`` (e.g. a live viewer) and stops
+    the run early by returning True.
+    """
     wall0 = time.perf_counter()
     scene = replace(cfg.scene, seed=cfg.seed) if cfg.scene.seed != cfg.seed else cfg.scene
     orchard = build_orchard(scene)
@@ -144,7 +157,13 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
         traj = StaticSetpoint(y0)
         approach_end = None
 
+    recorder = None
+    if video is not None:
+        from harvestvs.experiments.video import VideoRecorder
+
+        recorder = VideoRecorder(orchard, Path(video), fps=video_fps)
     dt = cfg.gains.dt
+    video_every = max(1, round(1.0 / (video_fps * dt)))
     if abs(m.opt.timestep - dt) > 1e-12:
         raise ValueError(f"physics step {m.opt.timestep} s must equal the control period {dt} s")
     n_steps = round(cfg.duration / dt)
@@ -199,6 +218,11 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
             log["adapting"].append(cmd.diag.adapting)
             if progress is not None:
                 progress(k / n_steps)
+        if hook is not None and k % cfg.log_every == 0 and hook(orchard, data, t, ref.y):
+            break
+        if recorder is not None and k % video_every == 0:
+            y_v, yf_v = sensor.true_features(data)
+            recorder.frame(data, y_v, ref.y, yf_v)
         if k == n_steps:
             break
         mujoco.mj_step(m, data)
@@ -206,6 +230,8 @@ def run_closed_loop(cfg: RunConfig, progress: Any = None) -> RunResult:
         if not np.all(np.isfinite(data.qpos)):
             break  # diverged: stop, keep what was logged
     del n_log
+    if recorder is not None:
+        recorder.close()
     series = {key: np.asarray(v, dtype=float) for key, v in log.items()}
     params = [
         p for p in (getattr(ctrl, n, None) for n in ("theta_k", "theta_m", "theta_e", "theta_d")) if p is not None

@@ -1,0 +1,165 @@
+"""Figures as in the paper (Fig. 4-7) and diagnostics, drawn from saved time series only.
+
+Per run (``figures/`` of a run directory): image trajectories of the three features in the u-v
+plane and in u-v-d, the RGB image error of feature 1, the joint torques, the depth error, the
+normalized estimate norms and cond(Q_hat). For the reproduction: the same for the proposed and the
+reference controller side by side, per motion.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from harvestvs.io import atomic_write_bytes
+
+Series = Mapping[str, np.ndarray]
+COLORS = ("tab:orange", "tab:cyan", "tab:purple")
+TORQUE_LIMIT = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _uv_axes(ax: plt.Axes, s: Series, title: str) -> None:
+    y, yd = s["y"], s["y_d"]
+    for j in range(3):
+        ax.plot(yd[:, 3 * j], yd[:, 3 * j + 1], "--", color=COLORS[j], lw=1.0, label=f"desired {j + 1}")
+        ax.plot(y[:, 3 * j], y[:, 3 * j + 1], "-", color=COLORS[j], lw=1.4, alpha=0.85, label=f"feature {j + 1}")
+        ax.plot(y[0, 3 * j], y[0, 3 * j + 1], "o", color=COLORS[j], ms=4)
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    ax.invert_yaxis()
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+
+
+def _uvd_axes(ax: Any, s: Series, title: str) -> None:
+    y, yd = s["y"], s["y_d"]
+    for j in range(3):
+        ax.plot(yd[:, 3 * j], yd[:, 3 * j + 1], yd[:, 3 * j + 2], "--", color=COLORS[j], lw=1.0)
+        ax.plot(y[:, 3 * j], y[:, 3 * j + 1], y[:, 3 * j + 2], "-", color=COLORS[j], lw=1.3)
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    ax.set_zlabel("d [mm]")
+    ax.set_title(title)
+
+
+def image_trajectories(s: Series, path: Path, title: str = "") -> Path:
+    fig = plt.figure(figsize=(11, 4.6))
+    _uv_axes(fig.add_subplot(1, 2, 1), s, f"{title} image plane".strip())
+    fig.axes[0].legend(fontsize=7, ncol=2)
+    _uvd_axes(fig.add_subplot(1, 2, 2, projection="3d"), s, "u-v-d")
+    return _save(fig, path)
+
+
+def feature1_error(runs: Mapping[str, Series], path: Path) -> Path:
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for name, s in runs.items():
+        e = s["y"][:, :2] - s["y_d"][:, :2]
+        axes[0].plot(s["t"], e[:, 0], label=f"{name}")
+        axes[1].plot(s["t"], e[:, 1], label=f"{name}")
+    axes[0].set_ylabel("u error [px]")
+    axes[1].set_ylabel("v error [px]")
+    axes[1].set_xlabel("time [s]")
+    axes[0].set_title("RGB image error of feature 1")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def torques(s: Series, path: Path, title: str = "joint torques") -> Path:
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    tau = s["tau"]
+    for i in range(6):
+        ax = axes[0] if i < 3 else axes[1]
+        ax.plot(s["t"], tau[:, i], lw=1.0, label=f"joint {i + 1}")
+    axes[0].axhline(TORQUE_LIMIT[0], color="k", lw=0.6, ls=":")
+    axes[0].axhline(-TORQUE_LIMIT[0], color="k", lw=0.6, ls=":")
+    axes[0].set_ylabel("torque [N m]")
+    axes[1].set_ylabel("torque [N m]")
+    axes[1].set_xlabel("time [s]")
+    axes[0].set_title(title)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+    return _save(fig, path)
+
+
+def depth_error(runs: Mapping[str, Series], path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for name, s in runs.items():
+        d = s["y"][:, 2::3] - s["y_d"][:, 2::3]
+        ax.plot(s["t"], np.sqrt(np.mean(d**2, axis=1)), label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("RMS depth error [mm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def estimates(s: Series, path: Path) -> Path:
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    n = s["theta_norms"]
+    for k, label in enumerate(("kinematic theta_k / theta_e", "mapping theta_m", "dynamic theta_d")):
+        axes[0].plot(s["t"], n[:, k], label=label)
+    axes[0].set_ylabel("||(theta - theta0) / s||")
+    axes[0].set_title("normalized estimate drift (bounded by the projection box)")
+    axes[1].semilogy(s["t"], s["cond_Q"])
+    axes[1].set_ylabel("cond(Q_hat)")
+    axes[1].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def run_figures(s: Series, out: Path, label: str = "") -> list[Path]:
+    """All single-run figures into ``out``."""
+    out = Path(out)
+    return [
+        image_trajectories(s, out / "image_trajectories.png", label),
+        feature1_error({label or "run": s}, out / "feature1_error.png"),
+        torques(s, out / "torques.png"),
+        depth_error({label or "run": s}, out / "depth_error.png"),
+        estimates(s, out / "estimates_cond.png"),
+    ]
+
+
+def comparison_figures(proposed: Series, reference: Series, motion: str, out: Path) -> list[Path]:
+    """The paper's figure pairs for one motion: trajectories under both controllers; feature-1 error of
+    both and the proposed controller's torques."""
+    out = Path(out)
+    fig = plt.figure(figsize=(11, 9))
+    _uv_axes(fig.add_subplot(2, 2, 1), proposed, "proposed (hybrid)")
+    fig.axes[0].legend(fontsize=7, ncol=2)
+    _uv_axes(fig.add_subplot(2, 2, 2), reference, "reference (eye-in-hand)")
+    _uvd_axes(fig.add_subplot(2, 2, 3, projection="3d"), proposed, "proposed, u-v-d")
+    _uvd_axes(fig.add_subplot(2, 2, 4, projection="3d"), reference, "reference, u-v-d")
+    fig.suptitle(f"Image trajectories of the feature points, {motion} motion of the target")
+    paths = [_save(fig, out / f"{motion}_trajectories.png")]
+    paths.append(feature1_error({"proposed": proposed, "reference": reference}, out / f"{motion}_feature1_error.png"))
+    paths.append(
+        torques(
+            proposed, out / f"{motion}_torques_proposed.png", f"torques of the proposed controller, {motion} motion"
+        )
+    )
+    paths.append(depth_error({"proposed": proposed, "reference": reference}, out / f"{motion}_depth_error.png"))
+    return paths

@@ -1,0 +1,121 @@
+"""The paper reproduction: both motions x both controllers x N seeds, figures and a summary table.
+
+DIR/runs/<motion>_<controller>_s<seed>/   one run directory each (resumable)
+DIR/figures/                               the paper's figure pairs per motion (seed of the first run)
+DIR/summary.json, DIR/summary.md           one row per (motion, controller)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from harvestvs.experiments.batch import Job, run_jobs
+from harvestvs.experiments.closed_loop import RunConfig
+from harvestvs.experiments.plots import comparison_figures
+from harvestvs.experiments.rundir import load_series, write_json
+from harvestvs.io import atomic_write_bytes
+from harvestvs.sim.motions import MotionKind
+
+SUMMARY_KEYS = (
+    "motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
+    "convergence_time_s_mean", "saturation_fraction_max", "stable_runs",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """What ``harvestvs reproduce`` runs; ``run`` is the template every run starts from."""
+
+    seeds: int = 10
+    first_seed: int = 0
+    motions: tuple[MotionKind, ...] = ("circle", "rectangle")
+    controllers: tuple[Literal["hybrid", "reference", "oracle"], ...] = ("hybrid", "reference")
+    workers: int = 0
+    """Processes; 0 uses every core."""
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
+        if not self.motions or not self.controllers:
+            raise ValueError("motions and controllers must not be empty")
+
+    def jobs(self) -> list[Job]:
+        out = []
+        for motion in self.motions:
+            for seed in range(self.first_seed, self.first_seed + self.seeds):
+                for ctrl in self.controllers:
+                    cfg = dataclasses.replace(
+                        self.run, controller=ctrl, seed=seed, motion=dataclasses.replace(self.run.motion, kind=motion)
+                    )
+                    out.append(Job(f"{motion}_{ctrl}_s{seed}", cfg))
+        return out
+
+
+def _mean(xs: list[float]) -> float:
+    arr = np.asarray(xs, float)
+    return float(np.nanmean(arr)) if np.any(np.isfinite(arr)) else float("nan")
+
+
+def summarize(cfg: ReproduceConfig, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for motion in cfg.motions:
+        for ctrl in cfg.controllers:
+            ms = [results[f"{motion}_{ctrl}_s{s}"] for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)]
+            rms = [m["steady_rms_px"] if m["steady_rms_px"] is not None else float("nan") for m in ms]
+            rows.append(
+                {
+                    "motion": motion,
+                    "controller": ctrl,
+                    "seeds": len(ms),
+                    "steady_rms_px_mean": _mean(rms),
+                    "steady_rms_px_max": float(np.nanmax(rms)) if np.any(np.isfinite(rms)) else float("nan"),
+                    "steady_rms_depth_mm_mean": _mean([m["steady_rms_depth_mm"] or float("nan") for m in ms]),
+                    "convergence_time_s_mean": _mean(
+                        [m["convergence_time_s"] if m["convergence_time_s"] is not None else float("nan") for m in ms]
+                    ),
+                    "saturation_fraction_max": float(max(m["saturation_fraction"] for m in ms)),
+                    "stable_runs": int(sum(bool(m["stable"]) for m in ms)),
+                }
+            )
+    return rows
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    head = "| " + " | ".join(SUMMARY_KEYS) + " |"
+    sep = "|" + "---|" * len(SUMMARY_KEYS)
+    lines = [head, sep]
+    for r in rows:
+        cells = []
+        for k in SUMMARY_KEYS:
+            v = r[k]
+            cells.append(f"{v:.3g}" if isinstance(v, float) else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def reproduce(
+    cfg: ReproduceConfig, out: Path, on_done: Callable[[str, dict[str, Any]], None] | None = None
+) -> list[dict[str, Any]]:
+    """Run (or resume) every job, then write figures, ``summary.json`` and ``summary.md``."""
+    out = Path(out)
+    jobs = cfg.jobs()
+    results = run_jobs(jobs, out / "runs", workers=cfg.workers or None, on_done=on_done)
+    rows = summarize(cfg, results)
+    s0 = cfg.first_seed
+    for motion in cfg.motions:
+        if "hybrid" in cfg.controllers and "reference" in cfg.controllers:
+            prop = load_series(out / "runs" / f"{motion}_hybrid_s{s0}")
+            ref = load_series(out / "runs" / f"{motion}_reference_s{s0}")
+            comparison_figures(prop, ref, motion, out / "figures")
+    write_json(out / "summary.json", rows)
+    atomic_write_bytes(out / "summary.md", markdown_table(rows).encode())
+    return rows

@@ -1,0 +1,92 @@
+"""Run videos: the overview camera beside the eye-in-hand and fixed camera views, with the desired
+(rings) and actual (dots) feature points drawn. Written with imageio-ffmpeg (ships ffmpeg; nothing
+is downloaded), to a temporary file renamed into place when complete.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from harvestvs.sim.render import Renderer
+from harvestvs.sim.scene import Orchard
+from harvestvs.transforms import Array
+
+RGB = NDArray[np.uint8]
+RING = (255, 255, 255)
+DOT = ((255, 140, 0), (0, 200, 255), (200, 0, 200))
+
+
+def draw_disk(img: RGB, u: float, v: float, r: float, color: tuple[int, int, int], ring: bool = False) -> None:
+    """Draw a filled disk (or a 2-px ring) of radius ``r`` [px] centred at pixel coordinates (u, v)."""
+    if not (np.isfinite(u) and np.isfinite(v)):
+        return
+    h, w = img.shape[:2]
+    x0, x1 = max(int(u - r - 2), 0), min(int(u + r + 3), w)
+    y0, y1 = max(int(v - r - 2), 0), min(int(v + r + 3), h)
+    if x0 >= x1 or y0 >= y1:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    d = np.hypot(xx + 0.5 - u, yy + 0.5 - v)
+    mask = (np.abs(d - r) < 1.0) if ring else (d <= r)
+    img[y0:y1, x0:x1][mask] = color
+
+
+def _shrink(img: RGB, factor: int) -> RGB:
+    return img[::factor, ::factor]
+
+
+class VideoRecorder:
+    """Collects frames during a run; call :meth:`frame` at the video rate and :meth:`close` at the end."""
+
+    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0, eih_camera: str = "right_eih_cam") -> None:
+        import imageio.v2 as imageio
+
+        self.orchard = orchard
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self.renderer = Renderer(orchard.model)
+        self.eih = eih_camera
+        self.fps = fps
+        self.writer: Any = imageio.get_writer(
+            str(self.tmp), fps=fps, codec="libx264", quality=7, macro_block_size=16, ffmpeg_log_level="error"
+        )
+        self.frames = 0
+
+    def frame(self, data: mujoco.MjData, y: Array | None, y_d: Array, y_f: Array | None) -> None:
+        over = self.renderer.render(data, "overview", depth=False).rgb
+        eih = self.renderer.render(data, self.eih, depth=False).rgb
+        fixed = self.renderer.render(data, "fixed_cam", depth=False).rgb
+        for j in range(3):
+            draw_disk(eih, y_d[3 * j], y_d[3 * j + 1], 7.0, RING, ring=True)
+            if y is not None:
+                draw_disk(eih, y[3 * j], y[3 * j + 1], 4.0, DOT[j])
+            if y_f is not None:
+                draw_disk(fixed, y_f[3 * j], y_f[3 * j + 1], 4.0, DOT[j])
+        right = np.vstack([eih, fixed])  # 640 x 960
+        h = over.shape[0]
+        if right.shape[0] != h:
+            step = max(1, round(right.shape[0] / h))
+            right = _shrink(right, step)
+        hh = min(h, right.shape[0])
+        canvas = np.zeros((hh, over.shape[1] + right.shape[1], 3), np.uint8)
+        canvas[:, : over.shape[1]] = over[:hh]
+        canvas[:, over.shape[1] :] = right[:hh]
+        hh2, ww2 = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
+        self.writer.append_data(canvas[:hh2, :ww2])
+        self.frames += 1
+
+    def close(self, keep: bool = True) -> Path | None:
+        self.writer.close()
+        self.renderer.close()
+        if keep and self.frames:
+            os.replace(self.tmp, self.path)
+            return self.path
+        self.tmp.unlink(missing_ok=True)
+        return None

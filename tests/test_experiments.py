@@ -1,0 +1,199 @@
+"""Configs, run directories, figures from saved data, reproduce, resumable sweeps, the Ray backend."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harvestvs import cli
+from harvestvs.experiments import batch, closed_loop
+from harvestvs.experiments.closed_loop import RunConfig
+from harvestvs.experiments.config import ConfigError, apply_overrides, dump_toml, from_dict, read_toml, to_dict
+from harvestvs.experiments.sweep import SweepSpec, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "duration": 1.2,
+    "steady_from": 0.5,
+    "scene": {"apples_per_tree": 1, "n_trees": 1},
+    "spiral": {"approach_s": 1.0},
+}
+
+
+def test_shipped_configs_load():
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        data = read_toml(path)
+        data.pop("reproduce", None)
+        data.pop("sweep", None)
+        cfg = from_dict(RunConfig, data, str(path))
+        assert isinstance(cfg, RunConfig)
+    assert from_dict(RunConfig, read_toml(ROOT / "configs/paper_rectangle.toml")).motion.kind == "rectangle"
+
+
+def test_config_roundtrip_and_overrides():
+    cfg = RunConfig()
+    import tomllib
+
+    assert from_dict(RunConfig, tomllib.loads(dump_toml(to_dict(cfg)))) == cfg
+    data = apply_overrides({}, ["gains.K2=[20,20,20,3,3,3]", "motion.kind=rectangle", "seed=4"])
+    c2 = from_dict(RunConfig, data)
+    assert c2.gains.K2 == (20.0, 20.0, 20.0, 3.0, 3.0, 3.0) and c2.motion.kind == "rectangle" and c2.seed == 4
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"gains": {"lamda": 3}}, r"x\.toml: unknown key 'gains\.lamda' \(did you mean 'gains\.lam'\?\)"),
+        ({"duration": "long"}, r"x\.toml: 'duration' must be a number"),
+        ({"seed": 1.5}, r"'seed' must be an integer"),
+        ({"motion": {"kind": "zigzag"}}, r"'motion\.kind' must be one of"),
+        ({"scene": {"apples_per_tree": -2}}, r"x\.toml: scene: .*apples_per_tree"),
+        ({"sensor": {"dropout": 2.0}}, r"x\.toml: sensor: .*dropout"),
+        ({"gains": {"K2": [1.0, 2.0]}}, r"K2"),
+    ],
+)
+def test_config_errors_name_the_key_and_file(data, match):
+    with pytest.raises(ConfigError, match=match):
+        from_dict(RunConfig, data, "x.toml")
+
+
+def test_cli_config_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration = 5\n[gains]\nlamda = 3\n")
+    assert cli.main(["run", str(bad), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "bad.toml" in err and "gains.lamda" in err
+    assert cli.main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "r")]) == 2
+    assert "not found" in capsys.readouterr().err
+    (tmp_path / "broken.toml").write_text("duration = = 3\n")
+    assert cli.main(["run", str(tmp_path / "broken.toml"), "--out", str(tmp_path / "r")]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert cli.main(["plot", str(tmp_path)]) == 2
+    assert not (tmp_path / "r" / "metrics.json").exists()
+
+
+def _tiny_toml(tmp_path: Path, extra: str = "") -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(
+        "duration = 1.2\nsteady_from = 0.5\n[spiral]\napproach_s = 1.0\n[scene]\napples_per_tree = 1\nn_trees = 1\n"
+        + extra
+    )
+    return p
+
+
+def test_run_writes_a_complete_run_directory_and_plot_redraws_without_simulating(tmp_path, monkeypatch, capsys):
+    cfg = _tiny_toml(tmp_path)
+    out = tmp_path / "run"
+    assert cli.main(["run", str(cfg), "--set", "seed=3", "--out", str(out), "--quiet"]) == 0
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["meta"]["seed"] == 3 and meta["run"]["scene"]["n_trees"] == 1 and meta["meta"]["harvestvs_version"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("steady_rms_px", "steady_max_px", "steady_rms_depth_mm", "convergence_time_s", "final_error_px",
+                "final_error_mm", "peak_torque_nm", "saturation_fraction", "max_cond_Q", "stable", "sim_time_s", "wall_time_s"):  # fmt: skip
+        assert key in metrics
+    with np.load(out / "trajectory.npz") as z:
+        assert {"t", "y", "y_d", "tau", "cond_Q"} <= set(z.files)
+    figs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert "image_trajectories.png" in figs and "torques.png" in figs
+    for p in (out / "figures").glob("*.png"):
+        p.unlink()
+
+    def no_sim(*a, **k):
+        raise AssertionError("plot must not re-simulate")
+
+    monkeypatch.setattr(closed_loop, "run_closed_loop", no_sim)
+    assert cli.main(["plot", str(out)]) == 0
+    redrawn = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert redrawn == figs
+    assert all((out / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in redrawn)
+
+
+def test_reproduce_tiny_gives_a_complete_summary(tmp_path):
+    cfg = _tiny_toml(tmp_path, "[reproduce]\nseeds = 1\nworkers = 1\n")
+    out = tmp_path / "rep"
+    assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == 0
+    rows = json.loads((out / "summary.json").read_text())
+    assert {(r["motion"], r["controller"]) for r in rows} == {
+        (m, c) for m in ("circle", "rectangle") for c in ("hybrid", "reference")
+    }
+    for r in rows:
+        assert set(r) >= {"motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
+                          "convergence_time_s_mean", "saturation_fraction_max", "stable_runs"}  # fmt: skip
+        assert r["seeds"] == 1 and r["steady_rms_px_mean"] is not None
+    md = (out / "summary.md").read_text()
+    assert md.count("\n") == 2 + len(rows) and "steady_rms_px_mean" in md
+    for motion in ("circle", "rectangle"):
+        assert (out / "figures" / f"{motion}_trajectories.png").is_file()
+        assert (out / "figures" / f"{motion}_feature1_error.png").is_file()
+        assert (out / "figures" / f"{motion}_torques_proposed.png").is_file()
+
+
+def _base() -> dict:
+    return json.loads(json.dumps(TINY))
+
+
+def test_sweep_killed_midway_resumes_without_lost_or_repeated_trials(tmp_path, monkeypatch):
+    spec = SweepSpec(grid={"seed": [0, 1, 2], "gains.lam": [3.0]})
+    real = closed_loop.run_closed_loop
+    calls: list[int] = []
+
+    def crashing(cfg, *a, **k):
+        calls.append(cfg.seed)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the sweep is killed during its second trial
+        return real(cfg, *a, **k)
+
+    monkeypatch.setattr(batch, "run_closed_loop", crashing)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(_base(), spec, tmp_path / "sw", workers=1)
+    done = sorted(p.parent.name for p in (tmp_path / "sw" / "trials").glob("*/metrics.json"))
+    assert len(done) == 1
+    calls.clear()
+
+    def counting(cfg, *a, **k):
+        calls.append(cfg.seed)
+        return real(cfg, *a, **k)
+
+    monkeypatch.setattr(batch, "run_closed_loop", counting)
+    rows = run_sweep(_base(), spec, tmp_path / "sw", workers=1)
+    assert sorted(calls) == [1, 2]  # only the unfinished trials ran again
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2]
+    with open(tmp_path / "sw" / "results.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 3 and len({r["name"] for r in table}) == 3
+    calls.clear()
+    run_sweep(_base(), spec, tmp_path / "sw", workers=1)
+    assert calls == []  # a finished sweep runs nothing
+
+
+def test_random_sweep_is_seeded_and_in_range():
+    spec = SweepSpec(random={"uncertainty.intrinsics": (0.05, 0.3), "seed": (0, 9)}, n=6, seed=4)
+    a, b = spec.trials(), spec.trials()
+    assert [t.overrides for t in a] == [t.overrides for t in b]
+    for t in a:
+        assert 0.05 <= t.overrides["uncertainty.intrinsics"] <= 0.3 and isinstance(t.overrides["seed"], int)
+    with pytest.raises(ConfigError, match="grid or random"):
+        SweepSpec().trials()
+
+
+def test_ray_backend_gives_the_same_table_as_local(tmp_path):
+    pytest.importorskip("ray")
+    spec = SweepSpec(grid={"seed": [0, 1]})
+    local = run_sweep(_base(), spec, tmp_path / "local", workers=1)
+    remote = run_sweep(_base(), spec, tmp_path / "ray", backend="ray")
+    drop = {"wall_time_s"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in local] == [
+        {k: v for k, v in r.items() if k not in drop} for r in remote
+    ]
+
+
+def test_view_says_clearly_when_there_is_no_display(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli.main(["view", "--duration", "1"]) == 3
+    err = capsys.readouterr().err
+    assert "needs a display" in err and "--video" in err
