@@ -21,7 +21,7 @@ from harvestvs.camera import RGBDCamera
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.servo.controller import ControllerConfig, Observation, make_controller
 from harvestvs.servo.estimates import Uncertainty, initial_estimates, pack_estimates
-from harvestvs.servo.trajectories import SpiralTrajectory, StaticSetpoint
+from harvestvs.servo.trajectories import SpiralTrajectory, StaticSetpoint, TabulatedTrajectory
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
@@ -163,6 +163,7 @@ def run_closed_loop(
 
         recorder = VideoRecorder(orchard, Path(video), fps=video_fps)
     dt = cfg.gains.dt
+    traj = TabulatedTrajectory.sample(traj, dt, cfg.duration)
     video_every = max(1, round(1.0 / (video_fps * dt)))
     if abs(m.opt.timestep - dt) > 1e-12:
         raise ValueError(f"physics step {m.opt.timestep} s must equal the control period {dt} s")

@@ -35,15 +35,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvestvs.camera import lift
+from harvestvs.servo import _kernels as _k
 from harvestvs.servo.geometry import HybridGeometry
 from harvestvs.transforms import Array, skew
+
+
+def _f(x: Array) -> Array:
+    """A contiguous float64 array (what the kernels are compiled for)."""
+    return np.ascontiguousarray(x, dtype=np.float64)
+
 
 P_K = 117
 P_M = 81
 P_EIH = 45
 _EPS = np.zeros((3, 3, 3))
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
+for _i, _j, _l in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _EPS[_i, _j, _l], _EPS[_i, _l, _j] = 1.0, -1.0
 _SKEW_BASIS = -_EPS  # [w]x_ab = sum_l _SKEW_BASIS[a, b, l] w_l
 
 
@@ -141,44 +148,9 @@ def theta_k_from(geom: HybridGeometry) -> Array:
     return np.hstack([geom.B, P]).ravel()
 
 
-# L[l, a, b] = sign * R[m, a] for the (l, b, m) of the axial vector of R M, as a gather of R's entries
-_AX_L, _AX_A, _AX_B, _AX_M, _AX_S = (
-    np.array(v)
-    for v in zip(
-        *[(l, a, b, m, sg) for a in range(3) for (l, b, m, sg) in
-          ((0, 1, 2, 1.0), (0, 2, 1, -1.0), (1, 0, 2, -1.0), (1, 2, 0, 1.0), (2, 0, 1, 1.0), (2, 1, 0, -1.0))],
-        strict=True,
-    )
-)  # fmt: skip
-_AX_DST = _AX_L * 9 + _AX_A * 3 + _AX_B
-_AX_SRC = _AX_M * 3 + _AX_A
-
-
-def _axial_map(R: Array) -> Array:
-    """``L`` (3, 9) with ``L @ vec(M) = s``, ``s = (S21 - S12, S02 - S20, S10 - S01)`` the axial
-    vector of ``S = R M``, for any 3x3 ``M``."""
-    L = np.zeros(27)
-    L[_AX_DST] = _AX_S * R.ravel()[_AX_SRC]
-    return L.reshape(3, 9)
-
-
 def Q_matrix(arm: ArmState, y: Array, y_f: Array, theta_k: Array) -> Array:
-    """``Q_hat = [Y(e_1) theta_k ... Y(e_6) theta_k]`` (9x6), assembled in closed form.
-
-    ``Q_i = -D_i^-1 (B_hat R^T (J_v + [t]x J_w) + S_i J_w)`` where row k of ``S_i`` is the axial
-    vector of ``R P_hat_k h_i`` (``P_hat_k`` the 3x3x4 block of ``B_ka N_bc`` products): the
-    ``B X N h`` term, linear in ``J_w phi``.
-    """
-    th = theta_k.reshape(3, 39)
-    Bh = th[:, :3]
-    # P as (ab, k, c): Z[l, k, c] = sum_ab L[l, ab] P[k, ab, c]
-    P = th[:, 3:].reshape(3, 9, 4).transpose(1, 0, 2).reshape(9, 12)
-    Z = (_axial_map(arm.R) @ P).reshape(9, 4)  # rows (l, k)
-    H = _h(y_f)
-    s = (Z @ H.T).reshape(3, 3, -1).transpose(2, 1, 0)  # (i, k, l)
-    A = arm.R.T @ (arm.Jv + skew(arm.t) @ arm.Jw)
-    M = (Bh @ A)[None] + s @ arm.Jw
-    return _apply_neg_Dinv(np.asarray(y, float), M)
+    """``Q_hat = [Y(e_1) theta_k ... Y(e_6) theta_k]`` (9x6), assembled in closed form (compiled kernel)."""
+    return _k.q_hybrid(arm.R, arm.t, arm.Jv, arm.Jw, _f(y), _f(y_f), _f(theta_k))
 
 
 # ---------------------------------------------------------------- hybrid J: theta_m (81)
@@ -214,10 +186,8 @@ def W_hybrid_T_dot(arm: ArmState, y: Array, y_f: Array, phi: Array, r: Array) ->
 def hybrid_adaptation_directions(
     arm: ArmState, y: Array, y_f: Array, dq: Array, dy_f: Array, r: Array
 ) -> tuple[Array, Array]:
-    """``(Y(q, y, y_f, dq)^T r, W(q, y, y_f, dy_f)^T r)`` sharing the ``D(y)^-T r`` they both need."""
-    g = _neg_DinvT(np.asarray(y, float), np.asarray(r, float), sign=1.0)
-    dk = np.einsum("ik,ij->kj", -g, psi_hybrid(arm, y_f, dq)).ravel()
-    dm = np.einsum("ik,ij->kj", g, omega_m(arm, y_f, dy_f)).ravel()
+    """``(Y(q, y, y_f, dq)^T r, W(q, y, y_f, dy_f)^T r)`` sharing the ``D(y)^-T r`` they both need (compiled)."""
+    dk, dm = _k.hybrid_directions(arm.R, arm.t, arm.Jv, arm.Jw, _f(y), _f(y_f), _f(dq), _f(dy_f), _f(r))
     return dk, dm
 
 
@@ -232,17 +202,8 @@ def _C_hat(arm: ArmState, theta_m: Array) -> Array:
 
 
 def J_times(arm: ArmState, y: Array, y_f: Array, theta_m: Array, phi: Array) -> Array:
-    """``J_hat phi = W(q, y, y_f, phi) theta_m`` (9,) for ``phi`` (9,), without forming ``J_hat``."""
-    yf = np.asarray(y_f, float).reshape(-1, 3)
-    ph = np.asarray(phi, float).reshape(-1, 3)
-    w = ph * yf[:, 2:3]
-    w[:, :2] += yf[:, :2] * ph[:, 2:3]
-    w[:, 2] = ph[:, 2]
-    m = w @ _C_hat(arm, theta_m).T  # (N, 3)
-    yy = np.asarray(y, float).reshape(-1, 3)
-    out = m.copy()
-    out[:, :2] = (m[:, :2] - yy[:, :2] * m[:, 2:3]) / yy[:, 2:3]
-    return out.ravel()
+    """``J_hat phi = W(q, y, y_f, phi) theta_m`` (9,) for ``phi`` (9,), without forming ``J_hat`` (compiled kernel)."""
+    return _k.j_times(arm.R, _f(y), _f(y_f), _f(theta_m), _f(phi))
 
 
 def J_matrix(arm: ArmState, y: Array, y_f: Array, theta_m: Array) -> Array:
@@ -284,10 +245,8 @@ def Y_eih(arm: ArmState, y: Array, phi: Array) -> Array:
 
 
 def Y_eih_T_dot(arm: ArmState, y: Array, phi: Array, r: Array) -> Array:
-    """``Y_eih(q, y, phi)^T r`` (45,)."""
-    psi = psi_eih(arm, y, phi)
-    g = _neg_DinvT(np.asarray(y, float), np.asarray(r, float))
-    return np.einsum("ik,ij->kj", g, psi).ravel()
+    """``Y_eih(q, y, phi)^T r`` (45,) (compiled kernel)."""
+    return _k.eih_direction(arm.R, arm.Jv, arm.Jw, _f(y), _f(phi), _f(r))
 
 
 def theta_eih_from(geom: HybridGeometry) -> Array:
@@ -306,13 +265,5 @@ def theta_eih_from(geom: HybridGeometry) -> Array:
 
 
 def Q_eih_matrix(arm: ArmState, y: Array, theta_e: Array) -> Array:
-    """Eye-in-hand ``Q_hat`` (9x6) from ``theta_e``: ``-D_i^-1 (B_hat R^T J_v + S_i R^T J_w)``,
-    ``S_i[k, l] = sum_c tau2[k, l, c] y_bar_ic + tau3[k, l]``."""
-    th = theta_e.reshape(3, 15)
-    Bh = th[:, :3]
-    tau2 = th[:, 3:12].reshape(3, 3, 3)
-    tau3 = th[:, 12:]
-    yb = lift(np.asarray(y, float).reshape(-1, 3))
-    S = np.einsum("klc,ic->ikl", tau2, yb) + tau3[None]
-    M = (Bh @ (arm.R.T @ arm.Jv))[None] + S @ (arm.R.T @ arm.Jw)
-    return _apply_neg_Dinv(np.asarray(y, float), M)
+    """Eye-in-hand ``Q_hat`` (9x6) from ``theta_e`` (compiled kernel of :func:`Q_eih_matrix_numpy`)."""
+    return _k.q_eih(arm.R, arm.Jv, arm.Jw, _f(y), _f(theta_e))

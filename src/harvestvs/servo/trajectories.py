@@ -102,32 +102,82 @@ class SpiralTrajectory:
         object.__setattr__(self, "_K", self.camera.K)
         object.__setattr__(self, "_Kinv", np.linalg.inv(self.camera.K))
 
-    def centre(self, t: float) -> tuple[Array, Array, Array]:
-        """Fruit centre ``p, dp, ddp`` [m] in the optical frame at ``t`` [s]."""
+    def centre_many(self, ts: Array) -> tuple[Array, Array, Array]:
+        """Fruit centre ``p, dp, ddp`` (n, 3) [m] in the optical frame at times ``ts`` (n,) [s]."""
+        ts = np.asarray(ts, dtype=float)
         intr = self.camera.intrinsics
         w = 2 * np.pi / self.period_s
-        th = w * t + self.phase
+        th = w * ts + self.phase
         r = self.radius_px
         if self.centre_px is None:
             cu, cv = intr.u0 - r * np.cos(self.phase), intr.v0 - r * np.sin(self.phase)
         else:
             cu, cv = self.centre_px
-        c = np.array([cu + r * np.cos(th), cv + r * np.sin(th), 1.0])
-        dc = np.array([-r * w * np.sin(th), r * w * np.cos(th), 0.0])
-        ddc = np.array([-r * w * w * np.cos(th), -r * w * w * np.sin(th), 0.0])
-        s, ds, dds = quintic(t / self.approach_s)
+        ones, zeros = np.ones_like(ts), np.zeros_like(ts)
+        c = np.stack([cu + r * np.cos(th), cv + r * np.sin(th), ones], axis=1)
+        dc = np.stack([-r * w * np.sin(th), r * w * np.cos(th), zeros], axis=1)
+        ddc = np.stack([-r * w * w * np.cos(th), -r * w * w * np.sin(th), zeros], axis=1)
+        tau = np.clip(ts / self.approach_s, 0.0, 1.0)
+        inside = (ts > 0) & (ts < self.approach_s)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = np.where(inside, 30 * tau**2 - 60 * tau**3 + 30 * tau**4, 0.0)
+        dds = np.where(inside, 60 * tau - 180 * tau**2 + 120 * tau**3, 0.0)
         mu = self.camera.depth_scale
-        z = (self.depth_start + (self.depth_end - self.depth_start) * s) / mu
-        dz = (self.depth_end - self.depth_start) * ds / self.approach_s / mu
-        ddz = (self.depth_end - self.depth_start) * dds / self.approach_s**2 / mu
+        span = self.depth_end - self.depth_start
+        z = ((self.depth_start + span * s) / mu)[:, None]
+        dz = (span * ds / self.approach_s / mu)[:, None]
+        ddz = (span * dds / self.approach_s**2 / mu)[:, None]
         Kinv = self._Kinv  # type: ignore[attr-defined]
-        n, dn, ddn = Kinv @ c, Kinv @ dc, Kinv @ ddc  # normalized ray (n_z = 1)
+        n, dn, ddn = c @ Kinv.T, dc @ Kinv.T, ddc @ Kinv.T  # normalized rays (n_z = 1)
         return z * n, dz * n + z * dn, ddz * n + 2 * dz * dn + z * ddn
 
+    def centre(self, t: float) -> tuple[Array, Array, Array]:
+        """Fruit centre ``p, dp, ddp`` (3,) [m] in the optical frame at ``t`` [s]."""
+        p, dp, ddp = self.centre_many(np.array([t]))
+        return p[0], dp[0], ddp[0]
+
+    def evaluate(self, ts: Array) -> tuple[Array, Array, Array]:
+        """``y_d, dy_d, ddy_d`` (n, 9) at times ``ts`` (n,), vectorized."""
+        p, dp, ddp = self.centre_many(ts)
+        off = np.asarray(self.offsets)
+        n = len(p)
+        x = (p[:, None, :] + off[None]).reshape(-1, 3)
+        dx = np.repeat(dp, 3, axis=0)
+        ddx = np.repeat(ddp, 3, axis=0)
+        out = project_with_derivatives(self.camera, x, dx, ddx, self._K)  # type: ignore[attr-defined]
+        return out.y.reshape(n, 9), out.dy.reshape(n, 9), out.ddy.reshape(n, 9)
+
     def __call__(self, t: float) -> TrajectorySample:
-        p, dp, ddp = self.centre(t)
-        x = p[None] + np.asarray(self.offsets)
-        return project_with_derivatives(self.camera, x, np.tile(dp, (3, 1)), np.tile(ddp, (3, 1)), self._K)  # type: ignore[attr-defined]
+        y, dy, ddy = self.evaluate(np.array([t]))
+        return TrajectorySample(y[0], dy[0], ddy[0])
+
+
+@dataclass(frozen=True)
+class TabulatedTrajectory:
+    """A trajectory sampled once on a uniform grid ``t_k = k dt`` and looked up by time (exact at the
+    grid points, held between them): a control loop at a fixed rate pays one index per step."""
+
+    dt: float
+    y: Array
+    dy: Array
+    ddy: Array
+
+    @classmethod
+    def sample(cls, traj: ImageTrajectory, dt: float, duration: float) -> TabulatedTrajectory:
+        """Tabulate ``traj`` on ``[0, duration]``; vectorized when it has ``evaluate(ts)``."""
+        ts = np.arange(round(duration / dt) + 1) * dt
+        evaluate = getattr(traj, "evaluate", None)
+        if evaluate is not None:
+            y, dy, ddy = evaluate(ts)
+            return cls(dt, y, dy, ddy)
+        samples = [traj(float(t)) for t in ts]
+        return cls(
+            dt, np.array([s.y for s in samples]), np.array([s.dy for s in samples]), np.array([s.ddy for s in samples])
+        )
+
+    def __call__(self, t: float) -> TrajectorySample:
+        k = min(max(round(t / self.dt), 0), len(self.y) - 1)
+        return TrajectorySample(self.y[k], self.dy[k], self.ddy[k])
 
 
 @dataclass(frozen=True)
