@@ -13,7 +13,7 @@ from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.render import Renderer
-from harvestvs.sim.scene import build_orchard, camera_pose_world
+from harvestvs.sim.scene import MARKER_RADIUS, build_orchard, camera_pose_world
 from harvestvs.transforms import inv_T
 
 
@@ -133,9 +133,10 @@ def test_markers_render_where_the_camera_model_projects_them(orchard):
                     y = info.model.project(p)
                     vs, us = np.nonzero(mask)
                     assert abs(us.mean() + 0.5 - y[0]) <= 1.0 and abs(vs.mean() + 0.5 - y[1]) <= 1.0
-                    # rendered depth at the projected pixel: the marker's front surface, within its radius of z
+                    # rendered depth at the projected pixel is the marker's front surface: its centre's z minus
+                    # its radius (the sphere's surface is within 0.1 mm of flat over one pixel at these distances)
                     d = frame.depth[int(y[1]), int(y[0])]
-                    assert abs(d - y[2]) <= 0.005
+                    assert abs(d - (y[2] - MARKER_RADIUS)) <= 0.002
                     checked += 1
             # depth is z-depth, not ray length: the apple's centre pixel reads its centre z minus ~ its radius
             c = T_cam_world[:3, :3] @ data.body(orchard.apples[0].body).xpos + T_cam_world[:3, 3]
