@@ -12,6 +12,16 @@ from numba import njit
 
 
 @njit(cache=True)
+def _put_neg_dinv(Q, M, y, i):
+    """Rows 3i..3i+2 of Q = -D(y_i)^-1 M, ``D^-1 = [[1/d, 0, -u/d], [0, 1/d, -v/d], [0, 0, 1]]``."""
+    u, v, d = y[3 * i], y[3 * i + 1], y[3 * i + 2]
+    for j in range(M.shape[1]):
+        Q[3 * i, j] = -(M[0, j] - u * M[2, j]) / d
+        Q[3 * i + 1, j] = -(M[1, j] - v * M[2, j]) / d
+        Q[3 * i + 2, j] = -M[2, j]
+
+
+@njit(cache=True)
 def q_hybrid(R, t, Jv, Jw, y, y_f, th):
     """Q_hat (3N x 6) from theta_k (117)."""
     n = y.shape[0] // 3
@@ -44,11 +54,7 @@ def q_hybrid(R, t, Jv, Jw, y, y_f, th):
                     th[base] * A[0, j] + th[base + 1] * A[1, j] + th[base + 2] * A[2, j]
                     + s0 * Jw[0, j] + s1 * Jw[1, j] + s2 * Jw[2, j]
                 )  # fmt: skip
-        u, v, d = y[3 * i], y[3 * i + 1], y[3 * i + 2]
-        for j in range(6):
-            Q[3 * i, j] = -(M[0, j] - u * M[2, j]) / d
-            Q[3 * i + 1, j] = -(M[1, j] - v * M[2, j]) / d
-            Q[3 * i + 2, j] = -M[2, j]
+        _put_neg_dinv(Q, M, y, i)
     return Q
 
 
@@ -144,10 +150,7 @@ def q_eih(R, Jv, Jw, y, th):
                     th[base] * RJv[0, j] + th[base + 1] * RJv[1, j] + th[base + 2] * RJv[2, j]
                     + s[0] * RJw[0, j] + s[1] * RJw[1, j] + s[2] * RJw[2, j]
                 )  # fmt: skip
-        for j in range(6):
-            Q[3 * i, j] = -(M[0, j] - u * M[2, j]) / d
-            Q[3 * i + 1, j] = -(M[1, j] - v * M[2, j]) / d
-            Q[3 * i + 2, j] = -M[2, j]
+        _put_neg_dinv(Q, M, y, i)
     return Q
 
 

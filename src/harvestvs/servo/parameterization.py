@@ -68,7 +68,10 @@ class ArmState:
 
     @classmethod
     def from_jacobian(cls, T_be: Array, Jb: Array) -> ArmState:
-        return cls(T_be[:3, :3], T_be[:3, 3], Jb[:3], Jb[3:])
+        c = np.ascontiguousarray
+        return cls(
+            c(T_be[:3, :3], dtype=float), c(T_be[:3, 3], dtype=float), c(Jb[:3], dtype=float), c(Jb[3:], dtype=float)
+        )
 
 
 def _Dinv(y: Array) -> Array:
