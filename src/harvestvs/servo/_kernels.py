@@ -174,3 +174,91 @@ def eih_direction(R, Jv, Jw, y, dq, r):
                 for c in range(3):
                     de[base + 3 + 3 * l + c] -= gk * we[l] * yb[c]
     return de
+
+
+# ---------------------------------------------------------------- the rest of a control step
+
+
+@njit(cache=True)
+def features_ok(y):
+    """(3N,) features: every entry finite and every depth positive."""
+    for i in range(y.shape[0]):
+        if not np.isfinite(y[i]):
+            return False
+    for i in range(2, y.shape[0], 3):
+        if y[i] <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def all_finite(x):
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def joint_reference(Qe, yre, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
+    """Damped least squares ``q_dot_r = (Qe^T Qe + eps^2 I)^-1 Qe^T yre`` (eps^2 = damping^2 trace),
+    speed-limited by uniform scaling, and its dirty derivative; updates the filter ``dq_r_f`` in place.
+    Returns ``(dq_r, ddq_r, Qe^T Qe)``."""
+    A = Qe.T @ Qe
+    tr = 0.0
+    for j in range(A.shape[0]):
+        tr += A[j, j]
+    Ad = A.copy()
+    for j in range(A.shape[0]):
+        Ad[j, j] += pinv_damping * pinv_damping * tr
+    dq_r = np.linalg.solve(Ad, Qe.T @ yre)
+    over = 0.0
+    for j in range(dq_r.shape[0]):
+        r = abs(dq_r[j]) / v_lim[j]
+        if r > over:
+            over = r
+    if over > 1.0:
+        dq_r /= over
+    if init:
+        dq_r_f[:] = dq_r
+    ddq_r = (dq_r - dq_r_f) / tau_f
+    dq_r_f += (dt / tau_f) * (dq_r - dq_r_f)
+    return dq_r, ddq_r, A
+
+
+@njit(cache=True)
+def torque(Yd, theta_d, Qh, K1dy, K2, s, tau_lim):
+    """``tau = Y_d theta_d - Q_hat^T K1 dy - K2 s`` clipped to the limits; returns ``(tau, saturated)``."""
+    tau = Yd @ theta_d - Qh.T @ K1dy - K2 * s
+    sat = False
+    for j in range(tau.shape[0]):
+        if tau[j] > tau_lim[j]:
+            tau[j] = tau_lim[j]
+            sat = True
+        elif tau[j] < -tau_lim[j]:
+            tau[j] = -tau_lim[j]
+            sat = True
+    return tau, sat
+
+
+@njit(cache=True)
+def adapt(theta, gain, direction, dt, lo, hi):
+    """In place: ``theta += dt * gain * direction``, then the box ``[lo, hi]``."""
+    for j in range(theta.shape[0]):
+        v = theta[j] + dt * gain[j] * direction[j]
+        theta[j] = min(max(v, lo[j]), hi[j])
+
+
+@njit(cache=True)
+def adapt_dynamic(theta, gain, Yd, s, dt, lo, hi):
+    """In place: ``theta_d += -dt * gain * Y_d^T s``, then the box."""
+    adapt(theta, gain, -(Yd.T @ s), dt, lo, hi)
+
+
+@njit(cache=True)
+def pixel_sq(dy):
+    """Sum of squared pixel errors (u, v of every point)."""
+    acc = 0.0
+    for i in range(0, dy.shape[0], 3):
+        acc += dy[i] * dy[i] + dy[i + 1] * dy[i + 1]
+    return acc

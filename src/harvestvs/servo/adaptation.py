@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvestvs.servo import _kernels as _k
 from harvestvs.transforms import Array
 
 
@@ -65,8 +66,7 @@ class AdaptiveParameter:
 
     def step(self, direction: Array, dt: float) -> None:
         """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""
-        self.theta += dt * self.gain * direction
-        np.clip(self.theta, self.lo, self.hi, out=self.theta)
+        _k.adapt(self.theta, self.gain, np.ascontiguousarray(direction, dtype=float), dt, self.lo, self.hi)
 
     @property
     def at_bound(self) -> int:

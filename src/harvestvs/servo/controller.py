@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
-from scipy.linalg import lapack
 
 from harvestvs.robot.dynamics import DynamicsRegressor
 from harvestvs.robot.params import UR5, UR5Params
 from harvestvs.robot.pinocchio_model import FastKinematics
+from harvestvs.servo import _kernels as _k
 from harvestvs.servo import parameterization as par
 from harvestvs.servo.adaptation import (
     AdaptationConfig,
@@ -139,11 +139,11 @@ class ControllerConfig:
 
 
 def _finite_features(y: Array | None) -> bool:
-    """(9,) features, all finite (NaN/inf propagate through the sum), positive depths."""
+    """(9,) features, all finite, positive depths."""
     if y is None:
         return False
     y = np.asarray(y, dtype=float)
-    return y.shape == (9,) and bool(np.isfinite(y.sum())) and float(y[2::3].min()) > 0.0
+    return y.shape == (9,) and bool(_k.features_ok(y))
 
 
 class _ServoBase:
@@ -195,7 +195,7 @@ class _ServoBase:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
-        if q.shape != (6,) or dq.shape != (6,) or not np.isfinite(q.sum() + dq.sum()):
+        if q.shape != (6,) or dq.shape != (6,) or not (_k.all_finite(q) and _k.all_finite(dq)):
             raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
         cfg = self.cfg
         self._steps += 1
@@ -204,7 +204,7 @@ class _ServoBase:
             return self._hold(obs, q, dq)
         T_be, Jb = self.fk(q)
         arm = par.ArmState.from_jacobian(T_be, Jb)
-        dy = obs.y - ref.y
+        dy = np.asarray(obs.y, dtype=float) - ref.y
         dy_r, Qh = self._reference(obs, arm, ref, dy)
         if cfg.square:
             if self.L is None or self.K1z is None:
@@ -216,30 +216,22 @@ class _ServoBase:
         else:
             Qe, yre = Qh, dy_r
             K1dy = self.K1 * dy
-        A = Qe.T @ Qe
-        eps2 = cfg.pinv_damping**2 * np.trace(A)  # trace >= sigma_max^2: a cheap, safe bound
-        Ad = A + eps2 * np.eye(6)
-        dq_r, info = lapack.dposv(Ad, Qe.T @ yre)[1:]  # Cholesky solve of the damped normal equations
-        if info != 0:
-            dq_r = np.linalg.lstsq(Ad, Qe.T @ yre, rcond=None)[0]
-        over = float(np.max(np.abs(dq_r) / self.v_lim))
-        if over > 1.0:
-            dq_r /= over
+        init = self._dq_r_f is None
         if self._dq_r_f is None:
-            self._dq_r_f = dq_r.copy()
-        ddq_r = (dq_r - self._dq_r_f) / cfg.ddq_r_tau
-        self._dq_r_f += (cfg.dt / cfg.ddq_r_tau) * (dq_r - self._dq_r_f)
+            self._dq_r_f = np.zeros(6)
+        dq_r, ddq_r, A = _k.joint_reference(
+            np.ascontiguousarray(Qe), np.ascontiguousarray(yre, dtype=float), cfg.pinv_damping, self.v_lim,
+            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau,
+        )  # fmt: skip
         s = dq - dq_r
         Yd = self.Yd(q, dq, dq_r, ddq_r)
-        tau = Yd @ self.theta_d.theta - Qh.T @ K1dy - self.K2 * s
-        saturated = bool(np.any(np.abs(tau) > self.tau_lim))
-        if saturated:
-            tau = np.clip(tau, -self.tau_lim, self.tau_lim)
+        K1dy = np.ascontiguousarray(K1dy, dtype=float)
+        tau, saturated = _k.torque(Yd, self.theta_d.theta, np.ascontiguousarray(Qh), K1dy, self.K2, s, self.tau_lim)
         adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)
         if adapting:
-            self.theta_d.step(-(Yd.T @ s), cfg.dt)
-            px2 = dy[0::3] @ dy[0::3] + dy[1::3] @ dy[1::3]
-            if px2 > 6.0 * cfg.deadzone_px**2:  # RMS over the 6 pixel coordinates above the dead-zone
+            p = self.theta_d
+            _k.adapt_dynamic(p.theta, p.gain, Yd, s, cfg.dt, p.lo, p.hi)
+            if _k.pixel_sq(dy) > 6.0 * cfg.deadzone_px**2:  # RMS over the 6 pixel coordinates above the dead-zone
                 self._adapt_kinematics(obs, arm, K1dy)
         if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
             ev = np.linalg.eigvalsh(A)
@@ -287,14 +279,12 @@ class HybridController(_ServoBase):
         self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping)
 
     def _features_ok(self, obs: Observation) -> bool:
-        dyf = obs.dy_f
-        return (
-            super()._features_ok(obs)
-            and _finite_features(obs.y_f)
-            and dyf is not None
-            and dyf.shape == (9,)
-            and bool(np.isfinite(dyf.sum()))
-        )
+        if not obs.valid or obs.y is None or obs.y_f is None or obs.dy_f is None:
+            return False
+        y, yf, dyf = (np.asarray(a, dtype=float) for a in (obs.y, obs.y_f, obs.dy_f))
+        if y.shape != (9,) or yf.shape != (9,) or dyf.shape != (9,):
+            return False
+        return bool(_k.features_ok(y) and _k.features_ok(yf) and _k.all_finite(dyf))
 
     def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
         assert obs.y_f is not None and obs.dy_f is not None

@@ -57,6 +57,14 @@ class StemBreaker:
 
     def update(self, data: mujoco.MjData) -> list[int]:
         """Break welds loaded above the threshold; returns the indices of apples detached now."""
+        if self._welds_only:  # fast path: any weld row at all above the threshold?
+            na = int(np.count_nonzero(data.eq_active))
+            if na == 0:
+                return []
+            if data.nefc >= 6 * na:
+                f = data.efc_force[: 6 * na].reshape(na, 6)[:, :3]
+                if float(np.max(np.einsum("ij,ij->i", f, f))) <= self.threshold**2:
+                    return []
         forces = self.junction_forces(data)
         if not np.any(forces > self.threshold):
             return []

@@ -303,7 +303,7 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     spec.visual.global_.offwidth = max(1280, cfg.overview_resolution[0])
     spec.visual.global_.offheight = max(960, cfg.overview_resolution[1])
     spec.visual.map.znear = 0.005
-    spec.visual.quality.shadowsize = 4096
+    spec.visual.quality.shadowsize = 2048
     _materials(spec)
     wb = spec.worldbody
     _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[8, 8, 0.1], material="grass")
