@@ -89,10 +89,15 @@ def test_apple_hangs_swings_settles_and_detaches(orchard):
     assert np.linalg.norm(hang - rest) < 3e-3  # hangs where it was placed (small sag)
     assert breaker.attached(data).all()
     weight = m.body(apple.body).mass[0] * 9.81
-    assert 0.5 * weight < breaker.junction_forces(data)[0] < 2.0 * weight
+    bid = m.body(apple.body).id
+    if orchard.config.sleep:
+        assert not data.body_awake[bid]  # at rest it sleeps, and a sleeping weld reports no load
+        assert breaker.junction_forces(data)[0] == 0.0
 
-    # a short sideways push swings it on its stem ...
+    # a short sideways push wakes it and swings it on its stem, the junction carrying its weight ...
     _settle(orchard, data, 0.05, holders, breaker, force=np.array([1.0, 0.0, 0.0]))
+    assert data.body_awake[bid]
+    assert 0.5 * weight < breaker.junction_forces(data)[0] < 2.0 * weight
     swing = 0.0
     for _ in range(300):
         _settle(orchard, data, 0.002, holders, breaker)

@@ -32,39 +32,38 @@ class StemBreaker:
             np.all(self.model.eq_type == mujoco.mjtEq.mjEQ_WELD)
         )
 
-    def junction_forces(self, data: mujoco.MjData) -> np.ndarray:
-        """Norm [N] of the translational weld force of each apple (0 once detached)."""
-        out = np.zeros(len(self.eq_ids))
-        if self._welds_only:
-            # MuJoCo lays out equality rows first, in id order, 6 per active weld
-            active = np.flatnonzero(data.eq_active)
-            na = len(active)
-            if na and data.nefc >= 6 * na and data.efc_type[6 * na - 1] == mujoco.mjtConstraint.mjCNSTR_EQUALITY:
-                f = data.efc_force[: 6 * na].reshape(na, 6)[:, :3]
-                out[self._slot[active]] = np.sqrt(np.einsum("ij,ij->i", f, f))
-                return out
+    def _weld_rows(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray] | None:
+        """(eq ids, translational forces (n, 3)) of the welds in the constraint rows (sleeping ones are absent).
+
+        MuJoCo lays out each active weld as 6 consecutive equality rows, translational first.
+        """
         rows = np.flatnonzero(data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-        if rows.size == 0:
+        if rows.size == 0 or rows.size % 6:
+            return None if rows.size else (np.zeros(0, int), np.zeros((0, 3)))
+        ids = data.efc_id[rows].reshape(-1, 6)
+        if not np.all(ids == ids[:, :1]):
+            return None
+        return ids[:, 0], data.efc_force[rows].reshape(-1, 6)[:, :3]
+
+    def junction_forces(self, data: mujoco.MjData) -> np.ndarray:
+        """Norm [N] of the translational weld force of each apple (0 once detached or while asleep)."""
+        out = np.zeros(len(self.eq_ids))
+        got = self._weld_rows(data) if self._welds_only else None
+        if got is not None:
+            ids, f = got
+            slot = self._slot[ids]
+            keep = slot >= 0
+            out[slot[keep]] = np.sqrt(np.einsum("ij,ij->i", f[keep], f[keep]))
             return out
-        # each active weld owns 6 consecutive rows (3 translational first); take its first row
-        ids, first = np.unique(data.efc_id[rows], return_index=True)
-        start = rows[first]
-        f = data.efc_force[start[:, None] + np.arange(3)]
-        slot = self._slot[ids]
-        keep = slot >= 0
-        out[slot[keep]] = np.sqrt(np.sum(f[keep] ** 2, axis=1))
+        rows = np.flatnonzero(data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        for k, eq in enumerate(self.eq_ids):
+            r = rows[data.efc_id[rows] == eq]
+            if r.size:
+                out[k] = float(np.linalg.norm(data.efc_force[r[:3]]))
         return out
 
     def update(self, data: mujoco.MjData) -> list[int]:
         """Break welds loaded above the threshold; returns the indices of apples detached now."""
-        if self._welds_only:  # fast path: any weld row at all above the threshold?
-            na = int(np.count_nonzero(data.eq_active))
-            if na == 0:
-                return []
-            if data.nefc >= 6 * na:
-                f = data.efc_force[: 6 * na].reshape(na, 6)[:, :3]
-                if float(np.max(np.einsum("ij,ij->i", f, f))) <= self.threshold**2:
-                    return []
         forces = self.junction_forces(data)
         if not np.any(forces > self.threshold):
             return []

@@ -66,6 +66,9 @@ class SceneConfig:
     overview_resolution: tuple[int, int] = (960, 720)
     # physics
     timestep: float = 1e-3
+    sleep: bool = True
+    """Let bodies at rest sleep (MuJoCo islands): apples nobody touches cost nothing; contact, a moving
+    twig or a push wakes them."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:

@@ -140,15 +140,23 @@ def _segment_distance(p: Array, a: Array, b: Array) -> float:
     return float(np.linalg.norm(a + t * ab - p))
 
 
-def _fruit_wall(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator) -> list[tuple[Array, Array]]:
-    """Trunks, posts, wires and branches; returns candidate hang points and their twig directions."""
+Segment = tuple[Array, Array, float]
+
+
+def _fruit_wall(
+    spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator
+) -> tuple[list[tuple[Array, Array]], list[Segment]]:
+    """Trunks, posts, wires and branches; returns candidate hang points with their twig directions, and
+    every colliding capsule as ``(a, b, radius)`` so apples can be placed clear of them."""
     wb = spec.worldbody
     target = np.asarray(cfg.target_apple_pos, dtype=float)
     xs = (np.arange(cfg.n_trees) - (cfg.n_trees - 1) / 2.0) * cfg.tree_spacing
     half = 0.5 * cfg.tree_spacing * cfg.n_trees
+    obstacles: list[Segment] = []
     for h in cfg.wire_heights:
         _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-half, 0.02, h, half, 0.02, h],
               size=[0.002, 0, 0], material="wire")  # fmt: skip
+        obstacles.append((np.array([-half, 0.02, h]), np.array([half, 0.02, h]), 0.002))
     for x in (-half, half):
         _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_BOX, pos=[x, 0.02, 0.5 * cfg.tree_height],
               size=[0.03, 0.03, 0.5 * cfg.tree_height], material="steel")  # fmt: skip
@@ -157,6 +165,7 @@ def _fruit_wall(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator)
         x = float(x + rng.uniform(-0.05, 0.05))
         _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[x, 0, 0, x, 0, cfg.tree_height],
               size=[0.045, 0, 0], material="bark")  # fmt: skip
+        obstacles.append((np.array([x, 0.0, 0.0]), np.array([x, 0.0, cfg.tree_height]), 0.045))
         for _ in range(cfg.branches_per_tree):
             for _try in range(20):  # keep the target apple's surroundings clear
                 z = rng.uniform(0.7, cfg.tree_height - 0.3)
@@ -170,13 +179,14 @@ def _fruit_wall(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator)
                 continue
             _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=np.r_[root, tip],
                   size=[0.012, 0, 0], material="bark")  # fmt: skip
+            obstacles.append((root, tip, 0.012))
             for s in np.linspace(0.3, 0.95, 4):
                 leaf_c = root + s * (tip - root) + rng.normal(0, 0.03, 3)
                 _geom(wb, (0, 0), type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, pos=leaf_c, size=[0.035, 0.012, 0.02],
                       quat=quat_from_R(rot_z(rng.uniform(0, np.pi))), material="leaf")  # fmt: skip
             for s in rng.uniform(0.35, 0.95, 3):
                 hangs.append((root + s * (tip - root), tip - root))
-    return hangs
+    return hangs, obstacles
 
 
 def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng: np.random.Generator) -> AppleInfo:
@@ -300,6 +310,8 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     spec.option.timestep = cfg.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    if cfg.sleep:
+        spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
     spec.visual.global_.offwidth = max(1280, cfg.overview_resolution[0])
     spec.visual.global_.offheight = max(960, cfg.overview_resolution[1])
     spec.visual.map.znear = 0.005
@@ -311,7 +323,7 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
                  type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)  # fmt: skip
     wb.add_light(name="fill", pos=[0.0, -2.0, 3.0], dir=[0, 0.3, -1.0], diffuse=[0.35, 0.35, 0.35], castshadow=False)
 
-    hangs = _fruit_wall(spec, cfg, rng)
+    hangs, obstacles = _fruit_wall(spec, cfg, rng)
     target = np.asarray(cfg.target_apple_pos, dtype=float)
     apples = [_add_apple(spec, cfg, 0, target, rng)]
     order = rng.permutation(len(hangs))
@@ -324,6 +336,9 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
         if min(np.linalg.norm(centre - q) for q in placed) < 3.2 * cfg.apple_radius:
             continue
         if np.linalg.norm(centre - target) < cfg.target_clearance:
+            continue
+        clear = 1.3 * cfg.apple_radius + 0.005  # hangs free: no wire, trunk or branch touches it at rest
+        if any(_segment_distance(centre, a, b) < clear + r for a, b, r in obstacles):
             continue
         placed.append(centre)
         apples.append(_add_apple(spec, cfg, len(apples), centre, rng))
