@@ -74,7 +74,8 @@ def _run_config(args: argparse.Namespace) -> Any:
     from harvestvs.experiments.config import apply_overrides, from_dict
 
     base, where = _base_dict(args.config)
-    base.pop("reproduce", None)
+    base.pop("reproduce", None)  # a reproduce or sweep file is also a valid run template
+    base.pop("sweep", None)
     sets = []
     for flag, key in (
         ("controller", "controller"),

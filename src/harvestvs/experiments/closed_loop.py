@@ -168,7 +168,6 @@ def run_closed_loop(
     if abs(m.opt.timestep - dt) > 1e-12:
         raise ValueError(f"physics step {m.opt.timestep} s must equal the control period {dt} s")
     n_steps = round(cfg.duration / dt)
-    n_log = n_steps // cfg.log_every + 1
     log: dict[str, list[Any]] = {
         k: []
         for k in (
@@ -230,7 +229,6 @@ def run_closed_loop(
         breaker.update(data)
         if not np.all(np.isfinite(data.qpos)):
             break  # diverged: stop, keep what was logged
-    del n_log
     if recorder is not None:
         recorder.close()
     series = {key: np.asarray(v, dtype=float) for key, v in log.items()}

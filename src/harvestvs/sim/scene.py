@@ -372,14 +372,13 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     # initial arm poses
     q0s: list[Array] = []
     seed_q = np.array([np.pi / 2, -2.0, 1.8, -1.4, -np.pi / 2, 0.0])
-    for k, names in enumerate(arms):
+    for k in range(len(arms)):
         if cfg.arm_q0 is not None:
             q0s.append(np.asarray(cfg.arm_q0, dtype=float))
             continue
         T_wb = T_world_base @ mounts[k]
         tgt = target if k == 1 else np.array([-0.4, -0.05, 1.3])
         q0s.append(_aim_arm(T_wb, eih_T, tgt, cfg.approach_distance, seed_q))
-        del names
     cams = {
         f"{p}eih_cam": CameraInfo(f"{p}eih_cam", arms[k].flange, RGBDCamera(cfg.eih_intrinsics, 1.0, eih_T))
         for k, p in enumerate(ARM_PREFIXES)
