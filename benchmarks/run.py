@@ -37,20 +37,29 @@ def median_time(fn: Callable[[], object], n: int, repeat: int = 5) -> float:
 def bench_physics(quick: bool) -> list[tuple[str, float, str, str]]:
     import mujoco
 
+    from harvestvs.sim.config import SceneConfig
     from harvestvs.sim.holding import ArmHolder
     from harvestvs.sim.scene import build_orchard
 
-    orchard = build_orchard()
-    data = orchard.make_data()
-    holders = [ArmHolder(orchard, k) for k in range(2)]
+    rows = []
+    for sleep in (False, True):
+        orchard = build_orchard(SceneConfig(sleep=sleep))
+        data = orchard.make_data()
+        holders = [ArmHolder(orchard, k) for k in range(2)]
 
-    def step() -> None:
-        for h in holders:
-            h.apply(data)
-        mujoco.mj_step(orchard.model, data)
+        def step(
+            data: mujoco.MjData = data, holders: list[ArmHolder] = holders, m: mujoco.MjModel = orchard.model
+        ) -> None:
+            for h in holders:
+                h.apply(data)
+            mujoco.mj_step(m, data)
 
-    t = median_time(step, 200 if quick else 1000)
-    return [("physics: full orchard mj_step (+ arm holding)", 1.0 / t, "steps/s", f"{orchard.model.nv} dof, dt 1 ms")]
+        for _ in range(1000):  # let what rests settle (and, with sleep, fall asleep)
+            step()
+        t = median_time(step, 200 if quick else 1000)
+        label = "resting bodies asleep" if sleep else "everything awake"
+        rows.append((f"physics: full orchard mj_step, {label}", 1.0 / t, "steps/s", f"{orchard.model.nv} dof, dt 1 ms"))
+    return rows
 
 
 def bench_render_in_this_process(quick: bool) -> list[tuple[str, float, str, str]]:
