@@ -4,7 +4,7 @@ Hybrid controller (eye-in-hand + fixed camera), with ``dy = y - y_d``:
 
     y_dot_r = y_dot_d - lam dy - W(q, y, y_f, y_f_dot) theta_m                          (9,)
     Q_hat   = [Y(q, y, y_f, e_1) theta_k ... Y(e_6) theta_k]                           (9x6)
-    q_dot_r = (Q_hat^T Q_hat + eps^2 I)^-1 Q_hat^T y_dot_r,    eps = rel * sigma_max(Q_hat)
+    q_dot_r = (Q_hat^T Q_hat + eps^2 I)^-1 Q_hat^T y_dot_r,    eps = rel * ||Q_hat||_F  (>= rel * sigma_max)
     s       = q_dot - q_dot_r
     tau     = Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - Q_hat^T K1 dy - K2 s
     theta_d_dot = -Psi_d^-1 Y_d^T s
@@ -106,7 +106,7 @@ class ControllerConfig:
     dt: float = 1e-3
     """Control period [s]."""
     pinv_damping: float = 1e-3
-    """``eps = pinv_damping * sigma_max(Q_hat)`` of the damped pseudo-inverse."""
+    """``eps = pinv_damping * ||Q_hat||_F`` (a cheap upper bound of ``pinv_damping * sigma_max``) of the damped pseudo-inverse."""
     ddq_r_tau: float = 0.01
     """Time constant [s] of the dirty derivative giving ``q_ddot_r``."""
     speed_limit: tuple[float, ...] = tuple(0.8 * v for v in UR5.velocity_limit)
