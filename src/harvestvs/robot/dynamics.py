@@ -55,10 +55,12 @@ class DynamicsRegressor:
         m, d, z = self.model, self.data, self._zero
         out = np.zeros((n, N_INERTIAL * n + 2 * n))
         ni = N_INERTIAL * n
-        r1 = pin.computeJointTorqueRegressor(m, d, q, z, ddq_r).copy()
-        r2 = pin.computeJointTorqueRegressor(m, d, q, dq + dq_r, z).copy()
-        r3 = pin.computeJointTorqueRegressor(m, d, q, dq - dq_r, z)
-        out[:, :ni] = r1 + 0.25 * (r2 - r3)
+        # each call returns a fresh contiguous array (pinocchio copies out of its data): combine in place
+        r = pin.computeJointTorqueRegressor(m, d, q, dq + dq_r, z)
+        r -= pin.computeJointTorqueRegressor(m, d, q, dq - dq_r, z)
+        r *= 0.25
+        r += pin.computeJointTorqueRegressor(m, d, q, z, ddq_r)
+        out[:, :ni] = r
         out.ravel()[ni :: out.shape[1] + 1] = ddq_r  # diagonal of the armature block
         out.ravel()[ni + n :: out.shape[1] + 1] = dq_r  # diagonal of the damping block
         return out
