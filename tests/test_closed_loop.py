@@ -121,5 +121,7 @@ def test_run_config_errors_are_clear():
         RunConfig(controller="pid")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown motion"):
         MotionConfig(kind="zigzag")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="seed"):
+        RunConfig(seed=-3)
     with pytest.raises(ValueError, match="duration"):
         dataclasses.replace(RunConfig(), duration=-1.0)

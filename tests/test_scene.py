@@ -29,6 +29,7 @@ def test_same_seed_same_scene_different_seed_different():
     ("field", "value", "match"),
     [
         ("apples_per_tree", -1, "apples_per_tree"),
+        ("seed", -1, "seed"),
         ("apple_radius", -0.01, "apple_radius"),
         ("detach_force", float("nan"), "detach_force"),
         ("timestep", 0.01, "timestep"),

@@ -64,6 +64,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.controller not in ("hybrid", "reference", "oracle"):
             raise ValueError(f"unknown controller {self.controller!r}; choose hybrid, reference or oracle")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not self.duration > 0:
             raise ValueError(f"duration must be positive, got {self.duration}")
         if self.trajectory not in ("spiral", "static"):

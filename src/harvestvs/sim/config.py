@@ -74,7 +74,7 @@ class SceneConfig:
         def bad(name: str, why: str) -> ValueError:
             return ValueError(f"SceneConfig.{name}: {why}, got {getattr(self, name)!r}")
 
-        for name in ("n_trees", "branches_per_tree", "apples_per_tree"):
+        for name in ("seed", "n_trees", "branches_per_tree", "apples_per_tree"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise bad(name, "must be a non-negative integer")
         if self.n_trees < 1:
