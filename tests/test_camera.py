@@ -48,7 +48,7 @@ def test_bad_input_is_clear_error():
         cam.back_project(np.array([320.0, 240.0, 0.0]))
     with pytest.raises(ValueError, match="last dimension"):
         cam.project(np.zeros(2))
-    with pytest.raises(ValueError, match="focal"):
+    with pytest.raises(ValueError, match=r"Intrinsics\.fu must be in \(0, "):
         Intrinsics(fu=-1.0)
     with pytest.raises(ValueError, match="skew"):
         Intrinsics(skew=0.0)

@@ -117,9 +117,9 @@ def test_short_closed_loop_run_converges_and_reports_metrics():
 
 
 def test_run_config_errors_are_clear():
-    with pytest.raises(ValueError, match="unknown controller"):
+    with pytest.raises(ValueError, match="controller must be hybrid, reference or oracle"):
         RunConfig(controller="pid")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="unknown motion"):
+    with pytest.raises(ValueError, match="kind must be circle, rectangle or static"):
         MotionConfig(kind="zigzag")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="seed"):
         RunConfig(seed=-3)

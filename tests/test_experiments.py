@@ -51,8 +51,8 @@ def test_config_roundtrip_and_overrides():
         ({"duration": "long"}, r"x\.toml: 'duration' must be a number"),
         ({"seed": 1.5}, r"'seed' must be an integer"),
         ({"motion": {"kind": "zigzag"}}, r"'motion\.kind' must be one of"),
-        ({"scene": {"apples_per_tree": -2}}, r"x\.toml: scene: .*apples_per_tree"),
-        ({"sensor": {"dropout": 2.0}}, r"x\.toml: sensor: .*dropout"),
+        ({"scene": {"apples_per_tree": -2}}, r"x\.toml: 'scene\.apples_per_tree' must be in \[0, 50\], got -2"),
+        ({"sensor": {"dropout": 2.0}}, r"x\.toml: 'sensor\.dropout' must be in \[0, 1\), got 2\.0"),
         ({"gains": {"K2": [1.0, 2.0]}}, r"K2"),
     ],
 )
@@ -194,6 +194,6 @@ def test_ray_backend_gives_the_same_table_as_local(tmp_path):
 def test_view_says_clearly_when_there_is_no_display(monkeypatch, capsys):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert cli.main(["view", "--duration", "1"]) == 3
+    assert cli.main(["view", "--duration", "1", "--set", "steady_from=0.5"]) == 3
     err = capsys.readouterr().err
     assert "needs a display" in err and "--video" in err

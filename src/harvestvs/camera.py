@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from harvestvs.transforms import Array, inv_T
+from harvestvs.validation import bounded, check_fields
 
 HALF_PI = float(np.pi / 2)
 
@@ -35,25 +36,16 @@ HALF_PI = float(np.pi / 2)
 class Intrinsics:
     """Pinhole intrinsics: ``fu = f k_u``, ``fv = f k_v`` [px], principal point [px], skew angle [rad]."""
 
-    fu: float = 615.0
-    fv: float = 615.0
-    u0: float = 320.0
-    v0: float = 240.0
-    skew: float = HALF_PI
-    width: int = 640
-    height: int = 480
+    fu: float = bounded(615.0, gt=0, le=1e5)
+    fv: float = bounded(615.0, gt=0, le=1e5)
+    u0: float = bounded(320.0, ge=-1e5, le=1e5)
+    v0: float = bounded(240.0, ge=-1e5, le=1e5)
+    skew: float = bounded(HALF_PI, gt=0, lt=float(np.pi))
+    width: int = bounded(640, ge=1, le=8192)
+    height: int = bounded(480, ge=1, le=8192)
 
     def __post_init__(self) -> None:
-        for name in ("fu", "fv", "u0", "v0", "skew"):
-            val = getattr(self, name)
-            if not np.isfinite(val):
-                raise ValueError(f"Intrinsics.{name} must be finite, got {val}")
-        if self.fu <= 0 or self.fv <= 0:
-            raise ValueError(f"focal lengths must be positive, got fu={self.fu}, fv={self.fv}")
-        if not 0.0 < self.skew < np.pi:
-            raise ValueError(f"skew angle must lie in (0, pi) rad, got {self.skew}")
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"resolution must be positive, got {self.width}x{self.height}")
+        check_fields(self)
 
     @property
     def K(self) -> Array:

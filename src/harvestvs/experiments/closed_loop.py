@@ -29,6 +29,7 @@ from harvestvs.sim.motions import MotionConfig, make_motion
 from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
+from harvestvs.validation import FieldError, bounded, check_fields
 
 ARM = 1  # the right arm servos
 TARGET = 0  # apple 0 is the target
@@ -36,11 +37,21 @@ TARGET = 0  # apple 0 is the target
 
 @dataclass(frozen=True)
 class SpiralConfig:
-    radius_px: float = 30.0
-    period_s: float = 4.0
-    depth_start_mm: float = 550.0
-    depth_end_mm: float = 300.0
-    approach_s: float = 12.0
+    """The paper's cylindrical spiral of the apple centre's image (spec section 7)."""
+
+    radius_px: float = bounded(30.0, ge=0, le=300)
+    """Radius of the image circle [px]."""
+    period_s: float = bounded(4.0, gt=0, le=3600)
+    """Time per turn [s]."""
+    depth_start_mm: float = bounded(550.0, gt=50, le=5000)
+    """Desired depth of the apple centre at t = 0 [mm]."""
+    depth_end_mm: float = bounded(300.0, gt=50, le=5000)
+    """Desired depth at the end of the approach [mm]."""
+    approach_s: float = bounded(12.0, gt=0, le=3600)
+    """Duration of the quintic depth approach [s]."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -48,8 +59,10 @@ class RunConfig:
     """Everything one closed-loop run needs; a pure value (the run directory stores it)."""
 
     controller: Literal["hybrid", "reference", "oracle"] = "hybrid"
-    seed: int = 0
-    duration: float = 20.0
+    seed: int = bounded(0, ge=0, le=2**31 - 1)
+    """Seed of the initial estimates and the sensor noise; also of the scene layout unless ``scene.seed`` is set."""
+    duration: float = bounded(20.0, ge=0.01, le=3600)
+    """Simulated time [s]."""
     trajectory: Literal["spiral", "static"] = "spiral"
     spiral: SpiralConfig = field(default_factory=SpiralConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
@@ -57,21 +70,37 @@ class RunConfig:
     gains: ControllerConfig = field(default_factory=ControllerConfig)
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     scene: SceneConfig = field(default_factory=lambda: SceneConfig(apples_per_tree=2))
-    log_every: int = 10
+    log_every: int = bounded(10, ge=1, le=100_000)
     """Log one sample every this many control steps."""
-    steady_from: float = 5.0
+    steady_from: float = bounded(5.0, ge=0, le=3600)
+    """Steady-state metrics use samples with ``t >= steady_from`` [s] (must be before ``duration``)."""
 
     def __post_init__(self) -> None:
         if self.controller not in ("hybrid", "reference", "oracle"):
-            raise ValueError(f"unknown controller {self.controller!r}; choose hybrid, reference or oracle")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if not self.duration > 0:
-            raise ValueError(f"duration must be positive, got {self.duration}")
+            raise FieldError("RunConfig", "controller", f"must be hybrid, reference or oracle, got {self.controller!r}")
         if self.trajectory not in ("spiral", "static"):
-            raise ValueError(f"unknown trajectory {self.trajectory!r}; choose spiral or static")
-        if self.log_every < 1:
-            raise ValueError("log_every must be >= 1")
+            raise FieldError("RunConfig", "trajectory", f"must be spiral or static, got {self.trajectory!r}")
+        check_fields(self)
+        if self.steady_from >= self.duration:
+            raise FieldError(
+                "RunConfig", "steady_from", f"must be before the end of the run (duration {self.duration:g} s), got {self.steady_from:g}; "
+                "set it too (e.g. --set steady_from=0.5)"
+            )
+        if self.log_every * self.gains.dt > self.duration:
+            raise FieldError("RunConfig", "log_every", f"logs less than one sample in {self.duration:g} s, got {self.log_every}")
+        if self.sensor.rate_hz * self.gains.dt > 1.0 + 1e-9:
+            raise FieldError(
+                "RunConfig", "sensor.rate_hz", f"must be at most the control rate {1 / self.gains.dt:g} Hz, got {self.sensor.rate_hz:g}"
+            )
+        if abs(self.scene.timestep - self.gains.dt) > 1e-12:
+            raise FieldError(
+                "RunConfig", "scene.timestep", f"must equal the control period gains.dt = {self.gains.dt:g} s, got {self.scene.timestep:g}"
+            )
+
+    @property
+    def scene_seed(self) -> int:
+        """The scene layout seed actually used: ``scene.seed`` if set, else ``seed``."""
+        return self.seed if self.scene.seed is None else self.scene.seed
 
 
 @dataclass
@@ -118,7 +147,7 @@ def run_closed_loop(
     the run early by returning True.
     """
     wall0 = time.perf_counter()
-    scene = replace(cfg.scene, seed=cfg.seed) if cfg.scene.seed != cfg.seed else cfg.scene
+    scene = replace(cfg.scene, seed=cfg.scene_seed)
     orchard = build_orchard(scene)
     m = orchard.model
     data = orchard.make_data()
@@ -129,7 +158,7 @@ def run_closed_loop(
         gains = replace(cfg.gains, adapt=False)
         ctrl = make_controller("hybrid", est, gains)
     else:
-        est = initial_estimates(eih_true, fixed_true, rng)
+        est = initial_estimates(eih_true, fixed_true, rng, unc=cfg.uncertainty)
         ctrl = make_controller(cfg.controller, est, cfg.gains)
     sensor = FeatureSensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     motion = make_motion(orchard, TARGET, cfg.motion)
@@ -185,6 +214,7 @@ def run_closed_loop(
             "cond_Q",
             "V",
             "features_ok",
+            "in_image",
             "theta_norms",
             "adapting",
         )
@@ -203,12 +233,13 @@ def run_closed_loop(
         holder.apply(data)
         sat_count += cmd.diag.saturated
         if k % cfg.log_every == 0:
-            y_true, yf_true = sensor.true_features(data)
+            y_true, yf_true, in_image = sensor.true_projection(data)
             log["t"].append(t)
-            log["y"].append(y_true if y_true is not None else np.full(9, np.nan))
+            log["y"].append(y_true)
             log["y_d"].append(ref.y)
             log["y_meas"].append(frame.y)
-            log["y_f"].append(yf_true if yf_true is not None else np.full(9, np.nan))
+            log["y_f"].append(yf_true)
+            log["in_image"].append(in_image)
             log["tau"].append(cmd.tau)
             log["q"].append(obs.q)
             log["dq"].append(obs.dq)
@@ -243,7 +274,7 @@ def run_closed_loop(
     )
     metrics = compute_metrics(
         series["t"], series["y"], series["y_d"], series["tau"], series["saturated"], series["cond_Q"], series["features_ok"],
-        bounded, cfg.steady_from, approach_end,
+        bounded, cfg.steady_from, approach_end, in_image=series["in_image"], q=series["q"],
     )  # fmt: skip
     metrics["saturation_fraction"] = sat_count / (n_steps + 1)
     metrics["apple_detached"] = bool(not breaker.attached(data)[TARGET])

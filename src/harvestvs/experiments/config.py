@@ -19,6 +19,8 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
+from harvestvs.validation import FieldError
+
 T = TypeVar("T")
 
 
@@ -125,6 +127,8 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "<config>", prefi
         kwargs[key] = _coerce(value, hints[key], prefix + key, where)
     try:
         return cls(**kwargs)
+    except FieldError as err:
+        raise ConfigError(f"{where}: '{prefix}{err.key}' {err.reason}") from err
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{where}: {prefix.rstrip('.') or cls.__name__}: {err}") from err
 

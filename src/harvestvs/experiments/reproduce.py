@@ -21,6 +21,7 @@ from harvestvs.experiments.plots import comparison_figures
 from harvestvs.experiments.rundir import load_series, write_json
 from harvestvs.io import atomic_write_bytes
 from harvestvs.sim.motions import MotionKind
+from harvestvs.validation import FieldError, bounded, check_fields
 
 SUMMARY_KEYS = (
     "motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
@@ -32,21 +33,22 @@ SUMMARY_KEYS = (
 class ReproduceConfig:
     """What ``harvestvs reproduce`` runs; ``run`` is the template every run starts from."""
 
-    seeds: int = 10
-    first_seed: int = 0
+    seeds: int = bounded(10, ge=1, le=10_000)
+    """Seeds per (motion, controller)."""
+    first_seed: int = bounded(0, ge=0, le=2**31 - 1)
     motions: tuple[MotionKind, ...] = ("circle", "rectangle")
     controllers: tuple[Literal["hybrid", "reference", "oracle"], ...] = ("hybrid", "reference")
-    workers: int = 0
+    workers: int = bounded(0, ge=0, le=1024)
     """Processes; 0 uses every core."""
     run: RunConfig = field(default_factory=RunConfig)
 
     def __post_init__(self) -> None:
-        if self.seeds < 1:
-            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
-        if self.workers < 0:
-            raise ValueError(f"workers must be >= 0, got {self.workers}")
-        if not self.motions or not self.controllers:
-            raise ValueError("motions and controllers must not be empty")
+        check_fields(self)
+        for name in ("motions", "controllers"):
+            if not getattr(self, name):
+                raise FieldError("ReproduceConfig", name, "must not be empty")
+            if len(set(getattr(self, name))) != len(getattr(self, name)):
+                raise FieldError("ReproduceConfig", name, f"lists an entry twice: {getattr(self, name)!r}")
 
     def jobs(self) -> list[Job]:
         out = []

@@ -73,8 +73,11 @@ def theta_d_from(params: UR5Params = UR5) -> Array:
     return np.concatenate([inertial, np.asarray(params.armature, float), np.asarray(params.damping, float)])
 
 
-def perturb_params(params: UR5Params, rng: np.random.Generator, fraction: float = 0.5) -> UR5Params:
-    """Inertial parameters scaled by independent factors in ``[1 - fraction, 1 + fraction]``.
+def perturb_params(
+    params: UR5Params, rng: np.random.Generator, fraction: float = 0.5, inverse: bool = False
+) -> UR5Params:
+    """Inertial parameters scaled by independent factors in ``[1 - fraction, 1 + fraction]``
+    (divided by them with ``inverse=True``: where the truth lies, seen from such an estimate).
 
     Masses, each centre-of-mass coordinate (as an offset of the link size), inertia diagonals,
     armatures and damping; the result stays physically consistent (positive definite inertia).
@@ -83,7 +86,8 @@ def perturb_params(params: UR5Params, rng: np.random.Generator, fraction: float 
         raise ValueError(f"perturbation fraction must be in [0, 1), got {fraction}")
 
     def f(shape: int | tuple[int, ...] = ()) -> Array:
-        return 1.0 + rng.uniform(-fraction, fraction, shape)
+        g = 1.0 + rng.uniform(-fraction, fraction, shape)
+        return 1.0 / g if inverse else g
 
     links = []
     for link in params.links:

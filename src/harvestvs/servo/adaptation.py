@@ -17,33 +17,35 @@ import numpy as np
 
 from harvestvs.servo import _kernels as _k
 from harvestvs.transforms import Array
+from harvestvs.validation import bounded, check_fields
 
 
 @dataclass(frozen=True)
 class AdaptationConfig:
-    """``gamma``: gain; ``box``: half-width of the box in normalized units (0 disables adaptation,
-    ``inf`` disables projection); ``floor``: relative scale floor within a group."""
+    """One adaptive law's gain and projection box."""
 
-    gamma: float = 1.0
-    box: float = 0.6
-    floor: float = 0.1
+    gamma: float = bounded(1.0, ge=0, le=1e6)
+    """Adaptation gain (``Psi^-1 = gamma diag(s)^2``); 0 freezes the estimate."""
+    box: float = bounded(1.5, ge=0, allow_inf=True)
+    """Half-width of the projection box as a multiple of the declared uncertainty's spread of each entry
+    (see :class:`AdaptiveParameter`); 0 freezes the estimate, ``inf`` disables the projection."""
+    floor: float = bounded(0.1, gt=0, le=1)
+    """Relative scale floor within a parameter group."""
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.gamma) or self.gamma < 0:
-            raise ValueError(f"adaptation gamma must be >= 0, got {self.gamma}")
-        if not self.box >= 0:
-            raise ValueError(f"adaptation box must be >= 0, got {self.box}")
-        if not 0 < self.floor <= 1:
-            raise ValueError(f"adaptation floor must be in (0, 1], got {self.floor}")
+        check_fields(self)
 
 
 class AdaptiveParameter:
     """An estimate ``theta_hat`` with its normalized gain and box projection.
 
     ``groups``: integer label per entry (entries of one physical kind share a scale floor).
+    ``spread``: per entry, how far the truth may lie from ``theta0`` under the declared uncertainty
+    (absolute); the box is ``|theta_j - theta0_j| <= box * spread_j``. Without it the box is
+    ``box * s_j`` (normalized units).
     """
 
-    def __init__(self, theta0: Array, groups: Array, cfg: AdaptationConfig) -> None:
+    def __init__(self, theta0: Array, groups: Array, cfg: AdaptationConfig, spread: Array | None = None) -> None:
         theta0 = np.asarray(theta0, dtype=float)
         if not np.all(np.isfinite(theta0)):
             raise ValueError("initial estimate has non-finite entries")
@@ -61,8 +63,16 @@ class AdaptiveParameter:
         scale[scale == 0] = 1.0
         self.scale = scale
         self.gain = cfg.gamma * scale**2
-        self.lo = theta0 - cfg.box * scale
-        self.hi = theta0 + cfg.box * scale
+        if spread is None:
+            half = scale
+        else:
+            half = np.asarray(spread, dtype=float)
+            if half.shape != theta0.shape or not np.all(np.isfinite(half)) or np.any(half < 0):
+                raise ValueError(f"spread must be finite, non-negative and shaped {theta0.shape}")
+        with np.errstate(invalid="ignore"):  # inf * 0 (no projection, entry without spread) stays frozen
+            width = np.where(half > 0, cfg.box * half, 0.0)
+        self.lo = theta0 - width
+        self.hi = theta0 + width
 
     def step(self, direction: Array, dt: float) -> None:
         """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""

@@ -49,6 +49,7 @@ from harvestvs.servo.adaptation import (
 from harvestvs.servo.estimates import Estimates
 from harvestvs.servo.trajectories import TrajectorySample
 from harvestvs.transforms import Array
+from harvestvs.validation import FieldError, bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -97,45 +98,47 @@ class Command(NamedTuple):
 class ControllerConfig:
     """Gains and safeguards. Defaults are the spec's prototype gains (section 7)."""
 
-    lam: float = 3.0
+    lam: float = bounded(3.0, gt=0, le=100)
     """Image error feedback [1/s]."""
-    K1: float | tuple[float, ...] = 2e-4
+    K1: float | tuple[float, ...] = bounded(2e-4, gt=0, le=1e3)
     """Image-error stiffness (scalar or 9 diagonal entries) [N m per (px*px/rad)]."""
-    K2: tuple[float, ...] = (30.0, 30.0, 30.0, 4.0, 4.0, 4.0)
+    K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 4.0, 4.0, 4.0), gt=0, le=1e4, integer=False)
     """Sliding-vector gain [N m s/rad]."""
-    dt: float = 1e-3
+    dt: float = bounded(1e-3, gt=0, le=0.01)
     """Control period [s]."""
-    pinv_damping: float = 1e-3
+    pinv_damping: float = bounded(1e-3, gt=0, lt=1)
     """``eps = pinv_damping * ||Q_hat||_F`` (a cheap upper bound of ``pinv_damping * sigma_max``) of the damped pseudo-inverse."""
-    ddq_r_tau: float = 0.01
+    ddq_r_tau: float = bounded(0.01, gt=0, le=1)
     """Time constant [s] of the dirty derivative giving ``q_ddot_r``."""
-    speed_limit: tuple[float, ...] = tuple(0.8 * v for v in UR5.velocity_limit)
-    """Limit on ``|q_dot_r|`` [rad/s] (scaled uniformly to keep the direction)."""
-    torque_limit: tuple[float, ...] = UR5.torque_limit
-    deadzone_px: float = 0.5
+    speed_limit: tuple[float, ...] = bounded(tuple(0.8 * v for v in UR5.velocity_limit), gt=0, le=10, allow_inf=True, integer=False)
+    """Limit on ``|q_dot_r|`` [rad/s] (scaled uniformly to keep the direction; ``inf``: none)."""
+    torque_limit: tuple[float, ...] = bounded(UR5.torque_limit, gt=0, le=1e3, allow_inf=True, integer=False)
+    """Torque saturation per joint [N m] (``inf``: none)."""
+    deadzone_px: float = bounded(0.5, ge=0, le=100)
     """No kinematic adaptation while the RMS pixel error is below this [px]."""
     freeze_when_saturated: bool = True
     kinematic: AdaptationConfig = field(default_factory=AdaptationConfig)
     mapping: AdaptationConfig = field(default_factory=AdaptationConfig)
-    dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5, box=0.8))
+    dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
     square: bool = False
     """Rigorous square variant: servo ``z = L y`` (6 numbers for 6 joints) with ``L = Q_hat(0)^#`` and
     ``K1_z = Q_hat(0)^T K1 Q_hat(0)``, so ``(L Q_hat)(L Q_hat)^-1 = I`` and ``V_dot <= 0`` holds."""
-    diag_every: int = 10
+    diag_every: int = bounded(10, ge=1, le=100_000)
+    """Steps between updates of the logged ``cond(Q_hat)``, ``V`` and estimate norms."""
 
     def __post_init__(self) -> None:
-        for name in ("lam", "dt", "ddq_r_tau", "pinv_damping"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"ControllerConfig.{name} must be positive, got {v}")
-        if np.any(np.asarray(self.K1) <= 0) or np.size(self.K1) not in (1, 9):
-            raise ValueError(f"ControllerConfig.K1 must be a positive scalar or 9 values, got {self.K1}")
-        if len(self.K2) != 6 or min(self.K2) <= 0:
-            raise ValueError(f"ControllerConfig.K2 must be 6 positive values, got {self.K2}")
-        if self.diag_every < 1:
-            raise ValueError("ControllerConfig.diag_every must be >= 1")
+        check_fields(self)
+        if np.size(self.K1) not in (1, 9):
+            raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
+        for name in ("K2", "speed_limit", "torque_limit"):
+            if len(getattr(self, name)) != 6:
+                raise FieldError("ControllerConfig", name, f"must have 6 entries (one per joint), got {getattr(self, name)!r}")
+
+
+def _spread(estimates: Estimates, name: str) -> Array | None:
+    return None if estimates.spread is None else getattr(estimates.spread, name)
 
 
 def _finite_features(y: Array | None) -> bool:
@@ -159,7 +162,7 @@ class _ServoBase:
         self.K2 = np.asarray(config.K2, float)
         self.tau_lim = np.asarray(config.torque_limit, float)
         self.v_lim = np.asarray(config.speed_limit, float)
-        self.theta_d = AdaptiveParameter(estimates.theta_d, dynamics_groups(), config.dynamic)
+        self.theta_d = AdaptiveParameter(estimates.theta_d, dynamics_groups(), config.dynamic, _spread(estimates, "theta_d"))
         self._dq_r_f: Array | None = None
         self._steps = 0
         self._cond = float("nan")
@@ -275,8 +278,8 @@ class HybridController(_ServoBase):
     def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
         cfg = config or ControllerConfig()
         super().__init__(estimates, cfg, params)
-        self.theta_k = AdaptiveParameter(estimates.theta_k, hybrid_k_groups(), cfg.kinematic)
-        self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping)
+        self.theta_k = AdaptiveParameter(estimates.theta_k, hybrid_k_groups(), cfg.kinematic, _spread(estimates, "theta_k"))
+        self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping, _spread(estimates, "theta_m"))
 
     def _features_ok(self, obs: Observation) -> bool:
         if not obs.valid or obs.y is None or obs.y_f is None or obs.dy_f is None:
@@ -314,7 +317,7 @@ class ReferenceController(_ServoBase):
     def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
         cfg = config or ControllerConfig()
         super().__init__(estimates, cfg, params)
-        self.theta_e = AdaptiveParameter(estimates.theta_e, eih_groups(), cfg.kinematic)
+        self.theta_e = AdaptiveParameter(estimates.theta_e, eih_groups(), cfg.kinematic, _spread(estimates, "theta_e"))
 
     def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
         return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta)

@@ -18,6 +18,7 @@ import numpy as np
 from harvestvs.servo.trajectories import quintic
 from harvestvs.sim.scene import Orchard
 from harvestvs.transforms import Array
+from harvestvs.validation import FieldError, bounded, check_fields
 
 MotionKind = Literal["circle", "rectangle", "static"]
 
@@ -29,30 +30,31 @@ class FruitMotion(Protocol):
 @dataclass(frozen=True)
 class MotionConfig:
     kind: MotionKind = "circle"
-    radius: float = 0.05
+    radius: float = bounded(0.05, ge=0, le=0.5)
     """Circle radius [m]."""
-    frequency: float = 0.2
+    frequency: float = bounded(0.2, ge=0, le=10)
     """Circle frequency [Hz]."""
-    width: float = 0.16
+    width: float = bounded(0.16, ge=0, le=2)
     """Rectangle side along the wall [m]."""
-    height: float = 0.08
+    height: float = bounded(0.08, ge=0, le=1)
     """Rectangle side towards the wall [m]."""
-    speed: float = 0.04
+    speed: float = bounded(0.04, ge=0, le=2)
     """Rectangle path speed [m/s]."""
-    corner: float = 0.015
-    """Rectangle corner radius [m]."""
-    ramp: float = 1.0
+    corner: float = bounded(0.015, ge=0, le=0.5)
+    """Rectangle corner radius [m] (at most half the shorter side)."""
+    ramp: float = bounded(1.0, ge=0, le=60)
     """Smooth start [s]."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("circle", "rectangle", "static"):
-            raise ValueError(f"unknown motion {self.kind!r}; choose circle, rectangle or static")
-        for name in ("radius", "frequency", "width", "height", "speed", "ramp"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"MotionConfig.{name} must be non-negative, got {v}")
-        if not 0 <= self.corner <= 0.5 * min(self.width, self.height):
-            raise ValueError("MotionConfig.corner must be at most half the shorter rectangle side")
+            raise FieldError("MotionConfig", "kind", f"must be circle, rectangle or static, got {self.kind!r}")
+        check_fields(self)
+        if self.corner > 0.5 * min(self.width, self.height):
+            raise FieldError(
+                "MotionConfig", "corner", f"must be at most half the shorter rectangle side, got {self.corner!r}"
+            )
+        if self.kind == "rectangle" and min(self.width, self.height) <= 0:
+            raise FieldError("MotionConfig", "width", "and height must be positive for a rectangle")
 
 
 class StaticMotion:

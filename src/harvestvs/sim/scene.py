@@ -303,9 +303,9 @@ def _aim_arm(T_world_armbase: Array, cam_T_e_c: Array, target: Array, distance: 
 def build_orchard(config: SceneConfig | None = None) -> Orchard:
     """Build and compile the orchard for ``config`` (deterministic for ``config.seed``)."""
     cfg = config or SceneConfig()
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(cfg.layout_seed)
     spec = mujoco.MjSpec()
-    spec.modelname = f"snap_orchard_seed{cfg.seed}"
+    spec.modelname = f"snap_orchard_seed{cfg.layout_seed}"
     spec.compiler.degree = False
     spec.option.timestep = cfg.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST

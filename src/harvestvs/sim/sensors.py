@@ -19,27 +19,32 @@ import numpy as np
 from harvestvs.camera import RGBDCamera
 from harvestvs.sim.scene import Orchard, camera_pose_world
 from harvestvs.transforms import Array, inv_T
+from harvestvs.validation import bounded, check_fields
 
 MM_PER_M = 1000.0
 
 
 @dataclass(frozen=True)
 class SensorConfig:
-    rate_hz: float = 30.0
-    latency_frames: int = 0
-    pixel_noise: float = 0.0
-    depth_noise: float = 0.0
-    dropout: float = 0.0
-    dyf_tau: float = 0.05
-    margin_px: float = 2.0
+    """The feature sensor of both cameras (see the module docstring)."""
+
+    rate_hz: float = bounded(30.0, gt=0, le=1000)
+    """Frame rate [Hz] of both cameras (at most the control rate)."""
+    latency_frames: int = bounded(0, ge=0, le=100)
+    """Frames between capture and availability."""
+    pixel_noise: float = bounded(0.0, ge=0, le=50)
+    """Standard deviation of the pixel coordinates [px]."""
+    depth_noise: float = bounded(0.0, ge=0, le=100)
+    """Depth noise coefficient: ``sigma_d = depth_noise * z^2`` [mm, z in m]."""
+    dropout: float = bounded(0.0, ge=0, lt=1)
+    """Probability that a frame is lost."""
+    dyf_tau: float = bounded(0.05, ge=0, le=10)
+    """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``)."""
+    margin_px: float = bounded(2.0, ge=0, le=200)
+    """A feature closer than this to the image border [px] counts as lost."""
 
     def __post_init__(self) -> None:
-        if not self.rate_hz > 0:
-            raise ValueError(f"SensorConfig.rate_hz must be positive, got {self.rate_hz}")
-        if self.latency_frames < 0 or self.pixel_noise < 0 or self.depth_noise < 0 or self.dyf_tau < 0:
-            raise ValueError("SensorConfig latency, noise and filter constants must be non-negative")
-        if not 0 <= self.dropout < 1:
-            raise ValueError(f"SensorConfig.dropout must be in [0, 1), got {self.dropout}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -76,19 +81,32 @@ class FeatureSensor:
         nan = np.full(9, np.nan)
         self.frame = FeatureFrame(-1.0, nan, nan, np.zeros(9), False)
 
-    def true_features(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
-        """Noise-free (y, y_f) of the current physics state; None where a feature is not visible."""
+    def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
+        """Per camera (eye-in-hand, fixed): the true (9,) projection (None behind the camera) and whether
+        every feature lies inside the image (``margin_px`` from the border)."""
         pts = data.site_xpos[self.site_ids]
-        out: list[Array | None] = []
+        out: list[tuple[Array | None, bool]] = []
         for name, cam in ((self.eih_name, self.eih), ("fixed_cam", self.fixed)):
             T = inv_T(camera_pose_world(self.orchard, data, name))
             x = pts @ T[:3, :3].T + T[:3, 3]
             if np.any(x[:, 2] <= cam.min_depth):
-                out.append(None)
+                out.append((None, False))
                 continue
             y = cam.project(x)
-            out.append(y.ravel() if np.all(cam.in_image(y, self.cfg.margin_px)) else None)
-        return out[0], out[1]
+            out.append((y.ravel(), bool(np.all(cam.in_image(y, self.cfg.margin_px)))))
+        return out
+
+    def true_projection(self, data: mujoco.MjData) -> tuple[Array, Array, bool]:
+        """Noise-free ``(y, y_f, in_image)``: the projection wherever the points are in front of the
+        cameras (NaN behind one), also outside the image, and whether all of them are inside both images."""
+        (y, a), (yf, b) = self._project(data)
+        nan = np.full(9, np.nan)
+        return (nan if y is None else y), (nan if yf is None else yf), a and b
+
+    def true_features(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """Noise-free (y, y_f) of the current physics state; None where a feature is not visible."""
+        (y, a), (yf, b) = self._project(data)
+        return (y if a else None), (yf if b else None)
 
     def _noisy(self, y: Array) -> Array:
         cfg = self.cfg
