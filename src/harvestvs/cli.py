@@ -16,33 +16,75 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import harvestvs
 
 log = logging.getLogger("harvestvs")
+
+EXIT_USAGE = 2
+"""Bad input: a config key, a flag, a path. One line on stderr."""
+EXIT_RENDER = 3
+"""No rendering backend or no display."""
+EXIT_INTERNAL = 70
+"""A bug: one line on stderr, the traceback with -v."""
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``harvestvs run: error: argument --seed: ...``) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(kind: type, lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> Any:
+    """argparse ``type=`` for a finite int/float flag in a range."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be {'an integer' if kind is int else 'a number'}, got {text!r}"
+            ) from None
+        bounds: dict[str, Any] = {"gt" if lo_open else "ge": lo, "le": hi}
+        from harvestvs.validation import Bounds
+
+        reason = Bounds(**bounds).check(value)
+        if reason:
+            raise argparse.ArgumentTypeError(f"{reason.replace(repr(value), repr(text))}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
     """Build the orchard and write a PNG per camera (plus depth) and optionally the compiled XML."""
     import numpy as np
 
+    from harvestvs.experiments.rundir import RunDirError
     from harvestvs.io import atomic_write_bytes, write_png
     from harvestvs.sim.config import SceneConfig
     from harvestvs.sim.render import Renderer
     from harvestvs.sim.scene import build_orchard
 
     cfg = SceneConfig(seed=args.seed, apples_per_tree=args.apples_per_tree)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: exists and is not a directory")
+    xml = Path(args.export_xml) if args.export_xml else None
+    if xml is not None and (xml.is_dir() or str(args.export_xml).endswith(("/", "\\"))):
+        raise RunDirError(f"--export-xml {xml}: is a directory; give a file name (e.g. {xml / 'orchard.xml'})")
     orchard = build_orchard(cfg)
     data = orchard.make_data()
     if args.settle > 0:
         from harvestvs.sim.holding import hold_arms
 
         hold_arms(orchard, data, duration=args.settle)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.export_xml:
-        xml = Path(args.export_xml)
+    if xml is not None:
         # the model comes from MjSpec, not an XML file, so mj_saveLastXML has nothing to save: the
         # spec writes the same compiled model (meshes inline) and it reloads with MjModel.from_xml_path
         atomic_write_bytes(xml, orchard.spec.to_xml().encode())
@@ -57,7 +99,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
                 img = (255 * (1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1))).astype(np.uint8)
                 write_png(out / f"{name}_depth.png", img)
                 np.save(out / f"{name}_depth.npy", frame.depth)
-    print(f"wrote {len(orchard.cameras)} camera views of seed {cfg.seed} to {out}")
+    print(f"wrote {len(orchard.cameras)} camera views of seed {cfg.layout_seed} to {out}")
     return 0
 
 
@@ -69,13 +111,33 @@ def _base_dict(config: str | None) -> tuple[dict[str, Any], str]:
     return read_toml(config), str(config)
 
 
+def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dict[str, Any], Any]:
+    """A config file is a run template plus optional ``[reproduce]`` and ``[sweep]`` tables: split them,
+    checking the extra tables' keys (so ``[reproduce] sedes = 3`` in any file is an error, not ignored)."""
+    from harvestvs.experiments.config import ConfigError, from_dict
+    from harvestvs.experiments.reproduce import ReproduceConfig
+    from harvestvs.experiments.sweep import spec_from_table
+
+    data = dict(data)
+    rep = data.pop("reproduce", {})
+    if not isinstance(rep, dict):
+        raise ConfigError(f"{where}: 'reproduce' must be a table, got {rep!r}")
+    if "run" in rep:
+        raise ConfigError(
+            f"{where}: unknown key 'reproduce.run' (the run template is the file's top-level keys and tables)"
+        )
+    from_dict(ReproduceConfig, rep, where, prefix="reproduce.")
+    sweep = data.pop("sweep", None)
+    spec = spec_from_table(sweep, where) if sweep is not None else None
+    return data, rep, spec
+
+
 def _run_config(args: argparse.Namespace) -> Any:
     from harvestvs.experiments.closed_loop import RunConfig
     from harvestvs.experiments.config import apply_overrides, from_dict
 
     base, where = _base_dict(args.config)
-    base.pop("reproduce", None)  # a reproduce or sweep file is also a valid run template
-    base.pop("sweep", None)
+    base, _, _ = _split_tables(base, where)  # a reproduce or sweep file is also a valid run template
     sets = []
     for flag, key in (
         ("controller", "controller"),
@@ -92,29 +154,31 @@ def _run_config(args: argparse.Namespace) -> Any:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """One closed-loop run: DIR/config.json first, then trajectory.npz, metrics.json and figures."""
+    """One closed-loop run: DIR/config.json and config.toml first, then trajectory.npz, figures, metrics.json last."""
     from tqdm import tqdm
 
     from harvestvs.experiments.closed_loop import run_closed_loop
     from harvestvs.experiments.plots import run_figures
-    from harvestvs.experiments.rundir import write_config, write_result
+    from harvestvs.experiments.rundir import locked, prepare, write_config, write_metrics, write_series
 
     cfg = _run_config(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").unlink(missing_ok=True)  # a stale result must not look like this run's
-    write_config(out, cfg, {"source": args.config})
-    label = f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}"
-    with tqdm(
-        total=100, desc=label, unit="%", disable=args.quiet, bar_format="{l_bar}{bar}| {elapsed}<{remaining}"
-    ) as bar:
+    with locked(Path(args.out)) as out:
+        prepare(out)
+        write_config(out, cfg, {"source": args.config})
+        label = f"{cfg.controller}/{cfg.motion.kind}/seed {cfg.seed}"
+        with tqdm(
+            total=100, desc=label, unit="%", disable=args.quiet, bar_format="{l_bar}{bar}| {elapsed}<{remaining}"
+        ) as bar:
 
-        def progress(frac: float) -> None:
-            bar.update(round(100 * frac) - bar.n)
+            def progress(frac: float) -> None:
+                bar.update(round(100 * frac) - bar.n)
 
-        result = run_closed_loop(cfg, progress, video=out / "run.mp4" if args.video else None, video_fps=args.video_fps)
-    write_result(out, result)
-    run_figures(result.series, out / "figures", f"{cfg.controller}, {cfg.motion.kind}")
+            result = run_closed_loop(
+                cfg, progress, video=out / "run.mp4" if args.video else None, video_fps=args.video_fps
+            )
+        write_series(out, result)
+        run_figures(result.series, out / "figures", f"{cfg.controller}, {cfg.motion.kind}")
+        write_metrics(out, result)
     keys = (
         "steady_rms_px",
         "steady_rms_depth_mm",
@@ -124,19 +188,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         "wall_time_s",
     )
     print(json.dumps({k: result.metrics[k] for k in keys}, indent=1))
-    print(f"wrote {out}/ (config.json, trajectory.npz, metrics.json, figures/{', run.mp4' if args.video else ''})")
+    print(
+        f"wrote {out}/ (config.json, config.toml, trajectory.npz, figures/, metrics.json{', run.mp4' if args.video else ''})"
+    )
     return 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Redraw figures from saved data (a run directory or a reproduce directory)."""
     from harvestvs.experiments.plots import comparison_figures, run_figures
-    from harvestvs.experiments.rundir import load_series
+    from harvestvs.experiments.rundir import RunDirError, load_config, load_series
 
     root = Path(args.run_dir)
-    if (root / "trajectory.npz").is_file():
-        cfg = json.loads((root / "config.json").read_text())["run"] if (root / "config.json").is_file() else {}
-        label = f"{cfg.get('controller', '')}, {cfg.get('motion', {}).get('kind', '')}".strip(", ")
+    if not root.is_dir():
+        raise RunDirError(f"{root}: not a directory")
+    if (root / "trajectory.npz").exists():
+        run = load_config(root).get("run", {})
+        motion = run.get("motion", {})
+        label = f"{run.get('controller', '')}, {motion.get('kind', '') if isinstance(motion, dict) else ''}".strip(", ")
         paths = run_figures(load_series(root), root / "figures", label)
     elif (root / "runs").is_dir():
         paths = []
@@ -145,11 +214,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
             re = sorted((root / "runs").glob(f"{motion}_reference_s*"))
             if hy and re:
                 paths += comparison_figures(load_series(hy[0]), load_series(re[0]), motion, root / "figures")
+        if not paths:
+            raise RunDirError(f"{root}/runs: no finished hybrid and reference runs of one motion to compare")
     else:
-        raise FileNotFoundError(f"{root} is neither a run directory (trajectory.npz) nor a reproduce directory (runs/)")
+        raise RunDirError(f"{root}: neither a run directory (trajectory.npz) nor a reproduce directory (runs/)")
     for p in paths:
         print(p)
     return 0
+
+
+def _interrupted(what: str, done: int, out: Path) -> int:
+    print(
+        f"harvestvs {what}: interrupted; {done} finished runs kept, partial summary in {out}/; "
+        "the same command resumes",
+        file=sys.stderr,
+    )
+    return EXIT_INTERRUPTED
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -158,16 +238,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from harvestvs.experiments.batch import BatchInterrupted
     from harvestvs.experiments.closed_loop import RunConfig
     from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
     from harvestvs.experiments.reproduce import ReproduceConfig, markdown_table, reproduce
+    from harvestvs.validation import FieldError
 
     base, where = _base_dict(args.config)
-    rep = base.pop("reproduce", {})
-    run = from_dict(RunConfig, apply_overrides(base, list(args.set or []), where), where)
+    base, rep, _ = _split_tables(base, where)
+    sets = list(args.set or [])
     if args.duration is not None:
-        run = dataclasses.replace(run, duration=args.duration)
-    rep_cfg = from_dict(ReproduceConfig, {k: v for k, v in rep.items() if k != "run"}, f"{where} [reproduce]")
+        sets.append(f"duration={json.dumps(args.duration)}")
+    run = from_dict(RunConfig, apply_overrides(base, sets, where), where)
+    rep_cfg = from_dict(ReproduceConfig, rep, where, prefix="reproduce.")
     changes: dict[str, Any] = {"run": run}
     if args.seeds is not None:
         changes["seeds"] = args.seeds
@@ -175,8 +258,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         changes["workers"] = args.workers
     try:
         rep_cfg = dataclasses.replace(rep_cfg, **changes)
-    except ValueError as err:
-        raise ConfigError(f"reproduce: {err}") from err
+    except FieldError as err:
+        raise ConfigError(f"reproduce: --{err.key.replace('_', '-')} {err.reason}") from err
     out = Path(args.out)
     jobs = rep_cfg.jobs()
     with tqdm(total=len(jobs), desc="reproduce", unit="run", disable=args.quiet) as bar:
@@ -186,7 +269,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"{name}: {rms:.2f} px" if isinstance(rms, float) else name)
             bar.update(1)
 
-        rows = reproduce(rep_cfg, out, on_done=done)
+        try:
+            rows = reproduce(rep_cfg, out, on_done=done)
+        except BatchInterrupted as stop:
+            bar.close()
+            return _interrupted("reproduce", len(stop.results), out)
     print(markdown_table(rows))
     print(f"wrote {out}/summary.json, summary.md, figures/ and runs/")
     return 0
@@ -195,21 +282,32 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from harvestvs.experiments.batch import BatchInterrupted
     from harvestvs.experiments.config import ConfigError, read_toml
-    from harvestvs.experiments.sweep import SweepSpec, base_from_file, parse_grid, parse_ranges, run_sweep
+    from harvestvs.experiments.sweep import SweepSpec, parse_grid, parse_ranges, run_sweep
 
-    data = read_toml(args.config)
-    base, spec = base_from_file(data)
+    where = str(args.config)
+    base, _, spec = _split_tables(read_toml(args.config), where)
+    if args.grid and args.random:
+        raise ConfigError("--grid and --random exclude each other: a sweep is a grid or a Monte-Carlo study")
+    if args.param and not args.random:
+        raise ConfigError("--param goes with --random N")
     if args.grid:
         spec = SweepSpec(grid=parse_grid(args.grid))
     if args.random:
         if not args.param:
             raise ConfigError("--random N needs at least one --param key=lo:hi")
         spec = SweepSpec(random=parse_ranges(args.param), n=args.random, seed=args.random_seed)
+    if spec is None:
+        raise ConfigError(f"{where}: no [sweep] table, and neither --grid nor --random given")
     trials = spec.trials()
     with tqdm(total=len(trials), desc="sweep", unit="trial", disable=args.quiet) as bar:
-        rows = run_sweep(base, spec, Path(args.out), str(args.config), args.backend, args.address, args.workers,
-                         on_done=lambda n, m: bar.update(1))  # fmt: skip
+        try:
+            rows = run_sweep(base, spec, Path(args.out), where, args.backend, args.address, args.workers,
+                             on_done=lambda n, m: bar.update(1))  # fmt: skip
+        except BatchInterrupted as stop:
+            bar.close()
+            return _interrupted("sweep", len(stop.results), Path(args.out))
     print(f"{len(rows)} trials in {args.out}/results.csv")
     return 0
 
@@ -222,19 +320,21 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="harvestvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = _Parser(prog="harvestvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"harvestvs {harvestvs.__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("scene", help="render the orchard digital twin from every camera")
-    s.add_argument("--seed", type=int, default=0, help="scene seed (layout, apple shapes and colours)")
+    s.add_argument(
+        "--seed", type=_number(int, 0, 2**31 - 1), default=0, help="scene seed (layout, apple shapes and colours)"
+    )
     s.add_argument("--out", default="out/scene", help="output folder for the PNGs")
     s.add_argument("--export-xml", default=None, metavar="PATH", help="also write the compiled model as MJCF")
-    s.add_argument("--apples-per-tree", type=int, default=5)
-    s.add_argument("--settle", type=float, default=0.5, help="seconds of simulation (arms held) before rendering")
+    s.add_argument("--apples-per-tree", type=_number(int, 0, 50), default=5)
+    s.add_argument(
+        "--settle", type=_number(float, 0, 60), default=0.5, help="seconds of simulation (arms held) before rendering"
+    )
     s.set_defaults(func=cmd_scene)
 
     def run_flags(r: argparse.ArgumentParser) -> None:
@@ -245,14 +345,16 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument(
             "--trajectory", choices=["spiral", "static"], default=None, help="desired image (default: spiral)"
         )
-        r.add_argument("--seed", type=int, default=None, help="scene and initial-estimate seed")
-        r.add_argument("--duration", type=float, default=None, help="simulated seconds (default 20)")
+        r.add_argument("--seed", type=_number(int, 0, 2**31 - 1), default=None, help="scene and initial-estimate seed")
+        r.add_argument(
+            "--duration", type=_number(float, 0.01, 3600), default=None, help="simulated seconds (default 20)"
+        )
 
     r = sub.add_parser("run", help="one closed-loop visual-servoing run in the orchard")
     run_flags(r)
     r.add_argument("--out", default="runs/run", help="run directory")
     r.add_argument("--video", action="store_true", help="also write run.mp4 (overview + camera views)")
-    r.add_argument("--video-fps", type=float, default=10.0)
+    r.add_argument("--video-fps", type=_number(float, 0, 120, lo_open=True), default=10.0)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
@@ -263,9 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper: both motions x both controllers x N seeds, figures, summary")
     rp.add_argument("config", nargs="?", default=None, help="TOML with a [reproduce] table and the run template")
     rp.add_argument("--out", default="runs/reproduce")
-    rp.add_argument("--seeds", type=int, default=None, help="seeds per (motion, controller) (default 10)")
-    rp.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default 20)")
-    rp.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
+    rp.add_argument(
+        "--seeds", type=_number(int, 1, 10_000), default=None, help="seeds per (motion, controller) (default 10)"
+    )
+    rp.add_argument(
+        "--duration", type=_number(float, 0.01, 3600), default=None, help="simulated seconds per run (default 20)"
+    )
+    rp.add_argument("--workers", type=_number(int, 0, 1024), default=None, help="processes (default 0: every core)")
     rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a run-template key")
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_reproduce)
@@ -274,12 +380,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("config", help="TOML: the base run plus an optional [sweep] table")
     sw.add_argument("--out", default="runs/sweep")
     sw.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="grid axis (repeatable)")
-    sw.add_argument("--random", type=int, default=0, metavar="N", help="N Monte-Carlo trials")
+    sw.add_argument("--random", type=_number(int, 1, 20_000), default=0, metavar="N", help="N Monte-Carlo trials")
     sw.add_argument("--param", action="append", metavar="KEY=LO:HI", help="random range (repeatable)")
-    sw.add_argument("--random-seed", type=int, default=0)
+    sw.add_argument("--random-seed", type=_number(int, 0, 2**63 - 1), default=0)
     sw.add_argument("--backend", choices=["local", "ray"], default="local")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
-    sw.add_argument("--workers", type=int, default=None, help="local processes (default: every core)")
+    sw.add_argument(
+        "--workers", type=_number(int, 0, 1024), default=None, help="local processes (default 0: every core)"
+    )
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=cmd_sweep)
 
@@ -291,24 +399,35 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from harvestvs._gl import RenderBackendError
+    from harvestvs.experiments.view import NoDisplayError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
+
+    def fail(code: int, msg: object) -> int:
+        text = " ".join(str(msg).split())  # one line, whatever the message
+        print(f"harvestvs {args.command}: error: {text}", file=sys.stderr)
+        return code
+
     try:
         return int(args.func(args))
-    except (ValueError, KeyError, FileNotFoundError) as err:
-        msg = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"harvestvs {args.command}: error: {msg}", file=sys.stderr)
-        return 2
-    except (RenderBackendError, RuntimeError) as err:
-        print(f"harvestvs {args.command}: error: {err}", file=sys.stderr)
-        return 3
     except KeyboardInterrupt:
         print(f"harvestvs {args.command}: interrupted; finished runs are kept and a rerun resumes", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except (RenderBackendError, NoDisplayError) as err:
+        return fail(EXIT_RENDER, err)
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        return fail(EXIT_USAGE, f"{where}{err.strerror or err}")
+    except (ValueError, KeyError) as err:
+        return fail(EXIT_USAGE, err.args[0] if isinstance(err, KeyError) and err.args else err)
+    except Exception as err:
+        if args.verbose:
+            raise
+        return fail(EXIT_INTERNAL, f"internal error ({type(err).__name__}: {err}); rerun with -v for the traceback")
 
 
 if __name__ == "__main__":

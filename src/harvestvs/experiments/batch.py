@@ -2,20 +2,31 @@
 
 A run whose ``metrics.json`` exists is finished and is not run again; ``metrics.json`` is
 written last and atomically, so an interrupted run simply runs again.
+
+Interruption: Ctrl-C (SIGINT to the process group) reaches only the parent; workers ignore it. The
+parent terminates the workers (in-flight runs are discarded, queued ones never start) and raises
+:class:`BatchInterrupted` with what finished, so the caller can write a partial summary. Workers
+also exit by themselves when the parent dies (``kill -9``): no orphan keeps running trials.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
+import multiprocessing as mp
 import os
+import signal
+import threading
+import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
-from harvestvs.experiments.rundir import write_config, write_result
+from harvestvs.experiments.rundir import locked, prepare, write_config, write_result
+
+OnDone = Callable[[str, dict[str, Any]], None]
 
 
 @dataclass(frozen=True)
@@ -24,15 +35,51 @@ class Job:
     config: RunConfig
 
 
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a batch: ``results`` holds the metrics of the runs that finished."""
+
+    def __init__(self, results: dict[str, dict[str, Any]]) -> None:
+        super().__init__(f"interrupted after {len(results)} finished runs")
+        self.results = results
+
+
 def _run_one(job: Job, root: str) -> tuple[str, dict[str, Any]]:
     import harvestvs  # noqa: F401  (GL backend choice in the worker)
 
-    out = Path(root) / job.name
-    out.mkdir(parents=True, exist_ok=True)
-    write_config(out, job.config)
-    result = run_closed_loop(job.config)
-    write_result(out, result)
+    with locked(Path(root) / job.name) as out:
+        prepare(out)
+        write_config(out, job.config)
+        result = run_closed_loop(job.config)
+        write_result(out, result)
     return job.name, result.metrics
+
+
+def _run_star(args: tuple[Job, str]) -> tuple[str, dict[str, Any]]:
+    return _run_one(*args)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this worker exit when process ``parent`` goes away (prctl on Linux, a watchdog everywhere)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="harvestvs-parent-watch", daemon=True).start()
+
+
+def _init_worker(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _die_with_parent(parent)
 
 
 def finished(root: Path, name: str) -> dict[str, Any] | None:
@@ -41,7 +88,7 @@ def finished(root: Path, name: str) -> dict[str, Any] | None:
         return None
     try:
         return dict(json.loads(path.read_text()))
-    except (OSError, json.JSONDecodeError):
+    except (OSError, json.JSONDecodeError, TypeError, ValueError):
         return None
 
 
@@ -49,9 +96,12 @@ def run_jobs(
     jobs: Iterable[Job],
     root: Path,
     workers: int | None = None,
-    on_done: Callable[[str, dict[str, Any]], None] | None = None,
+    on_done: OnDone | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Run every job not finished yet under ``root``; returns metrics by job name (finished ones included)."""
+    """Run every job not finished yet under ``root``; returns metrics by job name (finished ones included).
+
+    Raises :class:`BatchInterrupted` (with the finished results) on Ctrl-C.
+    """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}
@@ -65,18 +115,30 @@ def run_jobs(
         else:
             todo.append(job)
     n = workers or min(len(todo), os.cpu_count() or 1) or 1
-    if n <= 1:
-        for job in todo:
-            name, metrics = _run_one(job, str(root))
-            results[name] = metrics
-            if on_done:
-                on_done(name, metrics)
+
+    def record(name: str, metrics: dict[str, Any]) -> None:
+        results[name] = metrics
+        if on_done:
+            on_done(name, metrics)
+
+    if n <= 1 or len(todo) <= 1:
+        try:
+            for job in todo:
+                record(*_run_one(job, str(root)))
+        except KeyboardInterrupt:
+            raise BatchInterrupted(results) from None
         return results
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        futures = [pool.submit(_run_one, job, str(root)) for job in todo]
-        for fut in as_completed(futures):
-            name, metrics = fut.result()
-            results[name] = metrics
-            if on_done:
-                on_done(name, metrics)
+    pool = mp.get_context().Pool(processes=min(n, len(todo)), initializer=_init_worker, initargs=(os.getpid(),))
+    try:
+        for name, metrics in pool.imap_unordered(_run_star, [(job, str(root)) for job in todo]):
+            record(name, metrics)
+        pool.close()
+    except KeyboardInterrupt:
+        pool.terminate()  # in-flight runs are discarded; their directories have no metrics.json
+        raise BatchInterrupted(results) from None
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
     return results

@@ -83,18 +83,26 @@ class RunConfig:
         check_fields(self)
         if self.steady_from >= self.duration:
             raise FieldError(
-                "RunConfig", "steady_from", f"must be before the end of the run (duration {self.duration:g} s), got {self.steady_from:g}; "
-                "set it too (e.g. --set steady_from=0.5)"
+                "RunConfig",
+                "steady_from",
+                f"must be before the end of the run (duration {self.duration:g} s), got {self.steady_from:g}; "
+                "set it too (e.g. --set steady_from=0.5)",
             )
         if self.log_every * self.gains.dt > self.duration:
-            raise FieldError("RunConfig", "log_every", f"logs less than one sample in {self.duration:g} s, got {self.log_every}")
+            raise FieldError(
+                "RunConfig", "log_every", f"logs less than one sample in {self.duration:g} s, got {self.log_every}"
+            )
         if self.sensor.rate_hz * self.gains.dt > 1.0 + 1e-9:
             raise FieldError(
-                "RunConfig", "sensor.rate_hz", f"must be at most the control rate {1 / self.gains.dt:g} Hz, got {self.sensor.rate_hz:g}"
+                "RunConfig",
+                "sensor.rate_hz",
+                f"must be at most the control rate {1 / self.gains.dt:g} Hz, got {self.sensor.rate_hz:g}",
             )
         if abs(self.scene.timestep - self.gains.dt) > 1e-12:
             raise FieldError(
-                "RunConfig", "scene.timestep", f"must equal the control period gains.dt = {self.gains.dt:g} s, got {self.scene.timestep:g}"
+                "RunConfig",
+                "scene.timestep",
+                f"must equal the control period gains.dt = {self.gains.dt:g} s, got {self.scene.timestep:g}",
             )
 
     @property

@@ -15,18 +15,19 @@ from typing import Any, Literal
 
 import numpy as np
 
-from harvestvs.experiments.batch import Job, run_jobs
+from harvestvs.experiments.batch import BatchInterrupted, Job, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.plots import comparison_figures
-from harvestvs.experiments.rundir import load_series, write_json
+from harvestvs.experiments.rundir import load_series, locked, write_json
 from harvestvs.io import atomic_write_bytes
 from harvestvs.sim.motions import MotionKind
 from harvestvs.validation import FieldError, bounded, check_fields
 
 SUMMARY_KEYS = (
     "motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
-    "convergence_time_s_mean", "saturation_fraction_max", "stable_runs",
+    "convergence_time_s_mean", "converged_runs", "saturation_fraction_max", "stable_runs",
 )  # fmt: skip
+"""Columns of ``summary.md``. ``convergence_time_s_mean`` is the mean over the ``converged_runs`` only."""
 
 
 @dataclass(frozen=True)
@@ -62,29 +63,41 @@ class ReproduceConfig:
         return out
 
 
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def _mean(xs: list[float]) -> float:
     arr = np.asarray(xs, float)
     return float(np.nanmean(arr)) if np.any(np.isfinite(arr)) else float("nan")
 
 
 def summarize(cfg: ReproduceConfig, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (motion, controller) over the seeds that finished (``seeds``; ``seeds_planned`` were asked).
+
+    Means and maxima skip undefined values (a run whose features went behind the camera), but
+    ``stable_runs`` and ``converged_runs`` count every finished run, so a row never looks better
+    than its worst seed without saying so.
+    """
     rows = []
     for motion in cfg.motions:
         for ctrl in cfg.controllers:
-            ms = [results[f"{motion}_{ctrl}_s{s}"] for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)]
-            rms = [m["steady_rms_px"] if m["steady_rms_px"] is not None else float("nan") for m in ms]
+            names = [f"{motion}_{ctrl}_s{s}" for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)]
+            ms = [results[n] for n in names if n in results]
+            rms = [_num(m.get("steady_rms_px")) for m in ms]
+            conv = [_num(m.get("convergence_time_s")) for m in ms]
             rows.append(
                 {
                     "motion": motion,
                     "controller": ctrl,
                     "seeds": len(ms),
+                    "seeds_planned": len(names),
                     "steady_rms_px_mean": _mean(rms),
                     "steady_rms_px_max": float(np.nanmax(rms)) if np.any(np.isfinite(rms)) else float("nan"),
-                    "steady_rms_depth_mm_mean": _mean([m["steady_rms_depth_mm"] or float("nan") for m in ms]),
-                    "convergence_time_s_mean": _mean(
-                        [m["convergence_time_s"] if m["convergence_time_s"] is not None else float("nan") for m in ms]
-                    ),
-                    "saturation_fraction_max": float(max(m["saturation_fraction"] for m in ms)),
+                    "steady_rms_depth_mm_mean": _mean([_num(m.get("steady_rms_depth_mm")) for m in ms]),
+                    "convergence_time_s_mean": _mean(conv),
+                    "converged_runs": int(np.sum(np.isfinite(conv))),
+                    "saturation_fraction_max": float(max((m["saturation_fraction"] for m in ms), default=float("nan"))),
                     "stable_runs": int(sum(bool(m["stable"]) for m in ms)),
                 }
             )
@@ -104,20 +117,36 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_summary(cfg: ReproduceConfig, out: Path, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """``summary.json`` and ``summary.md`` of what finished (partial when runs are missing)."""
+    rows = summarize(cfg, results)
+    write_json(out / "summary.json", rows)
+    done, planned = sum(r["seeds"] for r in rows), sum(r["seeds_planned"] for r in rows)
+    note = (
+        "" if done == planned else f"\nPartial: {done} of {planned} runs finished; rerun the same command to resume.\n"
+    )
+    atomic_write_bytes(out / "summary.md", (markdown_table(rows) + note).encode())
+    return rows
+
+
 def reproduce(
     cfg: ReproduceConfig, out: Path, on_done: Callable[[str, dict[str, Any]], None] | None = None
 ) -> list[dict[str, Any]]:
-    """Run (or resume) every job, then write figures, ``summary.json`` and ``summary.md``."""
+    """Run (or resume) every job, then write figures, ``summary.json`` and ``summary.md``.
+
+    On Ctrl-C the summary of the finished runs is written before :class:`BatchInterrupted` propagates.
+    """
     out = Path(out)
-    jobs = cfg.jobs()
-    results = run_jobs(jobs, out / "runs", workers=cfg.workers or None, on_done=on_done)
-    rows = summarize(cfg, results)
-    s0 = cfg.first_seed
-    for motion in cfg.motions:
-        if "hybrid" in cfg.controllers and "reference" in cfg.controllers:
-            prop = load_series(out / "runs" / f"{motion}_hybrid_s{s0}")
-            ref = load_series(out / "runs" / f"{motion}_reference_s{s0}")
-            comparison_figures(prop, ref, motion, out / "figures")
-    write_json(out / "summary.json", rows)
-    atomic_write_bytes(out / "summary.md", markdown_table(rows).encode())
-    return rows
+    with locked(out):
+        try:
+            results = run_jobs(cfg.jobs(), out / "runs", workers=cfg.workers or None, on_done=on_done)
+        except BatchInterrupted as stop:
+            write_summary(cfg, out, stop.results)
+            raise
+        s0 = cfg.first_seed
+        for motion in cfg.motions:
+            if "hybrid" in cfg.controllers and "reference" in cfg.controllers:
+                prop = load_series(out / "runs" / f"{motion}_hybrid_s{s0}")
+                ref = load_series(out / "runs" / f"{motion}_reference_s{s0}")
+                comparison_figures(prop, ref, motion, out / "figures")
+        return write_summary(cfg, out, results)

@@ -1,16 +1,26 @@
-"""Run directories: the resolved config first, then the time series and the metrics, each written atomically.
+"""Run directories: the resolved config first, then the time series, the figures and the metrics, each
+written atomically, under a lock so two runs never write into one directory.
 
 DIR/config.json       resolved RunConfig + seed, package version, git revision (written before the run)
+DIR/config.toml       the same run as a config file: ``harvestvs run DIR/config.toml`` replays it bit for bit
 DIR/trajectory.npz    the logged time series (``t``, ``y``, ``y_d``, ``tau``, ...)
+DIR/figures/          figures drawn from the time series
 DIR/metrics.json      the run's metrics (written last: its presence means the run completed)
+DIR/.lock             held (``flock``) while a process writes the directory
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
+import fcntl
 import io
 import json
+import os
 import subprocess
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +28,27 @@ import numpy as np
 
 import harvestvs
 from harvestvs.experiments.closed_loop import RunConfig, RunResult
+from harvestvs.experiments.config import dump_toml, to_dict
 from harvestvs.io import atomic_write_bytes
+
+RUN_FILES = ("config.json", "config.toml", "trajectory.npz", "metrics.json", "run.mp4")
+SERIES_SHAPES: dict[str, tuple[int, ...]] = {
+    "t": (),
+    "y": (9,),
+    "y_d": (9,),
+    "tau": (6,),
+    "cond_Q": (),
+    "theta_norms": (3,),
+}
+"""Arrays ``trajectory.npz`` must hold, with their per-sample shape (what ``plot`` needs)."""
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot be used or read, with the path in the message."""
+
+
+class RunDirBusy(RunDirError):
+    """Another process holds the run directory's lock."""
 
 
 def _jsonable(x: Any) -> Any:
@@ -29,11 +59,11 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return x.tolist()
+        return _jsonable(x.tolist())
     if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
+        return _jsonable(x.item())
     if isinstance(x, float) and not np.isfinite(x):
-        return None if np.isnan(x) else (1e308 if x > 0 else -1e308)
+        return None  # JSON has no NaN or inf; metrics say undefined with null (and a flag beside it)
     return x
 
 
@@ -51,21 +81,126 @@ def write_json(path: Path, payload: Any) -> None:
     atomic_write_bytes(path, (json.dumps(_jsonable(payload), indent=2, allow_nan=False) + "\n").encode())
 
 
+def prepare(out: Path) -> Path:
+    """Make ``out`` a usable run directory before anything runs: a directory (created if missing), with
+    no entry of the wrong kind where the run will write (``figures`` a file, ``metrics.json`` a folder).
+    A stale ``metrics.json`` is removed so an unfinished run never looks complete."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as err:
+        raise RunDirError(f"{out}: a part of the path is a file, not a directory") from err
+    except NotADirectoryError as err:
+        raise RunDirError(f"{out}: a part of the path is a file, not a directory") from err
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise RunDirError(f"{out}: not writable")
+    for name in RUN_FILES:
+        p = out / name
+        if p.exists() and not p.is_file():
+            raise RunDirError(f"{p}: exists and is not a file")
+    if (out / "figures").exists() and not (out / "figures").is_dir():
+        raise RunDirError(f"{out / 'figures'}: exists and is not a directory")
+    (out / "metrics.json").unlink(missing_ok=True)
+    return out
+
+
+@contextmanager
+def locked(out: Path) -> Iterator[Path]:
+    """Hold an exclusive lock on run directory ``out`` (created if missing) for the duration of the block.
+
+    A second process that tries meanwhile gets :class:`RunDirBusy` at once. The lock is an ``flock``
+    on ``out/.lock``, so it goes away with the process, also after ``kill -9``.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as err:
+        raise RunDirError(f"{out}: a part of the path is a file, not a directory") from err
+    path = out / ".lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise RunDirBusy(
+                f"{out}: in use by another harvestvs process (pid {holder}); wait for it to finish or use another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield out
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
 def write_config(out: Path, cfg: RunConfig, extra: dict[str, Any] | None = None) -> None:
-    meta = {"harvestvs_version": harvestvs.__version__, "git_revision": git_revision(), "seed": cfg.seed}
+    """``config.json`` (resolved config and provenance) and ``config.toml`` (replayable), before the run."""
+    meta = {
+        "harvestvs_version": harvestvs.__version__,
+        "git_revision": git_revision(),
+        "seed": cfg.seed,
+        "scene_seed": cfg.scene_seed,
+    }
     write_json(Path(out) / "config.json", {"meta": meta | (extra or {}), "run": cfg})
+    header = f"# harvestvs {harvestvs.__version__}: replay with `harvestvs run {Path(out) / 'config.toml'} --out DIR`\n"
+    atomic_write_bytes(Path(out) / "config.toml", (header + dump_toml(to_dict(cfg))).encode())
 
 
-def write_result(out: Path, result: RunResult) -> None:
+def write_series(out: Path, result: RunResult) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **result.series)  # type: ignore[arg-type]
     atomic_write_bytes(Path(out) / "trajectory.npz", buf.getvalue())
+
+
+def write_metrics(out: Path, result: RunResult) -> None:
+    """``metrics.json``: the last file of a run; call it after everything else is safely written."""
     write_json(Path(out) / "metrics.json", result.metrics)
 
 
+def write_result(out: Path, result: RunResult) -> None:
+    """Time series, then metrics (metrics last)."""
+    write_series(out, result)
+    write_metrics(out, result)
+
+
 def load_series(run_dir: Path) -> dict[str, np.ndarray]:
+    """The time series of a run directory, checked: every array ``plot`` needs, with consistent shapes."""
     path = Path(run_dir) / "trajectory.npz"
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: is {run_dir} a finished run directory?")
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+        raise RunDirError(f"{path}: not found (is {run_dir} a finished run directory?)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            series = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
+        raise RunDirError(f"{path}: not a readable trajectory file ({type(err).__name__}: {err})") from err
+    missing = [k for k in SERIES_SHAPES if k not in series]
+    if missing:
+        raise RunDirError(f"{path}: missing arrays {missing} (not a harvestvs trajectory file?)")
+    n = len(series["t"]) if series["t"].ndim == 1 else -1
+    if n < 1:
+        raise RunDirError(f"{path}: 't' must be a non-empty 1-D array, got shape {series['t'].shape}")
+    for k, shape in SERIES_SHAPES.items():
+        a = series[k]
+        if a.shape != (n, *shape) or not np.issubdtype(a.dtype, np.number):
+            raise RunDirError(f"{path}: '{k}' has shape {a.shape} ({a.dtype}), expected {(n, *shape)} numbers")
+    return series
+
+
+def load_config(run_dir: Path) -> dict[str, Any]:
+    """The ``config.json`` of a run directory (``{}`` if there is none), with a clear error when corrupt."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunDirError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(data, dict) or not isinstance(data.get("run", {}), dict):
+        raise RunDirError(f"{path}: not a harvestvs run config (no 'run' table)")
+    return data

@@ -26,14 +26,16 @@ from typing import Any, Literal
 
 import numpy as np
 
-from harvestvs.experiments.batch import Job, finished, run_jobs
+from harvestvs.experiments.batch import BatchInterrupted, Job, finished, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
-from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, to_dict
+from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
+from harvestvs.experiments.rundir import locked
 from harvestvs.io import atomic_write_bytes
 
 METRIC_COLUMNS = (
     "steady_rms_px", "steady_max_px", "steady_rms_depth_mm", "convergence_time_s", "final_error_px",
-    "final_error_mm", "saturation_fraction", "max_cond_Q", "stable", "wall_time_s",
+    "final_error_mm", "saturation_fraction", "max_cond_Q", "converged", "features_lost_fraction",
+    "steady_undefined_samples", "stable", "wall_time_s",
 )  # fmt: skip
 
 
@@ -48,6 +50,10 @@ class Trial:
         return f"{self.index:04d}_{digest}"
 
 
+MAX_TRIALS = 20_000
+"""Most trials one sweep may hold (each is validated up front and gets its own run directory)."""
+
+
 @dataclass(frozen=True)
 class SweepSpec:
     """``grid``: key -> values; ``random``: key -> (lo, hi) with ``n`` draws from ``seed``."""
@@ -57,28 +63,50 @@ class SweepSpec:
     n: int = 0
     seed: int = 0
 
-    def trials(self) -> list[Trial]:
+    def __post_init__(self) -> None:
         if self.grid and self.random:
-            raise ConfigError("a sweep is either a grid or random, not both")
+            raise ConfigError("a sweep is either a grid or random, not both (drop --grid or --random / [sweep.random])")
+        for key, values in self.grid.items():
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"grid axis '{key}' must be a non-empty list of values, got {values!r}")
+        size = int(np.prod([len(v) for v in self.grid.values()], dtype=float)) if self.grid else 0
+        if size > MAX_TRIALS:
+            raise ConfigError(f"the grid has {size} trials, more than the {MAX_TRIALS} a sweep may hold; split it")
+        for key, rng in self.random.items():
+            if (
+                not isinstance(rng, (list, tuple))
+                or len(rng) != 2
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) for v in rng)
+            ):
+                raise ConfigError(f"random range '{key}' must be two finite numbers [lo, hi], got {rng!r}")
+            if rng[0] > rng[1]:
+                raise ConfigError(f"random range '{key}' has lo > hi: {list(rng)}")
+        if self.random:
+            if isinstance(self.n, bool) or not isinstance(self.n, int) or not 1 <= self.n <= MAX_TRIALS:
+                raise ConfigError(f"a random sweep needs n = 1 to {MAX_TRIALS} trials (an integer), got {self.n!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"the sweep seed must be a non-negative integer, got {self.seed!r}")
+
+    def trials(self) -> list[Trial]:
         if self.grid:
             keys = list(self.grid)
             combos = itertools.product(*(self.grid[k] for k in keys))
             return [Trial(i, dict(zip(keys, c, strict=True))) for i, c in enumerate(combos)]
         if self.random:
-            if self.n < 1:
-                raise ConfigError("a random sweep needs n >= 1 trials")
             rng = np.random.default_rng(self.seed)
             trials = []
             for i in range(self.n):
                 ov: dict[str, Any] = {}
                 for k, (lo, hi) in self.random.items():
-                    if isinstance(lo, int) and isinstance(hi, int) and not isinstance(lo, bool):
+                    if isinstance(lo, int) and isinstance(hi, int):
                         ov[k] = int(rng.integers(lo, hi + 1))
                     else:
                         ov[k] = float(rng.uniform(lo, hi))
                 trials.append(Trial(i, ov))
             return trials
-        raise ConfigError("a sweep needs a grid or random parameters")
+        raise ConfigError(
+            "a sweep needs a grid or random parameters ([sweep.grid] / [sweep.random], or --grid / --random)"
+        )
 
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
@@ -88,9 +116,12 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     grid: dict[str, list[Any]] = {}
     for item in items:
         key, sep, vals = item.partition("=")
-        if not sep or not vals:
+        if not sep or not key.strip() or not vals.strip():
             raise ConfigError(f"--grid expects key=v1,v2,..., got {item!r}")
-        grid[key.strip()] = [parse_value(v.strip()) for v in vals.split(",")]
+        values = [v.strip() for v in vals.split(",")]
+        if any(not v for v in values):
+            raise ConfigError(f"--grid {item!r} has an empty value")
+        grid[key.strip()] = [parse_value(v) for v in values]
     return grid
 
 
@@ -101,10 +132,10 @@ def parse_ranges(items: Sequence[str]) -> dict[str, tuple[float, float]]:
     out: dict[str, tuple[float, float]] = {}
     for item in items:
         key, sep, rng = item.partition("=")
-        lo, sep2, hi = rng.partition(":")
-        if not sep or not sep2:
+        parts = rng.split(":")
+        if not sep or not key.strip() or len(parts) != 2:
             raise ConfigError(f"--param expects key=lo:hi, got {item!r}")
-        out[key.strip()] = (parse_value(lo), parse_value(hi))
+        out[key.strip()] = (parse_value(parts[0].strip()), parse_value(parts[1].strip()))
     return out
 
 
@@ -153,8 +184,30 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
     return path
 
 
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail within ``timeout`` [s] with a clear line when a Ray ``host:port`` address does not answer
+    (Ray itself retries for minutes). ``auto`` and ``local`` are left to Ray."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError(f"--address {address!r}: expected host:port (or ray://host:port, auto)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as err:
+        raise ConfigError(f"--address {address!r}: no Ray cluster answers there ({err.strerror or err})") from err
+
+
 def _run_ray(
-    jobs: list[Job], root: Path, address: str | None, on_done: Callable[[str, dict[str, Any]], None] | None
+    jobs: list[Job],
+    root: Path,
+    address: str | None,
+    on_done: Callable[[str, dict[str, Any]], None] | None,
+    earlier: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     try:
         import ray
@@ -164,20 +217,27 @@ def _run_ray(
 
     started = False
     if not ray.is_initialized():
+        if address:
+            check_reachable(address)
         ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
         started = True
     try:
         remote = ray.remote(_run_one)
         pending = {remote.remote(job, str(root)): job.name for job in jobs}
         results: dict[str, dict[str, Any]] = {}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                name, metrics = ray.get(ref)
-                pending.pop(ref)
-                results[name] = metrics
-                if on_done:
-                    on_done(name, metrics)
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    name, metrics = ray.get(ref)
+                    pending.pop(ref)
+                    results[name] = metrics
+                    if on_done:
+                        on_done(name, metrics)
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise BatchInterrupted({**(earlier or {}), **results}) from None
         return results
     finally:
         if started:
@@ -194,47 +254,79 @@ def run_sweep(
     workers: int | None = None,
     on_done: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every unfinished trial, then aggregate all finished ones into the results table."""
+    """Run every unfinished trial, then aggregate all finished ones into the results table.
+
+    On Ctrl-C the table of the finished trials is written before :class:`BatchInterrupted` propagates.
+    """
     out = Path(out)
+    if backend not in ("local", "ray"):
+        raise ConfigError(f"unknown backend {backend!r}; choose local or ray")
     trials = spec.trials()
     jobs = [Job(tr.name, trial_config(base, tr, where)) for tr in trials]  # validates every trial up front
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(
-        out / "sweep.json",
-        json.dumps({"base": base, "trials": [t.overrides for t in trials]}, indent=1, default=str).encode(),
-    )
-    root = out / "trials"
-    if backend == "local":
-        results = run_jobs(jobs, root, workers=workers, on_done=on_done)
-    elif backend == "ray":
-        results = {}
-        todo = []
-        for job in jobs:
-            done = finished(root, job.name)
-            if done is not None:
-                results[job.name] = done
+    with locked(out):
+        atomic_write_bytes(
+            out / "sweep.json",
+            json.dumps({"base": base, "trials": [t.overrides for t in trials]}, indent=1, default=str).encode(),
+        )
+        root = out / "trials"
+        try:
+            if backend == "local":
+                results = run_jobs(jobs, root, workers=workers, on_done=on_done)
             else:
-                todo.append(job)
-        root.mkdir(parents=True, exist_ok=True)
-        results.update(_run_ray(todo, root, address, on_done))
-    else:
-        raise ConfigError(f"unknown backend {backend!r}; choose local or ray")
-    rows = _rows(trials, results)
-    write_table(rows, out)
-    return rows
+                results = {}
+                todo = []
+                for job in jobs:
+                    done = finished(root, job.name)
+                    if done is not None:
+                        results[job.name] = done
+                    else:
+                        todo.append(job)
+                root.mkdir(parents=True, exist_ok=True)
+                results.update(_run_ray(todo, root, address, on_done, results))
+        except BatchInterrupted as stop:
+            write_table(_rows(trials, stop.results), out)
+            raise
+        rows = _rows(trials, results)
+        write_table(rows, out)
+        return rows
 
 
-def base_from_file(data: dict[str, Any]) -> tuple[dict[str, Any], SweepSpec]:
-    """Split a sweep TOML into the base run (every table but ``[sweep]``) and the sweep spec."""
-    data = dict(data)
-    sw = data.pop("sweep", {})
+def spec_from_table(sw: Any, where: str = "<sweep>") -> SweepSpec:
+    """A :class:`SweepSpec` from a ``[sweep]`` table, every key checked."""
+    if not isinstance(sw, dict):
+        raise ConfigError(f"{where}: 'sweep' must be a table, got {sw!r}")
     unknown = set(sw) - {"grid", "random", "n", "seed"}
     if unknown:
-        raise ConfigError(f"unknown key(s) in [sweep]: {sorted(unknown)} (valid: grid, random, n, seed)")
-    rnd = {k: (v[0], v[1]) for k, v in sw.get("random", {}).items()}
-    return data, SweepSpec(
-        grid=dict(sw.get("grid", {})), random=rnd, n=int(sw.get("n", 0)), seed=int(sw.get("seed", 0))
-    )
+        raise ConfigError(f"{where}: unknown key(s) in [sweep]: {sorted(unknown)} (valid: grid, random, n, seed)")
+    for name in ("grid", "random"):
+        if not isinstance(sw.get(name, {}), dict):
+            raise ConfigError(f"{where}: 'sweep.{name}' must be a table of key = [values], got {sw[name]!r}")
+    try:
+        return SweepSpec(
+            grid=dict(sw.get("grid", {})),
+            random=dict(sw.get("random", {})),
+            n=sw.get("n", 0),
+            seed=sw.get("seed", 0),
+        )
+    except ConfigError as err:
+        raise ConfigError(f"{where}: [sweep]: {err}") from err
 
 
-__all__ = ["SweepSpec", "Trial", "base_from_file", "parse_grid", "parse_ranges", "run_sweep", "to_dict", "write_table"]
+def base_from_file(data: dict[str, Any], where: str = "<sweep>") -> tuple[dict[str, Any], SweepSpec | None]:
+    """Split a sweep TOML into the base run (every table but ``[sweep]``) and the sweep spec (None without one)."""
+    data = dict(data)
+    if "sweep" not in data:
+        return data, None
+    return data, spec_from_table(data.pop("sweep"), where)
+
+
+__all__ = [
+    "SweepSpec",
+    "Trial",
+    "base_from_file",
+    "parse_grid",
+    "parse_ranges",
+    "run_sweep",
+    "spec_from_table",
+    "write_table",
+]

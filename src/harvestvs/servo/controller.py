@@ -110,7 +110,9 @@ class ControllerConfig:
     """``eps = pinv_damping * ||Q_hat||_F`` (a cheap upper bound of ``pinv_damping * sigma_max``) of the damped pseudo-inverse."""
     ddq_r_tau: float = bounded(0.01, gt=0, le=1)
     """Time constant [s] of the dirty derivative giving ``q_ddot_r``."""
-    speed_limit: tuple[float, ...] = bounded(tuple(0.8 * v for v in UR5.velocity_limit), gt=0, le=10, allow_inf=True, integer=False)
+    speed_limit: tuple[float, ...] = bounded(
+        tuple(0.8 * v for v in UR5.velocity_limit), gt=0, le=10, allow_inf=True, integer=False
+    )
     """Limit on ``|q_dot_r|`` [rad/s] (scaled uniformly to keep the direction; ``inf``: none)."""
     torque_limit: tuple[float, ...] = bounded(UR5.torque_limit, gt=0, le=1e3, allow_inf=True, integer=False)
     """Torque saturation per joint [N m] (``inf``: none)."""
@@ -134,7 +136,9 @@ class ControllerConfig:
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
-                raise FieldError("ControllerConfig", name, f"must have 6 entries (one per joint), got {getattr(self, name)!r}")
+                raise FieldError(
+                    "ControllerConfig", name, f"must have 6 entries (one per joint), got {getattr(self, name)!r}"
+                )
 
 
 def _spread(estimates: Estimates, name: str) -> Array | None:
@@ -162,7 +166,9 @@ class _ServoBase:
         self.K2 = np.asarray(config.K2, float)
         self.tau_lim = np.asarray(config.torque_limit, float)
         self.v_lim = np.asarray(config.speed_limit, float)
-        self.theta_d = AdaptiveParameter(estimates.theta_d, dynamics_groups(), config.dynamic, _spread(estimates, "theta_d"))
+        self.theta_d = AdaptiveParameter(
+            estimates.theta_d, dynamics_groups(), config.dynamic, _spread(estimates, "theta_d")
+        )
         self._dq_r_f: Array | None = None
         self._steps = 0
         self._cond = float("nan")
@@ -278,8 +284,12 @@ class HybridController(_ServoBase):
     def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
         cfg = config or ControllerConfig()
         super().__init__(estimates, cfg, params)
-        self.theta_k = AdaptiveParameter(estimates.theta_k, hybrid_k_groups(), cfg.kinematic, _spread(estimates, "theta_k"))
-        self.theta_m = AdaptiveParameter(estimates.theta_m, hybrid_m_groups(), cfg.mapping, _spread(estimates, "theta_m"))
+        self.theta_k = AdaptiveParameter(
+            estimates.theta_k, hybrid_k_groups(), cfg.kinematic, _spread(estimates, "theta_k")
+        )
+        self.theta_m = AdaptiveParameter(
+            estimates.theta_m, hybrid_m_groups(), cfg.mapping, _spread(estimates, "theta_m")
+        )
 
     def _features_ok(self, obs: Observation) -> bool:
         if not obs.valid or obs.y is None or obs.y_f is None or obs.dy_f is None:

@@ -103,10 +103,16 @@ def pack_estimates(eih: RGBDCamera, fixed: RGBDCamera, params: UR5Params = UR5) 
 
 
 def perturbed_calibration(
-    eih: RGBDCamera, fixed: RGBDCamera, rng: np.random.Generator, params: UR5Params = UR5, unc: Uncertainty = Uncertainty()
+    eih: RGBDCamera,
+    fixed: RGBDCamera,
+    rng: np.random.Generator,
+    params: UR5Params = UR5,
+    unc: Uncertainty = Uncertainty(),
 ) -> Calibration:
     """A nominal calibration off the true one by up to ``unc`` (seeded by ``rng``)."""
-    return Calibration(perturb_camera(eih, rng, unc), perturb_camera(fixed, rng, unc), perturb_params(params, rng, unc.inertial))
+    return Calibration(
+        perturb_camera(eih, rng, unc), perturb_camera(fixed, rng, unc), perturb_params(params, rng, unc.inertial)
+    )
 
 
 def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Generator, samples: int = 128) -> Estimates:
@@ -124,9 +130,14 @@ def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Genera
             perturb_camera(cal.fixed, rng, unc, inverse=True),
             perturb_params(cal.params, rng, unc.inertial, inverse=True),
         )
-        for acc, a, b in zip(top, (draw.theta_k, draw.theta_m, draw.theta_e, draw.theta_d), (nominal.theta_k, nominal.theta_m, nominal.theta_e, nominal.theta_d), strict=True):
+        for acc, a, b in zip(
+            top,
+            (draw.theta_k, draw.theta_m, draw.theta_e, draw.theta_d),
+            (nominal.theta_k, nominal.theta_m, nominal.theta_e, nominal.theta_d),
+            strict=True,
+        ):
             np.maximum(acc, np.abs(a - b), out=acc)
-    return Estimates(*top)
+    return Estimates(top[0], top[1], top[2], top[3])
 
 
 def initial_estimates(
