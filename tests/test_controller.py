@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.controller import (
     ControllerConfig,
     HybridController,
@@ -147,18 +148,24 @@ def test_saturation_freezes_adaptation_and_clips(rng):
 
 
 def test_estimates_stay_in_their_box_under_sustained_error(rng):
+    """Sustained error with adaptation running (no saturation freeze): estimates move, reach their box and stay in it."""
     setup = make_setup(rng)
     est = initial_estimates(setup.eih, setup.fixed, rng)
-    for ctrl in (HybridController(est), ReferenceController(est)):
+    fast = AdaptationConfig(gamma=200.0)
+    cfg = ControllerConfig(
+        freeze_when_saturated=False, kinematic=fast, mapping=fast, dynamic=AdaptationConfig(gamma=200.0)
+    )
+    for ctrl in (HybridController(est, cfg), ReferenceController(est, cfg)):
         obs = _obs(setup, dq=np.array([0.5, -0.4, 0.3, 0.6, -0.5, 0.4]), dy_f=np.full(9, 30.0))
         ref = TrajectorySample(obs.y + 80.0, np.zeros(9), np.zeros(9))
-        for _ in range(3000):
-            ctrl.step(obs, ref)
+        adapting = [ctrl.step(obs, ref).diag.adapting for _ in range(3000)]
+        assert all(adapting)
         for name in ("theta_k", "theta_m", "theta_e", "theta_d"):
             p = getattr(ctrl, name, None)
             if p is not None:
+                assert not np.allclose(p.theta, p.theta0), f"{name} never moved"
+                assert p.at_bound > 0, f"{name} never reached its box: the projection is not exercised"
                 assert np.all(p.theta >= p.lo - 1e-12) and np.all(p.theta <= p.hi + 1e-12)
-                assert np.abs(p.normalized).max() <= p.cfg.box + 1e-12
 
 
 def test_bad_joint_state_and_config_are_clear_errors(rng):

@@ -41,8 +41,8 @@ class Intrinsics:
     u0: float = bounded(320.0, ge=-1e5, le=1e5)
     v0: float = bounded(240.0, ge=-1e5, le=1e5)
     skew: float = bounded(HALF_PI, gt=0, lt=float(np.pi))
-    width: int = bounded(640, ge=1, le=8192)
-    height: int = bounded(480, ge=1, le=8192)
+    width: int = bounded(640, ge=16, le=8192)
+    height: int = bounded(480, ge=16, le=8192)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -1,0 +1,202 @@
+"""Every config leaf reaches what it configures: change it, and config.json and the run change.
+
+The leaves are walked from the dataclasses (``config_leaves.leaves``), so a knob added later is
+listed here automatically and this test fails until someone says what it changes.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from typing import Any
+
+import numpy as np
+import pytest
+
+from config_leaves import leaves
+from harvestvs.experiments.closed_loop import RunConfig, RunResult, run_closed_loop
+from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
+from harvestvs.experiments.rundir import write_config
+from harvestvs.sim.apples import StemBreaker
+from harvestvs.sim.scene import build_orchard
+
+BASE = {
+    "duration": 0.3,
+    "steady_from": 0.1,
+    "scene": {"apples_per_tree": 1, "n_trees": 1},
+    "spiral": {"approach_s": 1.0},
+}
+RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
+SATURATED = {"gains.torque_limit": [2.0] * 6}
+Q0 = [1.5, -1.9, 1.7, -1.4, -1.6, 0.1]
+
+# leaf -> (overrides that change it, overrides shared with the baseline it is compared to, what must change)
+# what: "series" (the simulated time series), "metrics", "orchard" (the compiled model), "breaker" (detachment)
+CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
+    "controller": ({"controller": "reference"}, {}, "series"),
+    "seed": ({"seed": 1}, {}, "series"),
+    "duration": ({"duration": 0.25}, {}, "series"),
+    "trajectory": ({"trajectory": "static"}, {}, "series"),
+    "spiral.radius_px": ({"spiral.radius_px": 20.0}, {}, "series"),
+    "spiral.period_s": ({"spiral.period_s": 2.0}, {}, "series"),
+    "spiral.depth_start_mm": ({"spiral.depth_start_mm": 560.0}, {}, "series"),
+    "spiral.depth_end_mm": ({"spiral.depth_end_mm": 350.0}, {}, "series"),
+    "spiral.approach_s": ({"spiral.approach_s": 0.5}, {}, "series"),
+    "motion.kind": ({"motion.kind": "rectangle"}, {}, "series"),
+    "motion.radius": ({"motion.radius": 0.08}, {}, "series"),
+    "motion.frequency": ({"motion.frequency": 0.5}, {}, "series"),
+    "motion.width": ({"motion.width": 0.04}, RECT | {"motion.speed": 0.3}, "series"),
+    "motion.height": ({"motion.height": 0.04}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "series"),
+    "motion.speed": ({"motion.speed": 0.2}, RECT, "series"),
+    "motion.corner": ({"motion.corner": 0.0}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "series"),
+    "motion.ramp": ({"motion.ramp": 0.2}, {}, "series"),
+    "sensor.rate_hz": ({"sensor.rate_hz": 60.0}, {}, "series"),
+    "sensor.latency_frames": ({"sensor.latency_frames": 1}, {}, "series"),
+    "sensor.pixel_noise": ({"sensor.pixel_noise": 0.5}, {}, "series"),
+    "sensor.depth_noise": ({"sensor.depth_noise": 1.0}, {}, "series"),
+    "sensor.dropout": ({"sensor.dropout": 0.5}, {}, "series"),
+    "sensor.dyf_tau": ({"sensor.dyf_tau": 0.2}, {}, "series"),
+    "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
+    "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
+    "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
+    "gains.K2": ({"gains.K2": [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]}, {}, "series"),
+    "gains.dt": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
+    "gains.pinv_damping": ({"gains.pinv_damping": 0.3}, {}, "series"),
+    "gains.ddq_r_tau": ({"gains.ddq_r_tau": 0.05}, {}, "series"),
+    "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "series"),
+    "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "series"),
+    "gains.deadzone_px": ({"gains.deadzone_px": 0.0}, {}, "series"),
+    "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
+    "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.kinematic.floor": ({"gains.kinematic.floor": 0.5}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.mapping.gamma": ({"gains.mapping.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.mapping.box": ({"gains.mapping.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.mapping.floor": ({"gains.mapping.floor": 0.5}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.dynamic.gamma": ({"gains.dynamic.gamma": 5.0}, {}, "series"),
+    "gains.dynamic.box": ({"gains.dynamic.box": 0.0}, {}, "series"),
+    "gains.dynamic.floor": ({"gains.dynamic.floor": 0.5}, {}, "series"),
+    "gains.adapt": ({"gains.adapt": False}, {}, "series"),
+    "gains.square": ({"gains.square": True}, {}, "series"),
+    "gains.diag_every": ({"gains.diag_every": 7}, {}, "series"),
+    "uncertainty.intrinsics": ({"uncertainty.intrinsics": 0.1}, {}, "series"),
+    "uncertainty.rotation_deg": ({"uncertainty.rotation_deg": 4.0}, {}, "series"),
+    "uncertainty.translation_m": ({"uncertainty.translation_m": 0.01}, {}, "series"),
+    "uncertainty.inertial": ({"uncertainty.inertial": 0.2}, {}, "series"),
+    "scene.seed": ({"scene.seed": 5}, {}, "series"),
+    "scene.n_trees": ({"scene.n_trees": 2}, {}, "orchard"),
+    "scene.tree_spacing": ({"scene.tree_spacing": 1.1}, {}, "orchard"),
+    "scene.tree_height": ({"scene.tree_height": 2.8}, {}, "orchard"),
+    "scene.wire_heights": ({"scene.wire_heights": [0.7, 1.1]}, {}, "orchard"),
+    "scene.branches_per_tree": ({"scene.branches_per_tree": 3}, {}, "orchard"),
+    "scene.apples_per_tree": ({"scene.apples_per_tree": 3}, {}, "orchard"),
+    "scene.apple_radius": ({"scene.apple_radius": 0.045}, {}, "series"),
+    "scene.apple_radius_std": ({"scene.apple_radius_std": 0.0}, {}, "series"),
+    "scene.apple_mass_per_volume": ({"scene.apple_mass_per_volume": 900.0}, {}, "series"),
+    "scene.target_apple_pos": ({"scene.target_apple_pos": [0.36, -0.06, 1.25]}, {}, "series"),
+    "scene.target_clearance": ({"scene.target_clearance": 0.25}, {}, "orchard"),
+    "scene.stem_length": ({"scene.stem_length": 0.05}, {}, "series"),
+    "scene.stem_stiffness": ({"scene.stem_stiffness": 0.05}, {}, "series"),
+    "scene.stem_damping": ({"scene.stem_damping": 0.01}, {}, "series"),
+    "scene.detach_force": ({"scene.detach_force": 5.0}, {}, "breaker"),
+    "scene.base_xy": ({"scene.base_xy": [0.02, -1.0]}, {}, "series"),
+    "scene.base_yaw": ({"scene.base_yaw": 0.03}, {}, "series"),
+    "scene.arm_mount_height": ({"scene.arm_mount_height": 0.72}, {}, "series"),
+    "scene.arm_spacing": ({"scene.arm_spacing": 0.75}, {}, "series"),
+    "scene.arm_q0": ({"scene.arm_q0": Q0}, {}, "series"),
+    "scene.approach_distance": ({"scene.approach_distance": 0.5}, {}, "series"),
+    "scene.eih_intrinsics.fu": ({"scene.eih_intrinsics.fu": 600.0}, {}, "series"),
+    "scene.eih_intrinsics.fv": ({"scene.eih_intrinsics.fv": 600.0}, {}, "series"),
+    "scene.eih_intrinsics.u0": ({"scene.eih_intrinsics.u0": 330.0}, {}, "series"),
+    "scene.eih_intrinsics.v0": ({"scene.eih_intrinsics.v0": 250.0}, {}, "series"),
+    "scene.eih_intrinsics.width": ({"scene.eih_intrinsics.width": 320}, {}, "series"),
+    "scene.eih_intrinsics.height": ({"scene.eih_intrinsics.height": 240}, {}, "series"),
+    "scene.fixed_intrinsics.fu": ({"scene.fixed_intrinsics.fu": 600.0}, {}, "series"),
+    "scene.fixed_intrinsics.fv": ({"scene.fixed_intrinsics.fv": 600.0}, {}, "series"),
+    "scene.fixed_intrinsics.u0": ({"scene.fixed_intrinsics.u0": 330.0}, {}, "series"),
+    "scene.fixed_intrinsics.v0": ({"scene.fixed_intrinsics.v0": 250.0}, {}, "series"),
+    "scene.fixed_intrinsics.width": ({"scene.fixed_intrinsics.width": 800}, {}, "orchard"),
+    "scene.fixed_intrinsics.height": ({"scene.fixed_intrinsics.height": 600}, {}, "orchard"),
+    "scene.eih_offset": ({"scene.eih_offset": [0.0, -0.06, 0.025]}, {}, "series"),
+    "scene.fixed_cam_height": ({"scene.fixed_cam_height": 1.6}, {}, "series"),
+    "scene.fixed_cam_offset_y": ({"scene.fixed_cam_offset_y": 0.35}, {}, "series"),
+    "scene.fixed_cam_target": ({"scene.fixed_cam_target": [0.25, 0.0, 1.1]}, {}, "series"),
+    "scene.overview_resolution": ({"scene.overview_resolution": [640, 480]}, {}, "orchard"),
+    "scene.timestep": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
+    "scene.sleep": ({"scene.sleep": False}, {}, "orchard"),
+    "log_every": ({"log_every": 5}, {}, "series"),
+    "steady_from": ({"steady_from": 0.2}, {}, "metrics"),
+}
+# A leaf that cannot change at all, with the reason (checked: any change is rejected).
+FIXED = {
+    "scene.eih_intrinsics.skew": "rendered cameras cannot have skew",
+    "scene.fixed_intrinsics.skew": "rendered cameras cannot have skew",
+}
+
+
+def _config(overrides: dict[str, Any]) -> RunConfig:
+    return from_dict(RunConfig, apply_overrides(BASE, [f"{k}={json.dumps(v)}" for k, v in overrides.items()]))
+
+
+@cache
+def _run(key: str) -> RunResult:
+    return run_closed_loop(_config(json.loads(key)))
+
+
+def run(overrides: dict[str, Any]) -> RunResult:
+    return _run(json.dumps(overrides, sort_keys=True))
+
+
+def _differs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return a.keys() != b.keys() or any(not np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+
+
+def test_every_leaf_is_listed():
+    keys = {leaf.key for leaf in leaves()}
+    assert keys == set(CHANGES) | set(FIXED), "say in CHANGES what a new config key changes"
+
+
+@pytest.mark.parametrize("key", sorted(CHANGES))
+def test_changing_a_leaf_changes_config_json_and_the_run(key, tmp_path):
+    change, shared, what = CHANGES[key]
+    assert key in change
+    before, after = _config(shared), _config(shared | change)
+    write_config(tmp_path / "a", before)
+    write_config(tmp_path / "b", after)
+    ja = json.loads((tmp_path / "a" / "config.json").read_text())["run"]
+    jb = json.loads((tmp_path / "b" / "config.json").read_text())["run"]
+    node_a, node_b = ja, jb
+    for part in key.split("."):
+        node_a, node_b = node_a[part], node_b[part]
+    assert node_a != node_b, f"config.json does not record {key}"
+    if what == "series":
+        assert _differs(run(shared).series, run(shared | change).series), f"{key} does not change the run"
+    elif what == "metrics":
+        assert run(shared).metrics != run(shared | change).metrics
+    elif what == "orchard":
+        a, b = build_orchard(before.scene), build_orchard(after.scene)
+        assert a.spec.to_xml() != b.spec.to_xml(), f"{key} does not reach the compiled orchard"
+    elif what == "breaker":
+        assert StemBreaker(build_orchard(before.scene)).threshold != StemBreaker(build_orchard(after.scene)).threshold
+    else:
+        raise AssertionError(what)
+
+
+@pytest.mark.parametrize("key", sorted(FIXED))
+def test_fixed_leaves_reject_any_change(key):
+    with pytest.raises(ConfigError, match=FIXED[key]):
+        _config({key: 1.2})
+
+
+def test_zero_and_default_uncertainty_give_different_runs():
+    zero = {"uncertainty": {"intrinsics": 0.0, "rotation_deg": 0.0, "translation_m": 0.0, "inertial": 0.0}}
+    a = run({})
+    b = run({f"uncertainty.{k}": v for k, v in zero["uncertainty"].items()})
+    assert _differs(a.series, b.series)
+
+
+def test_scene_seed_is_honoured_and_separate_from_the_estimate_seed():
+    a, b, c = run({"seed": 2}), run({"seed": 2, "scene.seed": 2}), run({"seed": 3, "scene.seed": 2})
+    assert not _differs(a.series, b.series)  # scene.seed unset = the run's seed
+    assert _differs(b.series, c.series)  # same orchard, other estimates
+    assert _config({"seed": 3, "scene.seed": 2}).scene_seed == 2
