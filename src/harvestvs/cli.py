@@ -51,9 +51,9 @@ def _number(kind: type, lo: float | None = None, hi: float | None = None, lo_ope
         bounds: dict[str, Any] = {"gt" if lo_open else "ge": lo, "le": hi}
         from harvestvs.validation import Bounds
 
-        reason = Bounds(**bounds).check(value)
+        reason = Bounds(**bounds).check(value, shown=repr(text))
         if reason:
-            raise argparse.ArgumentTypeError(f"{reason.replace(repr(value), repr(text))}")
+            raise argparse.ArgumentTypeError(reason)
         return value
 
     parse.__name__ = kind.__name__  # argparse names the type in its messages
@@ -134,7 +134,7 @@ def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dic
 
 def _run_config(args: argparse.Namespace) -> Any:
     from harvestvs.experiments.closed_loop import RunConfig
-    from harvestvs.experiments.config import apply_overrides, from_dict
+    from harvestvs.experiments.config import apply_overrides, from_dict, toml_value
 
     base, where = _base_dict(args.config)
     base, _, _ = _split_tables(base, where)  # a reproduce or sweep file is also a valid run template
@@ -146,9 +146,9 @@ def _run_config(args: argparse.Namespace) -> Any:
         ("trajectory", "trajectory"),
     ):
         if getattr(args, flag, None) is not None:
-            sets.append(f"{key}={json.dumps(getattr(args, flag))}")
+            sets.append(f"{key}={toml_value(getattr(args, flag))}")
     if getattr(args, "motion", None) is not None:
-        sets.append(f"motion.kind={json.dumps(args.motion)}")
+        sets.append(f"motion.kind={toml_value(args.motion)}")
     data = apply_overrides(base, sets + list(args.set or []), where)
     return from_dict(RunConfig, data, where)
 
@@ -248,7 +248,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     base, rep, _ = _split_tables(base, where)
     sets = list(args.set or [])
     if args.duration is not None:
-        sets.append(f"duration={json.dumps(args.duration)}")
+        sets.append(f"duration={args.duration!r}")
     run = from_dict(RunConfig, apply_overrides(base, sets, where), where)
     rep_cfg = from_dict(ReproduceConfig, rep, where, prefix="reproduce.")
     changes: dict[str, Any] = {"run": run}

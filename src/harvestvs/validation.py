@@ -52,15 +52,17 @@ class Bounds:
         text = f"in {lo}{_num(a, '-inf')}, {_num(b, 'inf')}{hi}"
         return text + " or inf" if self.allow_inf and b is not None else text
 
-    def check(self, x: Any) -> str | None:
-        """``None`` if ``x`` is acceptable, else the reason (``must be in (0, 10], got nan``)."""
+    def check(self, x: Any, shown: str | None = None) -> str | None:
+        """``None`` if ``x`` is acceptable, else the reason (``must be in (0, 10], got nan``); ``shown`` is
+        how the value is quoted (default ``repr(x)``)."""
+        got = repr(x) if shown is None else shown
         if isinstance(x, bool) or not isinstance(x, (int, float)):
-            return f"must be a number, got {x!r}"
+            return f"must be a number, got {got}"
         if self.integer and not isinstance(x, int):
-            return f"must be an integer, got {x!r}"
+            return f"must be an integer, got {got}"
         xf = float(x)
         if math.isnan(xf) or (math.isinf(xf) and not (self.allow_inf and xf > 0)):
-            return f"must be finite and {self.describe()}, got {x!r}"
+            return f"must be finite and {self.describe()}, got {got}"
         if math.isinf(xf):
             return None  # +inf where allowed: "no limit"
         ok = (
@@ -69,7 +71,7 @@ class Bounds:
             and (self.le is None or xf <= self.le)
             and (self.lt is None or xf < self.lt)
         )
-        return None if ok else f"must be {self.describe()}, got {x!r}"
+        return None if ok else f"must be {self.describe()}, got {got}"
 
 
 def _num(v: float | None, default: str) -> str:

@@ -28,7 +28,7 @@ import numpy as np
 
 from harvestvs.experiments.batch import BatchInterrupted, Job, finished, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
-from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
+from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
 from harvestvs.experiments.rundir import locked
 from harvestvs.io import atomic_write_bytes
 
@@ -140,7 +140,7 @@ def parse_ranges(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 
 def trial_config(base: dict[str, Any], trial: Trial, where: str) -> RunConfig:
-    sets = [f"{k}={json.dumps(v)}" for k, v in trial.overrides.items()]
+    sets = [f"{k}={toml_value(v)}" for k, v in trial.overrides.items()]
     return from_dict(RunConfig, apply_overrides(base, sets), f"{where} (trial {trial.index}: {trial.overrides})")
 
 
