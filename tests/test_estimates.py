@@ -45,7 +45,7 @@ def test_perturbed_Q_hat_keeps_the_direction_of_the_true_Q(rng):
 
 
 @pytest.mark.parametrize(
-    "unc", [Uncertainty(), Uncertainty(intrinsics=0.5, rotation_deg=20.0, translation_m=0.1, inertial=0.9)]
+    "unc", [Uncertainty(), Uncertainty(intrinsics=0.5, rotation_deg=20.0, translation_m=0.1, inertial=1.0)]
 )
 def test_true_parameters_lie_inside_the_adaptation_boxes_of_the_declared_uncertainty(rng, unc):
     """The projection argument (V_dot <= 0) needs the true theta inside the box: the boxes are sized from the

@@ -152,6 +152,8 @@ def test_sweep_killed_midway_resumes_without_lost_or_repeated_trials(tmp_path, m
         run_sweep(_base(), spec, tmp_path / "sw", workers=1)
     done = sorted(p.parent.name for p in (tmp_path / "sw" / "trials").glob("*/metrics.json"))
     assert len(done) == 1
+    with open(tmp_path / "sw" / "results.csv") as fh:  # the partial table of what finished
+        assert [r["name"] for r in csv.DictReader(fh)] == done
     calls.clear()
 
     def counting(cfg, *a, **k):

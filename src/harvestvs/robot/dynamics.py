@@ -73,6 +73,10 @@ def theta_d_from(params: UR5Params = UR5) -> Array:
     return np.concatenate([inertial, np.asarray(params.armature, float), np.asarray(params.damping, float)])
 
 
+MIN_FACTOR = 0.02
+"""Smallest scale factor :func:`perturb_params` applies (a link never loses all its mass)."""
+
+
 def perturb_params(
     params: UR5Params, rng: np.random.Generator, fraction: float = 0.5, inverse: bool = False
 ) -> UR5Params:
@@ -80,13 +84,14 @@ def perturb_params(
     (divided by them with ``inverse=True``: where the truth lies, seen from such an estimate).
 
     Masses, each centre-of-mass coordinate (as an offset of the link size), inertia diagonals,
-    armatures and damping; the result stays physically consistent (positive definite inertia).
+    armatures and damping; the result stays physically consistent (positive definite inertia):
+    factors are kept at or above ``MIN_FACTOR`` (``fraction = 1`` is "anything from ~0 to 2x").
     """
-    if not 0.0 <= fraction < 1.0:
-        raise ValueError(f"perturbation fraction must be in [0, 1), got {fraction}")
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"perturbation fraction must be in [0, 1], got {fraction}")
 
     def f(shape: int | tuple[int, ...] = ()) -> Array:
-        g = 1.0 + rng.uniform(-fraction, fraction, shape)
+        g = np.maximum(1.0 + rng.uniform(-fraction, fraction, shape), MIN_FACTOR)
         return 1.0 / g if inverse else g
 
     links = []

@@ -33,7 +33,7 @@ class Uncertainty:
     """Hand-eye and base-to-fixed-camera rotation error about a random axis [deg]."""
     translation_m: float = bounded(0.03, ge=0, le=0.5)
     """Hand-eye and base-to-fixed-camera translation error per axis [m]."""
-    inertial: float = bounded(0.5, ge=0, le=0.9)
+    inertial: float = bounded(0.5, ge=0, le=1.0)
     """Link masses, first moments and inertias: ``x (1 + U(-a, a))``."""
 
     def __post_init__(self) -> None:
