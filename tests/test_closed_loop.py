@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from harvestvs.estimation.estimator import ZohEstimator
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
@@ -30,24 +31,29 @@ def _step(orchard, data, motion, holders, t):
     mujoco.mj_step(orchard.model, data)
 
 
-def test_sensor_holds_frames_at_its_rate_and_estimates_dy_f_from_differences(small):
+def test_sensor_delivers_frames_at_its_rate_and_the_zoh_estimator_gets_dy_f_from_differences(small):
     data = small.make_data()
     motion = CircleMotion(small, 0, MotionConfig(radius=0.05, frequency=0.5, ramp=0.2))
     holders = [ArmHolder(small, k) for k in range(2)]
     sensor = FeatureSensor(small, 1, 0, SensorConfig(rate_hz=30.0), np.random.default_rng(0))
-    frames, truth = [], []
+    zoh = ZohEstimator(dyf_tau=0.05)
+    frames, obs, truth = [], [], []
     for k in range(1500):
         t = k * 1e-3
-        frames.append(sensor.update(data, t))
+        frame = sensor.update(data, t)
+        frames.append(frame)
+        obs.append(zoh.update(t, np.zeros(6), np.zeros(6), frame, None))
         truth.append(sensor.true_features(data)[1])
         _step(small, data, motion, holders, t)
-    times = np.array([f.t for f in frames])
-    assert len(np.unique(times)) == pytest.approx(1.5 * 30, abs=2)  # 30 Hz, held in between
-    assert all(f.valid for f in frames)
+    delivered = [f for f in frames if f is not None]
+    assert len(delivered) == pytest.approx(1.5 * 30, abs=2)  # 30 Hz
+    np.testing.assert_allclose(np.diff([f.t_capture for f in delivered]), 1 / 30, atol=1.5e-3)
+    assert all(f.y is not None and f.y_f is not None and f.latency == 0 for f in delivered)
+    assert all(o.valid for o in obs)
     # dy_f vs the true rate of the fixed-camera image (central difference of the truth), after the filter settles
     yf = np.array(truth)
     true_rate = (yf[1100] - yf[1000]) / 0.1
-    est = frames[1050].dy_f
+    est = obs[1050].dy_f
     assert np.linalg.norm(est - true_rate) < 0.35 * np.linalg.norm(true_rate)
     assert np.linalg.norm(true_rate) > 10.0  # the apple really moves in the fixed image [px/s]
 
@@ -58,16 +64,18 @@ def test_sensor_latency_noise_and_dropout(small):
     noisy = FeatureSensor(small, 1, 0, SensorConfig(pixel_noise=0.5, depth_noise=2.0), np.random.default_rng(0)).update(
         data, 0.0
     )
+    assert clean is not None and noisy is not None and clean.y is not None and noisy.y is not None
     d = noisy.y - clean.y
     assert 0 < np.abs(d[0::3]).max() < 3.0 and np.abs(d[2::3]).max() > 0
     late = FeatureSensor(small, 1, 0, SensorConfig(latency_frames=1), np.random.default_rng(0))
-    assert not late.update(data, 0.0).valid  # nothing delivered yet
-    assert late.update(data, 1 / 30).valid
+    assert late.update(data, 0.0) is None  # nothing delivered yet
+    second = late.update(data, 1 / 30)
+    assert second is not None and second.t_capture == 0.0 and second.latency == pytest.approx(1 / 30)
     with pytest.raises(ValueError, match="dropout"):
         SensorConfig(dropout=1.5)
     lossy = FeatureSensor(small, 1, 0, SensorConfig(dropout=0.9), np.random.default_rng(1))
-    valid = [lossy.update(data, k / 30).valid for k in range(60)]
-    assert 0 < sum(valid) < 20
+    got = [lossy.update(data, k / 30) for k in range(60)]
+    assert 0 < sum(f is not None and f.y is not None for f in got) < 20
 
 
 def test_circle_drives_the_apple_and_rectangle_drives_the_base(small):

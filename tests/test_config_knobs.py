@@ -28,7 +28,7 @@ BASE = {
 }
 RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
 SATURATED = {"gains.torque_limit": [2.0] * 6}
-Q0 = [1.5, -1.9, 1.7, -1.4, -1.6, 0.1]
+Q0 = [2.54, -2.6, 1.85, 0.75, -0.6, 3.14]  # near the right arm's default aim (must see the apple)
 
 # leaf -> (overrides that change it, overrides shared with the baseline it is compared to, what must change)
 # what: "series" (the simulated time series), "metrics", "orchard" (the compiled model), "breaker" (detachment)
@@ -42,6 +42,8 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "spiral.depth_start_mm": ({"spiral.depth_start_mm": 560.0}, {}, "series"),
     "spiral.depth_end_mm": ({"spiral.depth_end_mm": 350.0}, {}, "series"),
     "spiral.approach_s": ({"spiral.approach_s": 0.5}, {}, "series"),
+    "spiral.start_offset_px": ({"spiral.start_offset_px": 20.0}, {}, "series"),
+    "spiral.blend_s": ({"spiral.blend_s": 0.2}, {}, "series"),
     "motion.kind": ({"motion.kind": "rectangle"}, {}, "series"),
     "motion.radius": ({"motion.radius": 0.08}, {}, "series"),
     "motion.frequency": ({"motion.frequency": 0.5}, {}, "series"),
@@ -55,7 +57,19 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.pixel_noise": ({"sensor.pixel_noise": 0.5}, {}, "series"),
     "sensor.depth_noise": ({"sensor.depth_noise": 1.0}, {}, "series"),
     "sensor.dropout": ({"sensor.dropout": 0.5}, {}, "series"),
-    "sensor.dyf_tau": ({"sensor.dyf_tau": 0.2}, {}, "series"),
+    "sensor.dyf_tau": ({"sensor.dyf_tau": 0.2}, {"estimator.kind": "zoh"}, "series"),
+    "sensor.preset": ({"sensor.preset": "realsense_d435"}, {}, "series"),
+    "sensor.dropout_burst": ({"sensor.dropout_burst": 4.0}, {"sensor.dropout": 0.3}, "series"),
+    "sensor.jitter_s": ({"sensor.jitter_s": 0.005}, {}, "series"),
+    "sensor.depth_holes": ({"sensor.depth_holes": 0.3}, {}, "series"),
+    "estimator.kind": ({"estimator.kind": "zoh"}, {}, "series"),
+    "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "series"),
+    "estimator.pixel_sigma": ({"estimator.pixel_sigma": 2.0}, {}, "series"),
+    "estimator.depth_coeff": ({"estimator.depth_coeff": 20.0}, {}, "series"),
+    "estimator.gate": ({"estimator.gate": 1e-3}, {}, "series"),
+    "estimator.eih_gain": ({"estimator.eih_gain": 0.3}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
+    "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
     "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
@@ -109,8 +123,8 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scene.eih_intrinsics.fv": ({"scene.eih_intrinsics.fv": 600.0}, {}, "series"),
     "scene.eih_intrinsics.u0": ({"scene.eih_intrinsics.u0": 330.0}, {}, "series"),
     "scene.eih_intrinsics.v0": ({"scene.eih_intrinsics.v0": 250.0}, {}, "series"),
-    "scene.eih_intrinsics.width": ({"scene.eih_intrinsics.width": 320}, {}, "series"),
-    "scene.eih_intrinsics.height": ({"scene.eih_intrinsics.height": 240}, {}, "series"),
+    "scene.eih_intrinsics.width": ({"scene.eih_intrinsics.width": 800}, {}, "orchard"),
+    "scene.eih_intrinsics.height": ({"scene.eih_intrinsics.height": 600}, {}, "orchard"),
     "scene.fixed_intrinsics.fu": ({"scene.fixed_intrinsics.fu": 600.0}, {}, "series"),
     "scene.fixed_intrinsics.fv": ({"scene.fixed_intrinsics.fv": 600.0}, {}, "series"),
     "scene.fixed_intrinsics.u0": ({"scene.fixed_intrinsics.u0": 330.0}, {}, "series"),

@@ -1,9 +1,10 @@
-"""The closed loop in the orchard: scene -> sensor -> controller -> torques -> physics.
+"""The closed loop in the orchard: scene -> sensor -> estimator -> controller -> torques -> physics.
 
 One arm (``right_``) servos on the target apple while the other holds its pose under
-gravity-compensated PD. Control at ``1/dt`` (1 kHz), physics at the same step; the sensor runs at
-its own rate with zero-order hold. Initial estimates come from perturbed physical parameters
-(spec section 7), seeded by ``seed``.
+gravity-compensated PD. Control at ``1/dt`` (1 kHz), physics at the same step; the sensor delivers
+frames at its own rate, and the estimator turns them into an observation at every control step.
+Initial estimates come from perturbed physical parameters (spec section 7), seeded by ``seed``; the
+desired image is built from the first measured image and those estimates (no ground truth).
 """
 
 from __future__ import annotations
@@ -18,14 +19,28 @@ import mujoco
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
+from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
+from harvestvs.estimation.fruit_filter import FruitFilter
 from harvestvs.experiments.metrics import compute_metrics
-from harvestvs.servo.controller import ControllerConfig, Observation, make_controller
-from harvestvs.servo.estimates import Uncertainty, initial_estimates, pack_estimates
-from harvestvs.servo.trajectories import SpiralTrajectory, StaticSetpoint, TabulatedTrajectory
+from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
+from harvestvs.servo.estimates import (
+    Calibration,
+    Uncertainty,
+    pack_estimates,
+    perturbed_calibration,
+    uncertainty_spread,
+)
+from harvestvs.servo.trajectories import (
+    BlendedStart,
+    StaticSetpoint,
+    TabulatedTrajectory,
+    offset_vector,
+    spiral_from_image,
+)
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
-from harvestvs.sim.motions import MotionConfig, make_motion
+from harvestvs.sim.motions import FruitMotion, MotionConfig, make_motion
 from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
@@ -49,6 +64,10 @@ class SpiralConfig:
     """Desired depth at the end of the approach [mm]."""
     approach_s: float = bounded(12.0, gt=0, le=3600)
     """Duration of the quintic depth approach [s]."""
+    start_offset_px: float = bounded(0.0, ge=-200, le=200)
+    """The desired image starts this far [px] along u from where the apple is seen (0: on it)."""
+    blend_s: float = bounded(1.0, ge=0, le=60)
+    """Time [s] over which the start offset (and any mismatch between the first image and the spiral) fades out."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -67,6 +86,7 @@ class RunConfig:
     spiral: SpiralConfig = field(default_factory=SpiralConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     gains: ControllerConfig = field(default_factory=ControllerConfig)
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     scene: SceneConfig = field(default_factory=lambda: SceneConfig(apples_per_tree=2))
@@ -132,149 +152,160 @@ def true_cameras(orchard: Orchard, data: mujoco.MjData) -> tuple[RGBDCamera, RGB
     )
 
 
-def _offsets_in_camera(orchard: Orchard, data: mujoco.MjData) -> Array:
-    """Feature points relative to the apple centre in the eye-in-hand optical frame [m] (teach-by-showing)."""
-    T = inv_T(camera_pose_world(orchard, data, "right_eih_cam"))
-    apple = orchard.apples[TARGET]
-    pts = data.site_xpos[[orchard.model.site(s).id for s in apple.features]]
-    centre = data.body(apple.body).xpos
-    return (pts - centre) @ T[:3, :3].T
+@dataclass
+class Rig:
+    """Everything one run wires together: scene -> sensor -> estimator -> controller -> torques -> physics."""
+
+    orchard: Orchard
+    data: mujoco.MjData
+    calibration: Calibration
+    """What the controller believes about the cameras and the arm (the truth for the oracle)."""
+    ctrl: HybridController | ReferenceController
+    sensor: FeatureSensor
+    estimator: Estimator
+    motion: FruitMotion
+    holder: ArmHolder
+    breaker: StemBreaker
+    traj: TabulatedTrajectory
+    approach_end: float | None
+    qadr: Array
+    vadr: Array
+    act: Array
 
 
-def run_closed_loop(
-    cfg: RunConfig,
-    progress: Any = None,
-    video: Path | None = None,
-    video_fps: float = 10.0,
-    hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
-) -> RunResult:
-    """Simulate one run.
+def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
+    """The configured estimator, its fruit filter tuned from the estimated fixed camera and the sensor model."""
+    est = cfg.estimator
+    if est.kind == "zoh":
+        return ZohEstimator(cfg.sensor.dyf_tau)
+    model = cfg.sensor.model
+    intr = cal.fixed.intrinsics
+    fruit = FruitFilter(
+        focal_px=0.5 * (intr.fu + intr.fv),
+        depth_scale=cal.fixed.depth_scale,
+        fruit_accel=est.fruit_accel,
+        frame_period=1.0 / cfg.sensor.rate_hz,
+        pixel_sigma=model.pixel_noise if est.pixel_sigma is None else est.pixel_sigma,
+        depth_coeff=model.depth_noise if est.depth_coeff is None else est.depth_coeff,
+        gate=est.gate,
+    )
+    return PredictingEstimator(est, fruit, cfg.gains.dt, needs_fixed=kind == "hybrid")
 
-    ``progress`` (optional) is called with the fraction done; ``video`` writes an mp4; ``hook`` is
-    called at every logged sample with ``(orchard, data, t, y_d)`` (e.g. a live viewer) and stops
-    the run early by returning True.
-    """
-    wall0 = time.perf_counter()
-    scene = replace(cfg.scene, seed=cfg.scene_seed)
-    orchard = build_orchard(scene)
+
+def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[TabulatedTrajectory, float | None]:
+    """The desired image from the first measured image ``y0`` and the controller's *estimated* eye-in-hand
+    camera (no ground truth), tabulated at the control rate; and the end of the approach [s]."""
+    sp = cfg.spiral
+    traj: Any
+    if cfg.trajectory == "spiral":
+        traj = spiral_from_image(
+            camera, y0, sp.radius_px, sp.period_s, sp.depth_start_mm, sp.depth_end_mm, sp.approach_s,
+            sp.start_offset_px, sp.blend_s,
+        )  # fmt: skip
+        approach_end: float | None = sp.approach_s
+    else:
+        traj = BlendedStart(StaticSetpoint(y0), offset_vector(sp.start_offset_px), sp.blend_s)
+        approach_end = None
+    return TabulatedTrajectory.sample(traj, cfg.gains.dt, cfg.duration), approach_end
+
+
+def build(cfg: RunConfig) -> Rig:
+    """Build the orchard, the controller from perturbed estimates, the sensor, the estimator and the desired image."""
+    orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
     m = orchard.model
     data = orchard.make_data()
     rng = np.random.default_rng(cfg.seed)
     eih_true, fixed_true = true_cameras(orchard, data)
+    kind: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "oracle" else cfg.controller
     if cfg.controller == "oracle":
-        est = pack_estimates(eih_true, fixed_true)
-        gains = replace(cfg.gains, adapt=False)
-        ctrl = make_controller("hybrid", est, gains)
+        cal = Calibration(eih_true, fixed_true)
+        est = pack_estimates(cal.eih, cal.fixed, cal.params)
+        ctrl = make_controller(kind, est, replace(cfg.gains, adapt=False))
     else:
-        est = initial_estimates(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-        ctrl = make_controller(cfg.controller, est, cfg.gains)
+        cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
+        est = pack_estimates(cal.eih, cal.fixed, cal.params)
+        spread = uncertainty_spread(cal, cfg.uncertainty, np.random.default_rng(rng.integers(2**63)))
+        est = replace(est, spread=spread)
+        ctrl = make_controller(kind, est, cfg.gains)
     sensor = FeatureSensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
-    motion = make_motion(orchard, TARGET, cfg.motion)
-    holder = ArmHolder(orchard, 0)
-    breaker = StemBreaker(orchard)
+    y0, _ = sensor.snapshot(data)
+    if y0 is None:
+        raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
+    traj, approach_end = desired_trajectory(cfg, cal.eih, y0)
     names = orchard.arms[ARM]
-    qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
-    vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
-    act = np.array([m.actuator(a).id for a in names.actuators])
+    return Rig(
+        orchard, data, cal, ctrl, sensor, make_estimator(cfg, cal, kind), make_motion(orchard, TARGET, cfg.motion),
+        ArmHolder(orchard, 0), StemBreaker(orchard), traj, approach_end,
+        np.array([m.joint(j).qposadr[0] for j in names.joints]),
+        np.array([m.joint(j).dofadr[0] for j in names.joints]),
+        np.array([m.actuator(a).id for a in names.actuators]),
+    )  # fmt: skip
 
-    if cfg.trajectory == "spiral":
-        sp = cfg.spiral
-        traj: Any = SpiralTrajectory(
-            eih_true,
-            _offsets_in_camera(orchard, data),
-            sp.radius_px,
-            sp.period_s,
-            sp.depth_start_mm,
-            sp.depth_end_mm,
-            sp.approach_s,
-        )
-        approach_end = sp.approach_s
-    else:
-        y0, _ = sensor.true_features(data)
-        if y0 is None:
-            raise ValueError("the target's features are not visible at the start")
-        traj = StaticSetpoint(y0)
-        approach_end = None
 
-    recorder = None
-    if video is not None:
-        from harvestvs.experiments.video import VideoRecorder
+LOGGED = (
+    "t", "y", "y_d", "y_hat", "y_f", "y_f_hat", "tau", "q", "dq", "saturated", "cond_Q", "V", "features_ok",
+    "in_image", "theta_norms", "adapting",
+)  # fmt: skip
+"""Time series of a run (``trajectory.npz``): true images ``y``, ``y_f``; what the controller saw ``y_hat``,
+``y_f_hat``; desired ``y_d``; torques, joints and the controller's diagnostics."""
 
-        recorder = VideoRecorder(orchard, Path(video), fps=video_fps)
+
+def simulate(
+    rig: Rig,
+    cfg: RunConfig,
+    progress: Callable[[float], None] | None = None,
+    recorder: Any = None,
+    video_every: int = 1,
+    hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
+) -> tuple[dict[str, Array], int, int]:
+    """Step the rig for ``cfg.duration``; returns the logged series, the saturated steps and the steps taken."""
+    data, m = rig.data, rig.orchard.model
     dt = cfg.gains.dt
-    traj = TabulatedTrajectory.sample(traj, dt, cfg.duration)
-    video_every = max(1, round(1.0 / (video_fps * dt)))
-    if abs(m.opt.timestep - dt) > 1e-12:
-        raise ValueError(f"physics step {m.opt.timestep} s must equal the control period {dt} s")
     n_steps = round(cfg.duration / dt)
-    log: dict[str, list[Any]] = {
-        k: []
-        for k in (
-            "t",
-            "y",
-            "y_d",
-            "y_meas",
-            "y_f",
-            "tau",
-            "q",
-            "dq",
-            "saturated",
-            "cond_Q",
-            "V",
-            "features_ok",
-            "in_image",
-            "theta_norms",
-            "adapting",
-        )
-    }
+    log: dict[str, list[Any]] = {k: [] for k in LOGGED}
     sat_count = 0
+    dy_hat = None
     for k in range(n_steps + 1):
         t = k * dt
-        motion.apply(data, t)
-        frame = sensor.update(data, t)
-        obs = Observation(
-            t, data.qpos[qadr].copy(), data.qvel[vadr].copy(), frame.y, frame.y_f, frame.dy_f, frame.valid
-        )
-        ref = traj(t)
-        cmd = ctrl.step(obs, ref)
-        data.ctrl[act] = cmd.tau
-        holder.apply(data)
+        rig.motion.apply(data, t)
+        frame = rig.sensor.update(data, t)
+        obs = rig.estimator.update(t, data.qpos[rig.qadr].copy(), data.qvel[rig.vadr].copy(), frame, dy_hat)
+        ref = rig.traj(t)
+        cmd = rig.ctrl.step(obs, ref)
+        dy_hat = cmd.diag.dy_hat
+        data.ctrl[rig.act] = cmd.tau
+        rig.holder.apply(data)
         sat_count += cmd.diag.saturated
         if k % cfg.log_every == 0:
-            y_true, yf_true, in_image = sensor.true_projection(data)
-            log["t"].append(t)
-            log["y"].append(y_true)
-            log["y_d"].append(ref.y)
-            log["y_meas"].append(frame.y)
-            log["y_f"].append(yf_true)
-            log["in_image"].append(in_image)
-            log["tau"].append(cmd.tau)
-            log["q"].append(obs.q)
-            log["dq"].append(obs.dq)
-            log["saturated"].append(cmd.diag.saturated)
-            log["cond_Q"].append(cmd.diag.cond_Q)
-            log["V"].append(cmd.diag.V)
-            log["features_ok"].append(cmd.diag.features_ok)
-            log["theta_norms"].append(cmd.diag.theta_norms)
-            log["adapting"].append(cmd.diag.adapting)
+            y_true, yf_true, in_image = rig.sensor.true_projection(data)
+            for key, value in (
+                ("t", t), ("y", y_true), ("y_d", ref.y), ("y_hat", obs.y), ("y_f", yf_true), ("y_f_hat", obs.y_f),
+                ("in_image", in_image), ("tau", cmd.tau), ("q", obs.q), ("dq", obs.dq),
+                ("saturated", cmd.diag.saturated), ("cond_Q", cmd.diag.cond_Q), ("V", cmd.diag.V),
+                ("features_ok", cmd.diag.features_ok), ("theta_norms", cmd.diag.theta_norms),
+                ("adapting", cmd.diag.adapting),
+            ):  # fmt: skip
+                log[key].append(value)
             if progress is not None:
                 progress(k / n_steps)
-        if hook is not None and k % cfg.log_every == 0 and hook(orchard, data, t, ref.y):
-            break
+            if hook is not None and hook(rig.orchard, data, t, ref.y):
+                break
         if recorder is not None and k % video_every == 0:
-            y_v, yf_v = sensor.true_features(data)
+            y_v, yf_v = rig.sensor.true_features(data)
             recorder.frame(data, y_v, ref.y, yf_v)
         if k == n_steps:
             break
         mujoco.mj_step(m, data)
-        breaker.update(data)
+        rig.breaker.update(data)
         if not np.all(np.isfinite(data.qpos)):
             break  # diverged: stop, keep what was logged
-    if recorder is not None:
-        recorder.close()
-    series = {key: np.asarray(v, dtype=float) for key, v in log.items()}
+    return {key: np.asarray(v, dtype=float) for key, v in log.items()}, sat_count, k + 1
+
+
+def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int, steps: int) -> dict[str, Any]:
+    """The run's metrics from its series and the controller's final estimates."""
     params = [
-        p for p in (getattr(ctrl, n, None) for n in ("theta_k", "theta_m", "theta_e", "theta_d")) if p is not None
+        p for p in (getattr(rig.ctrl, n, None) for n in ("theta_k", "theta_m", "theta_e", "theta_d")) if p is not None
     ]
     bounded = all(
         np.all(np.isfinite(p.theta)) and np.all(p.theta >= p.lo - 1e-9) and np.all(p.theta <= p.hi + 1e-9)
@@ -282,10 +313,41 @@ def run_closed_loop(
     )
     metrics = compute_metrics(
         series["t"], series["y"], series["y_d"], series["tau"], series["saturated"], series["cond_Q"], series["features_ok"],
-        bounded, cfg.steady_from, approach_end, in_image=series["in_image"], q=series["q"],
+        bounded, cfg.steady_from, rig.approach_end, in_image=series["in_image"], q=series["q"],
     )  # fmt: skip
-    metrics["saturation_fraction"] = sat_count / (n_steps + 1)
-    metrics["apple_detached"] = bool(not breaker.attached(data)[TARGET])
+    metrics["saturation_fraction"] = sat_count / max(steps, 1)
+    metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET])
     metrics["sim_time_s"] = float(series["t"][-1])
+    return metrics
+
+
+def run_closed_loop(
+    cfg: RunConfig,
+    progress: Callable[[float], None] | None = None,
+    video: Path | None = None,
+    video_fps: float = 10.0,
+    hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
+) -> RunResult:
+    """Simulate one run: :func:`build`, :func:`simulate`, :func:`summarize`.
+
+    ``progress`` (optional) is called with the fraction done; ``video`` writes an mp4; ``hook`` is
+    called at every logged sample with ``(orchard, data, t, y_d)`` (e.g. a live viewer) and stops
+    the run early by returning True.
+    """
+    wall0 = time.perf_counter()
+    rig = build(cfg)
+    recorder = None
+    if video is not None:
+        from harvestvs.experiments.video import VideoRecorder
+
+        recorder = VideoRecorder(rig.orchard, Path(video), fps=video_fps)
+    try:
+        series, sat_count, steps = simulate(
+            rig, cfg, progress, recorder, max(1, round(1.0 / (video_fps * cfg.gains.dt))), hook
+        )
+    finally:
+        if recorder is not None:
+            recorder.close()
+    metrics = summarize(rig, cfg, series, sat_count, steps)
     metrics["wall_time_s"] = time.perf_counter() - wall0
     return RunResult(cfg, series, metrics)

@@ -85,6 +85,9 @@ class Diagnostics(NamedTuple):
     features_ok: bool
     adapting: bool
     theta_norms: tuple[float, ...]
+    dy_hat: Array
+    """The controller's own estimate of the image rate ``Q_hat q_dot + J_hat y_f_dot`` (9,) [px/s, mm/s]
+    (``Q_hat q_dot`` for the reference; zeros while holding): what inter-frame prediction integrates."""
 
 
 class Command(NamedTuple):
@@ -141,16 +144,11 @@ class ControllerConfig:
                 )
 
 
+_ZERO9 = np.zeros(9)
+
+
 def _spread(estimates: Estimates, name: str) -> Array | None:
     return None if estimates.spread is None else getattr(estimates.spread, name)
-
-
-def _finite_features(y: Array | None) -> bool:
-    """(9,) features, all finite, positive depths."""
-    if y is None:
-        return False
-    y = np.asarray(y, dtype=float)
-    return y.shape == (9,) and bool(_k.features_ok(y))
 
 
 class _ServoBase:
@@ -178,7 +176,10 @@ class _ServoBase:
         self.K1z: Array | None = None
 
     # subclass hooks -------------------------------------------------------------------------
-    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
+    def _reference(
+        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
+    ) -> tuple[Array, Array, Array]:
+        """``(y_dot_r, Q_hat, J_hat y_f_dot)`` (the last is zeros without a fixed camera)."""
         raise NotImplementedError
 
     def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
@@ -214,7 +215,7 @@ class _ServoBase:
         T_be, Jb = self.fk(q)
         arm = par.ArmState.from_jacobian(T_be, Jb)
         dy = np.asarray(obs.y, dtype=float) - ref.y
-        dy_r, Qh = self._reference(obs, arm, ref, dy)
+        dy_r, Qh, Jdyf = self._reference(obs, arm, ref, dy)
         if cfg.square:
             if self.L is None or self.K1z is None:
                 self.L = np.asarray(np.linalg.pinv(Qh), dtype=float)
@@ -249,8 +250,9 @@ class _ServoBase:
             self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)  # = 1/2 dz^T K1_z dz in the square variant
             self._norms = self.theta_norms()
         diag = Diagnostics(
-            obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms
-        )
+            obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms,
+            Qh @ dq + Jdyf,
+        )  # fmt: skip
         return Command(tau, diag)
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
@@ -272,6 +274,7 @@ class _ServoBase:
             False,
             False,
             self.theta_norms(),
+            np.zeros(9),
         )
         return Command(tau, diag)
 
@@ -299,11 +302,13 @@ class HybridController(_ServoBase):
             return False
         return bool(_k.features_ok(y) and _k.features_ok(yf) and _k.all_finite(dyf))
 
-    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
+    def _reference(
+        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
+    ) -> tuple[Array, Array, Array]:
         assert obs.y_f is not None and obs.dy_f is not None
         Qh = par.Q_matrix(arm, obs.y, obs.y_f, self.theta_k.theta)
-        dy_r = ref.dy - self.cfg.lam * dy - par.J_times(arm, obs.y, obs.y_f, self.theta_m.theta, obs.dy_f)
-        return dy_r, Qh
+        Jdyf = par.J_times(arm, obs.y, obs.y_f, self.theta_m.theta, obs.dy_f)
+        return ref.dy - self.cfg.lam * dy - Jdyf, Qh, Jdyf
 
     def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
         assert obs.y_f is not None and obs.dy_f is not None
@@ -329,8 +334,10 @@ class ReferenceController(_ServoBase):
         super().__init__(estimates, cfg, params)
         self.theta_e = AdaptiveParameter(estimates.theta_e, eih_groups(), cfg.kinematic, _spread(estimates, "theta_e"))
 
-    def _reference(self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array) -> tuple[Array, Array]:
-        return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta)
+    def _reference(
+        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
+    ) -> tuple[Array, Array, Array]:
+        return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta), _ZERO9
 
     def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
         self.theta_e.step(par.Y_eih_T_dot(arm, obs.y, np.asarray(obs.dq, float), K1dy), self.cfg.dt)

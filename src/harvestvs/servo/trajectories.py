@@ -189,3 +189,76 @@ class StaticSetpoint:
     def __call__(self, t: float) -> TrajectorySample:
         z = np.zeros(9)
         return TrajectorySample(np.asarray(self.y, float), z, z)
+
+
+@dataclass(frozen=True)
+class BlendedStart:
+    """``base`` with a start offset that fades out: ``y_d(t) = base(t) + (1 - s(t / blend_s)) delta``.
+
+    ``s`` is the quintic smooth step, so ``y_d(0) = base(0) + delta`` and ``y_d = base`` after ``blend_s`` [s];
+    derivatives are exact. Used to start the desired image where the camera sees the apple (plus an optional
+    offset), whatever the nominal trajectory's first sample is.
+    """
+
+    base: SpiralTrajectory | StaticSetpoint
+    delta: Array
+    blend_s: float
+
+    def evaluate(self, ts: Array) -> tuple[Array, Array, Array]:
+        ts = np.asarray(ts, dtype=float)
+        if isinstance(self.base, SpiralTrajectory):
+            y, dy, ddy = self.base.evaluate(ts)
+        else:
+            y = np.tile(np.asarray(self.base.y, float), (len(ts), 1))
+            dy, ddy = np.zeros_like(y), np.zeros_like(y)
+        if self.blend_s <= 0:
+            w, dw, ddw = (ts <= 0).astype(float), np.zeros_like(ts), np.zeros_like(ts)
+        else:
+            tau = np.clip(ts / self.blend_s, 0.0, 1.0)
+            inside = (ts > 0) & (ts < self.blend_s)
+            w = 1.0 - (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+            dw = -np.where(inside, 30 * tau**2 - 60 * tau**3 + 30 * tau**4, 0.0) / self.blend_s
+            ddw = -np.where(inside, 60 * tau - 180 * tau**2 + 120 * tau**3, 0.0) / self.blend_s**2
+        d = np.asarray(self.delta, float)[None, :]
+        return y + w[:, None] * d, dy + dw[:, None] * d, ddy + ddw[:, None] * d
+
+    def __call__(self, t: float) -> TrajectorySample:
+        y, dy, ddy = self.evaluate(np.array([t]))
+        return TrajectorySample(y[0], dy[0], ddy[0])
+
+
+def offset_vector(start_offset_px: float) -> Array:
+    """An image offset of ``start_offset_px`` [px] along +u for each of the three features (9,)."""
+    o = np.zeros(9)
+    o[0::3] = start_offset_px
+    return o
+
+
+def spiral_from_image(
+    camera: RGBDCamera,
+    y0: Array,
+    radius_px: float,
+    period_s: float,
+    depth_start: float,
+    depth_end: float,
+    approach_s: float,
+    start_offset_px: float = 0.0,
+    blend_s: float = 1.0,
+) -> BlendedStart:
+    """The paper's spiral built from what a lab has: the first measured image ``y0`` (9,) and the *estimated*
+    eye-in-hand camera.
+
+    The three features are back-projected through ``camera`` and kept rigid about their centroid (the
+    point the spiral moves: its image circles with ``radius_px``, its depth goes ``depth_start`` ->
+    ``depth_end``); the circle starts where the centroid is seen. Where ``y0`` and the spiral's first
+    image differ (the depth of the centroid, an estimate's error) and by ``start_offset_px`` along u, the
+    difference fades out over ``blend_s`` [s]: ``y_d(0) = y0 + offset``.
+    """
+    y0 = np.asarray(y0, dtype=float)
+    x = camera.back_project(y0.reshape(3, 3))
+    c = x.mean(axis=0)
+    cu, cv = camera.project(c)[:2]
+    spiral = SpiralTrajectory(
+        camera, x - c, radius_px, period_s, depth_start, depth_end, approach_s, centre_px=(cu - radius_px, cv)
+    )
+    return BlendedStart(spiral, y0 + offset_vector(start_offset_px) - spiral(0.0).y, blend_s)

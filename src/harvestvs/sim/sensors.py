@@ -1,61 +1,123 @@
-"""Ideal feature sensor: the three marker sites projected through the true camera models.
+"""Feature sensor: the three marker sites projected through the true camera models, as a camera sees them.
 
-Frames arrive at ``rate_hz`` and are held (zero-order hold) between frames; ``latency_frames``
-delays them; pixel noise is Gaussian (``pixel_noise`` [px]); depth noise grows with distance,
-``sigma_d = depth_noise * z^2`` [mm, z in m] like a stereo camera; ``dropout`` is the chance
-that a frame is lost. A feature that leaves the image or goes behind a camera makes the frame
-invalid. ``dy_f`` is estimated from frame differences through a first-order low-pass
-(``dyf_tau`` [s]); no ground-truth velocity reaches the controller. Depth is in millimetres.
+Frames are captured at ``rate_hz`` (capture times jittered by ``jitter_s``), delivered
+``latency_frames`` frames later with their capture timestamp, lost with probability ``dropout``
+(in bursts of mean length ``dropout_burst`` frames), and noisy: Gaussian pixel noise
+(``pixel_noise`` [px]) and stereo depth noise ``sigma_d = depth_noise * z^2`` [mm, z in m]; a
+marker's depth is missing (a depth hole, the camera's features lost for that frame) with probability
+``depth_holes``. A feature that leaves the image or goes behind a camera is lost. The sensor only
+emits frames; what the controller sees between them is the estimator's business
+(:mod:`harvestvs.estimation`). Depth is in millimetres.
+
+``preset`` names a real camera; each part stays settable and overrides it
+(``--set sensor.preset="realsense_d435" --set sensor.latency_frames=2``).
 """
 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Literal
 
 import mujoco
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
+from harvestvs.estimation.frames import Frame
 from harvestvs.sim.scene import Orchard, camera_pose_world
 from harvestvs.transforms import Array, inv_T
-from harvestvs.validation import bounded, check_fields
+from harvestvs.validation import FieldError, bounded, check_fields
 
 MM_PER_M = 1000.0
+
+SensorPreset = Literal["ideal", "realsense_d435"]
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Concrete sensor parameters (a preset with the config's overrides applied); units as in :class:`SensorConfig`."""
+
+    latency_frames: int = 0
+    pixel_noise: float = 0.0
+    depth_noise: float = 0.0
+    dropout: float = 0.0
+    dropout_burst: float = 1.0
+    jitter_s: float = 0.0
+    depth_holes: float = 0.0
+
+
+D435_DEPTH_FX = 383.0
+"""Focal length [px] of a D435 depth stream at 640x480 (typical factory calibration; 87 deg horizontal FOV)."""
+D435_BASELINE_MM = 50.0
+"""Stereo baseline [mm] (Intel RealSense D400 datasheet)."""
+D435_SUBPIXEL = 0.08
+"""Subpixel disparity RMS (Intel's "Tuning depth cameras for best performance", typical 0.05-0.1)."""
+
+PRESETS: dict[str, SensorModel] = {
+    "ideal": SensorModel(),
+    "realsense_d435": SensorModel(
+        latency_frames=1,
+        # a marker centroid over ~50-100 px with 1-2 px edge noise: 0.1-0.3 px
+        pixel_noise=0.2,
+        # Intel's depth RMS error: z^2 * subpixel / (f * baseline), z in mm -> sigma [mm] = coeff * z[m]^2
+        depth_noise=1e6 * D435_SUBPIXEL / (D435_DEPTH_FX * D435_BASELINE_MM),
+        dropout=0.02,
+        dropout_burst=2.0,
+        # USB 3 frame-time jitter, about 1 ms
+        jitter_s=1e-3,
+        # invalid depth at a marker (edges of the apple, specular spots)
+        depth_holes=0.01,
+    ),
+}
+"""Sensor presets. ``realsense_d435``: 1 frame (33 ms at 30 Hz) latency, 0.2 px marker-centroid noise,
+4.2 mm RMS depth noise at 1 m (2.7 mm at 0.8 m, 0.4 mm at 0.3 m), 2 % of frames lost in bursts of two,
+1 ms frame-time jitter, 1 % depth holes per marker."""
 
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """The feature sensor of both cameras (see the module docstring)."""
+    """The feature sensor of both cameras (see the module docstring). ``None`` fields come from ``preset``."""
 
+    preset: SensorPreset = "ideal"
+    """A camera model to start from: ``ideal`` (no noise, latency or loss) or ``realsense_d435``."""
     rate_hz: float = bounded(30.0, gt=0, le=1000)
-    """Frame rate [Hz] of both cameras (at most the control rate)."""
-    latency_frames: int = bounded(0, ge=0, le=100)
+    """Frame rate [Hz] of both cameras (at most the control rate; a D435 runs at 15, 30 or 60)."""
+    latency_frames: int | None = bounded(None, ge=0, le=100, integer=True)
     """Frames between capture and availability."""
-    pixel_noise: float = bounded(0.0, ge=0, le=50)
+    pixel_noise: float | None = bounded(None, ge=0, le=50)
     """Standard deviation of the pixel coordinates [px]."""
-    depth_noise: float = bounded(0.0, ge=0, le=100)
+    depth_noise: float | None = bounded(None, ge=0, le=100)
     """Depth noise coefficient: ``sigma_d = depth_noise * z^2`` [mm, z in m]."""
-    dropout: float = bounded(0.0, ge=0, lt=1)
-    """Probability that a frame is lost."""
+    dropout: float | None = bounded(None, ge=0, lt=1)
+    """Fraction of frames lost."""
+    dropout_burst: float | None = bounded(None, ge=1, le=100)
+    """Mean length of a run of lost frames [frames] (1: independent losses)."""
+    jitter_s: float | None = bounded(None, ge=0, le=0.1)
+    """Standard deviation of the capture times about their nominal schedule [s]."""
+    depth_holes: float | None = bounded(None, ge=0, lt=1)
+    """Probability that a marker's depth is missing in a frame."""
     dyf_tau: float = bounded(0.05, ge=0, le=10)
-    """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``)."""
+    """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``) of the ``zoh`` estimator."""
     margin_px: float = bounded(2.0, ge=0, le=200)
     """A feature closer than this to the image border [px] counts as lost."""
 
     def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise FieldError("SensorConfig", "preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         check_fields(self)
+        if self.jitter_s is not None and self.jitter_s >= 0.25 / self.rate_hz:
+            raise FieldError("SensorConfig", "jitter_s", f"must be below a quarter frame period, got {self.jitter_s}")
 
-
-@dataclass(frozen=True)
-class FeatureFrame:
-    """One sensor output: features (9,) of both cameras [px, px, mm], ``dy_f`` (9,), validity, time [s]."""
-
-    t: float
-    y: Array
-    y_f: Array
-    dy_f: Array
-    valid: bool
+    @property
+    def model(self) -> SensorModel:
+        """The preset with every field this config sets applied on top."""
+        base = PRESETS[self.preset]
+        return SensorModel(
+            **{
+                f.name: getattr(self, f.name) if getattr(self, f.name) is not None else getattr(base, f.name)
+                for f in fields(SensorModel)
+            }
+        )
 
 
 def _mm(cam: RGBDCamera) -> RGBDCamera:
@@ -68,18 +130,17 @@ class FeatureSensor:
     def __init__(self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> None:
         self.orchard = orchard
         self.cfg = cfg
+        self.model = cfg.model
         self.rng = rng
         self.eih_name = f"{('left_', 'right_')[arm]}eih_cam"
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
         self.site_ids = [orchard.model.site(s).id for s in orchard.apples[apple].features]
         self.period = 1.0 / cfg.rate_hz
-        self._next = 0.0
+        self._nominal = 0.0
+        self._next = self._jittered(0.0)
         self._queue: deque[tuple[float, Array | None, Array | None]] = deque()
-        self._prev_yf: tuple[float, Array] | None = None
-        self._dyf = np.zeros(9)
-        nan = np.full(9, np.nan)
-        self.frame = FeatureFrame(-1.0, nan, nan, np.zeros(9), False)
+        self._losing = False
 
     def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
         """Per camera (eye-in-hand, fixed): the true (9,) projection (None behind the camera) and whether
@@ -108,39 +169,57 @@ class FeatureSensor:
         (y, a), (yf, b) = self._project(data)
         return (y if a else None), (yf if b else None)
 
-    def _noisy(self, y: Array) -> Array:
-        cfg = self.cfg
+    def _noisy(self, y: Array) -> Array | None:
+        m = self.model
         y = y.copy()
-        if cfg.pixel_noise > 0:
-            y[0::3] += self.rng.normal(0, cfg.pixel_noise, 3)
-            y[1::3] += self.rng.normal(0, cfg.pixel_noise, 3)
-        if cfg.depth_noise > 0:
+        if m.pixel_noise > 0:
+            y[0::3] += self.rng.normal(0, m.pixel_noise, 3)
+            y[1::3] += self.rng.normal(0, m.pixel_noise, 3)
+        if m.depth_noise > 0:
             z = y[2::3] / MM_PER_M
-            y[2::3] += self.rng.normal(0, 1, 3) * cfg.depth_noise * z**2
+            y[2::3] += self.rng.normal(0, 1, 3) * m.depth_noise * z**2
+        if m.depth_holes > 0 and np.any(self.rng.random(3) < m.depth_holes):
+            return None  # a marker without depth: no 3-D feature in this frame
         return y
 
-    def update(self, data: mujoco.MjData, t: float) -> FeatureFrame:
-        """Advance to time ``t`` [s]; takes a frame when one is due. Returns the current (held) output."""
-        if t + 1e-9 < self._next:
-            return self.frame
-        self._next += self.period
+    def _jittered(self, nominal: float) -> float:
+        j = self.model.jitter_s
+        return (
+            nominal
+            if j <= 0
+            else nominal + float(np.clip(self.rng.normal(0, j), -0.25 * self.period, 0.25 * self.period))
+        )
+
+    def _lost(self) -> bool:
+        """Whether this frame is lost: independent losses, or a two-state (Gilbert) chain for bursts."""
+        m = self.model
+        if m.dropout <= 0:
+            return False
+        if m.dropout_burst <= 1:
+            return bool(self.rng.random() < m.dropout)
+        leave = 1.0 / m.dropout_burst  # P(lost -> delivered): mean burst length dropout_burst
+        enter = m.dropout * leave / (1.0 - m.dropout)  # stationary loss fraction = dropout
+        self._losing = bool(self.rng.random() < (1.0 - leave if self._losing else enter))
+        return self._losing
+
+    def snapshot(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """One noisy look now, outside the frame schedule (the first image a run starts from)."""
         y, yf = self.true_features(data)
-        if self.cfg.dropout > 0 and self.rng.random() < self.cfg.dropout:
+        return (None if y is None else self._noisy(y)), (None if yf is None else self._noisy(yf))
+
+    def update(self, data: mujoco.MjData, t: float) -> Frame | None:
+        """Advance to time ``t`` [s]: capture a frame when one is due; return the frame that arrives now, if any."""
+        if t + 1e-9 < self._next:
+            return None
+        self._nominal += self.period
+        self._next = self._jittered(self._nominal)
+        y, yf = self.true_features(data)
+        if self._lost():
             y = yf = None
-        if y is not None and yf is not None:
-            y, yf = self._noisy(y), self._noisy(yf)
+        y = None if y is None else self._noisy(y)
+        yf = None if yf is None else self._noisy(yf)
         self._queue.append((t, y, yf))
-        if len(self._queue) <= self.cfg.latency_frames:
-            return self.frame
-        tf, y, yf = self._queue.popleft()
-        if y is None or yf is None:
-            self.frame = FeatureFrame(tf, np.full(9, np.nan), np.full(9, np.nan), self._dyf.copy(), False)
-            return self.frame
-        if self._prev_yf is not None and tf > self._prev_yf[0]:
-            dt = tf - self._prev_yf[0]
-            raw = (yf - self._prev_yf[1]) / dt
-            alpha = dt / (self.cfg.dyf_tau + dt)
-            self._dyf = self._dyf + alpha * (raw - self._dyf)
-        self._prev_yf = (tf, yf)
-        self.frame = FeatureFrame(tf, y, yf, self._dyf.copy(), True)
-        return self.frame
+        if len(self._queue) <= self.model.latency_frames:
+            return None
+        tc, y, yf = self._queue.popleft()
+        return Frame(tc, t, y, yf)

@@ -1,0 +1,161 @@
+"""Between the camera and the controller: frames in, an :class:`Observation` at the control rate out.
+
+``predict`` (default, spec section 8):
+
+- fixed camera: :class:`~harvestvs.estimation.fruit_filter.FruitFilter`, updated at each frame's capture
+  time and predicted to *now* (latency compensated): ``y_f``, ``y_f_dot``;
+- eye-in-hand camera, inter-frame prediction from the controller's own estimates (no ground truth):
+
+      y_hat(t) = y(t_c) + int_{t_c}^{t} y_dot_hat dtau,   y_dot_hat = Q_hat q_dot + J_hat y_f_dot_hat
+
+  where ``y_dot_hat`` is what the controller reported at the previous step (``Diagnostics.dy_hat``) and
+  ``t_c`` the capture time of the last frame, so a late frame is carried forward to now through the
+  history of the arm's motion. At each frame ``y_hat`` is corrected toward that carried-forward
+  measurement with gain ``eih_gain`` (1: reset to it);
+- a camera without a valid frame for ``coast_s`` is lost: the observation is invalid and the
+  controller holds.
+
+``zoh``: the frame is held until the next one; ``y_f_dot`` from frame differences through a first-order
+low-pass (``sensor.dyf_tau``). The reference controller uses the same estimator (its predicted rate has
+no fruit term). No MuJoCo here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+from harvestvs.estimation.frames import Frame
+from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter
+from harvestvs.servo.controller import Observation
+from harvestvs.transforms import Array
+from harvestvs.validation import FieldError, bounded, check_fields
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How frames become observations (see the module docstring)."""
+
+    kind: Literal["predict", "zoh"] = "predict"
+    """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
+    with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
+    fruit_accel: float = bounded(3.0, gt=0, le=100)
+    """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
+    peaks at 2 m/s^2)."""
+    pixel_sigma: float | None = bounded(None, ge=0, le=50)
+    """Pixel noise the filter assumes [px]; None: the sensor model's."""
+    depth_coeff: float | None = bounded(None, ge=0, le=100)
+    """Depth noise coefficient the filter assumes [mm per m^2]; None: the sensor model's."""
+    gate: float = bounded(CHI2_3DOF_999, gt=0, allow_inf=True)
+    """Innovation gate per point (chi^2, 3 dof; default the 99.9 % quantile; inf: no gating)."""
+    eih_gain: float = bounded(1.0, gt=0, le=1)
+    """Correction gain of the eye-in-hand prediction at each frame (1: reset to the measurement)."""
+    coast_s: float = bounded(0.2, ge=0, le=5)
+    """How long a camera may go without a valid frame before the controller holds [s]."""
+    history_s: float = bounded(0.5, gt=0, le=10)
+    """History of predicted image rates kept for latency compensation [s] (longer than the latency)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("predict", "zoh"):
+            raise FieldError("EstimatorConfig", "kind", f"must be predict or zoh, got {self.kind!r}")
+        check_fields(self)
+
+
+class Estimator(Protocol):
+    def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
+        """The observation at control time ``t`` [s] from the joint state, the frame arriving now (if any)
+        and the controller's predicted image rate of the previous step (if any)."""
+        ...
+
+
+def _ok(y: Array | None) -> bool:
+    return y is not None and bool(np.all(np.isfinite(y))) and bool(np.all(y[2::3] > 0))
+
+
+class ZohEstimator:
+    """Hold the last frame; ``y_f_dot`` from low-passed frame differences (time constant ``dyf_tau`` [s])."""
+
+    def __init__(self, dyf_tau: float) -> None:
+        self.dyf_tau = dyf_tau
+        nan = np.full(9, np.nan)
+        self._y, self._yf, self._valid = nan, nan, False
+        self._dyf = np.zeros(9)
+        self._prev: tuple[float, Array] | None = None
+
+    def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
+        if frame is not None:
+            if frame.y is None or frame.y_f is None:
+                nan = np.full(9, np.nan)
+                self._y, self._yf, self._valid = nan, nan, False
+            else:
+                tc, yf = frame.t_capture, frame.y_f
+                if self._prev is not None and tc > self._prev[0]:
+                    h = tc - self._prev[0]
+                    alpha = h / (self.dyf_tau + h)
+                    self._dyf = self._dyf + alpha * ((yf - self._prev[1]) / h - self._dyf)
+                self._prev = (tc, yf)
+                self._y, self._yf, self._valid = frame.y, yf, True
+        return Observation(t, q, dq, self._y, self._yf, self._dyf.copy(), self._valid)
+
+
+class PredictingEstimator:
+    """Fruit filter + inter-frame prediction with latency compensation (see the module docstring).
+
+    ``fruit``: the fixed camera's filter; ``dt``: control period [s]; ``needs_fixed``: whether the
+    observation is invalid without the fixed camera (hybrid) or not (reference).
+    """
+
+    def __init__(self, cfg: EstimatorConfig, fruit: FruitFilter, dt: float, needs_fixed: bool = True) -> None:
+        self.cfg = cfg
+        self.fruit = fruit
+        self.dt = dt
+        self.needs_fixed = needs_fixed
+        n = max(2, int(np.ceil(cfg.history_s / dt)) + 2)
+        self._hist_t = np.full(n, -np.inf)
+        self._hist_I = np.zeros((n, 9))
+        self._k = 0
+        self._I = np.zeros(9)
+        self.y_hat = np.full(9, np.nan)
+        self._eih_seen = -np.inf
+        self._fixed_seen = -np.inf
+        self.innovation = np.full(9, np.nan)
+        """Last eye-in-hand correction (carried-forward measurement minus prediction) (9,)."""
+
+    def _integral_at(self, t: float) -> Array:
+        """``int_0^t y_dot_hat`` at the logged step nearest to ``t`` (the oldest kept if ``t`` is older)."""
+        i = int(np.argmin(np.abs(self._hist_t - t)))
+        return self._hist_I[i]
+
+    def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
+        if dy_hat is not None and np.all(np.isfinite(dy_hat)):
+            step = dy_hat * self.dt
+            self._I = self._I + step
+            self.y_hat = self.y_hat + step
+        slot = self._k % len(self._hist_t)
+        self._hist_t[slot] = t
+        self._hist_I[slot] = self._I
+        self._k += 1
+        if frame is not None:
+            if _ok(frame.y_f):
+                assert frame.y_f is not None
+                self.fruit.update(frame.t_capture, frame.y_f)
+                self._fixed_seen = t
+            if _ok(frame.y):
+                assert frame.y is not None
+                carried = frame.y + (self._I - self._integral_at(frame.t_capture))
+                if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
+                    self.innovation = carried - self.y_hat
+                    self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
+                else:
+                    self.y_hat = carried  # first frame, or re-acquired after a loss
+                self._eih_seen = t
+        eih_ok = t - self._eih_seen <= self.cfg.coast_s
+        fixed_ok = self.fruit.initialized and t - self._fixed_seen <= self.cfg.coast_s
+        if self.fruit.initialized:
+            y_f, dy_f = self.fruit.output(t)
+        else:
+            y_f, dy_f = np.full(9, np.nan), np.zeros(9)
+        valid = eih_ok and (fixed_ok or not self.needs_fixed)
+        return Observation(t, q, dq, self.y_hat.copy(), y_f, dy_f, valid)

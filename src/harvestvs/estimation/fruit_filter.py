@@ -1,0 +1,143 @@
+"""Fruit motion in the fixed camera: a Kalman filter on the three features (spec section 8).
+
+Each of the nine image coordinates ``c`` (u, v, d of three points) is a white-noise-acceleration
+(constant-velocity) process, independent of the others:
+
+    x_c = (p_c, p_dot_c),   x_c(t + h) = F x_c(t) + w,   F = [[1, h], [0, 1]],
+    Q(h) = S_c [[h^3/3, h^2/2], [h^2/2, h]],   S_c = a_c^2 T
+
+with ``a_c`` the fruit's acceleration in image units (``a f / z`` [px/s^2] for u, v; ``a mu`` [mm/s^2]
+for d, ``a`` [m/s^2] the fruit's typical acceleration, ``z`` its depth) and ``T`` the nominal frame
+period. Measurements ``z_c = p_c + n``, ``n ~ N(0, sigma_c^2)`` with ``sigma_u = sigma_v`` the pixel noise
+and ``sigma_d = k z^2`` the stereo depth noise. Innovations are gated per point on the normalized
+innovation squared ``NIS_i = sum_c nu_c^2 / S_c`` (chi^2 with 3 dof); a point rejected
+``reacquire_after`` times in a row is re-initialized at the measurement (the fruit really moved).
+
+The filter runs at capture times; :meth:`FruitFilter.output` predicts it to any later time, which
+compensates the frame latency. No MuJoCo here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvestvs.transforms import Array
+
+CHI2_3DOF_999 = 16.266
+"""99.9 % quantile of chi^2 with 3 degrees of freedom."""
+
+
+class FruitFilter:
+    """Kalman filter of the fixed camera's nine feature coordinates (see the module docstring).
+
+    ``focal_px``: the (estimated) focal length [px]; ``depth_scale`` [mm per m]; ``fruit_accel`` [m/s^2];
+    ``frame_period`` [s]; ``pixel_sigma`` [px]; ``depth_coeff`` [mm per m^2]; ``init_speed``: prior standard
+    deviation of the velocity at initialization [px/s or mm/s].
+    """
+
+    def __init__(
+        self,
+        focal_px: float,
+        depth_scale: float,
+        fruit_accel: float,
+        frame_period: float,
+        pixel_sigma: float,
+        depth_coeff: float,
+        gate: float = CHI2_3DOF_999,
+        reacquire_after: int = 3,
+        init_speed: float = 300.0,
+    ) -> None:
+        self.focal_px = float(focal_px)
+        self.depth_scale = float(depth_scale)
+        self.fruit_accel = float(fruit_accel)
+        self.frame_period = float(frame_period)
+        self.pixel_sigma = max(float(pixel_sigma), 0.02)
+        self.depth_coeff = max(float(depth_coeff), 0.02)
+        self.gate = float(gate)
+        self.reacquire_after = int(reacquire_after)
+        self.init_speed = float(init_speed)
+        self.p = np.zeros(9)
+        self.v = np.zeros(9)
+        self.P = np.zeros((9, 2, 2))
+        self.t = float("nan")
+        """Time [s] the state refers to (the last capture time)."""
+        self.initialized = False
+        self.rejected = np.zeros(3, dtype=int)
+        self.last_nis = np.full(3, np.nan)
+        """NIS of each point at the last update (NaN before the first)."""
+
+    # model --------------------------------------------------------------------------------------
+    def _noise(self, z: Array) -> tuple[Array, Array]:
+        """Measurement variances ``R`` (9,) and process spectral densities ``S`` (9,) at measurement ``z``."""
+        depth_m = np.maximum(z[2::3] / self.depth_scale, 1e-3)
+        R = np.empty(9)
+        R[0::3] = R[1::3] = self.pixel_sigma**2
+        R[2::3] = (self.depth_coeff * depth_m**2) ** 2
+        a = np.empty(9)
+        a[0::3] = a[1::3] = self.fruit_accel * self.focal_px / depth_m
+        a[2::3] = self.fruit_accel * self.depth_scale
+        return R, a**2 * self.frame_period
+
+    def _init(self, z: Array, idx: np.ndarray) -> None:
+        R, _ = self._noise(z)
+        self.p[idx] = z[idx]
+        self.v[idx] = 0.0
+        self.P[idx] = 0.0
+        self.P[idx, 0, 0] = R[idx]
+        self.P[idx, 1, 1] = self.init_speed**2
+
+    def predict(self, t: float) -> None:
+        """Move the state to time ``t`` [s] (>= the current time)."""
+        h = t - self.t
+        if h <= 0:
+            return
+        _, S = self._noise(self.p)
+        P = self.P
+        p00 = P[:, 0, 0] + 2 * h * P[:, 0, 1] + h * h * P[:, 1, 1] + S * h**3 / 3
+        p01 = P[:, 0, 1] + h * P[:, 1, 1] + S * h * h / 2
+        p11 = P[:, 1, 1] + S * h
+        P[:, 0, 0], P[:, 0, 1], P[:, 1, 0], P[:, 1, 1] = p00, p01, p01, p11
+        self.p = self.p + h * self.v
+        self.t = t
+
+    def update(self, t: float, z: Array) -> Array:
+        """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
+        z = np.asarray(z, dtype=float)
+        if not self.initialized:
+            self._init(z, np.arange(9))
+            self.t, self.initialized = t, True
+            self.last_nis[:] = np.nan
+            return np.ones(3, dtype=bool)
+        self.predict(t)
+        R, _ = self._noise(z)
+        nu = z - self.p
+        S = self.P[:, 0, 0] + R
+        nis = (nu * nu / S).reshape(3, 3).sum(axis=1)
+        self.last_nis = nis
+        accept = nis <= self.gate
+        self.rejected = np.where(accept, 0, self.rejected + 1)
+        use = np.repeat(accept, 3)
+        K0 = self.P[:, 0, 0] / S
+        K1 = self.P[:, 1, 0] / S
+        self.p = np.where(use, self.p + K0 * nu, self.p)
+        self.v = np.where(use, self.v + K1 * nu, self.v)
+        P00, P01, P11 = self.P[:, 0, 0].copy(), self.P[:, 0, 1].copy(), self.P[:, 1, 1].copy()
+        new00, new01, new11 = (1 - K0) * P00, (1 - K0) * P01, P11 - K1 * P01
+        self.P[:, 0, 0] = np.where(use, new00, P00)
+        self.P[:, 0, 1] = self.P[:, 1, 0] = np.where(use, new01, P01)
+        self.P[:, 1, 1] = np.where(use, new11, P11)
+        lost = self.rejected >= self.reacquire_after
+        if lost.any():  # the fruit is somewhere else: start that point afresh at the measurement
+            self._init(z, np.flatnonzero(np.repeat(lost, 3)))
+            self.rejected[lost] = 0
+        return accept
+
+    def output(self, t: float) -> tuple[Array, Array]:
+        """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture)."""
+        h = t - self.t
+        return self.p + h * self.v, self.v
+
+    @property
+    def std(self) -> tuple[Array, Array]:
+        """Standard deviations of position and velocity (9,) each, at the filter's time."""
+        return np.sqrt(self.P[:, 0, 0]), np.sqrt(self.P[:, 1, 1])
