@@ -29,9 +29,10 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         ctrl.step(obs, ref)
         t = median_time(lambda c=ctrl: c.step(obs, ref), 300 if quick else 2000)
         yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", "target <= 60 us (hybrid)")
-    duration = 2.0 if quick else 5.0
+    yield from estimator_rows(quick)
+    duration = 5.0 if quick else 20.0
     t0 = time.perf_counter()
-    res = run_closed_loop(RunConfig(duration=duration))
+    res = run_closed_loop(RunConfig(duration=duration, steady_from=1.0))
     wall = time.perf_counter() - t0
     yield (
         "closed loop, ideal 30 Hz sensor, circle",
@@ -40,3 +41,33 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         f"{duration:g} s sim incl. scene build; target >= 10x",
     )
     del res
+
+
+def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
+    """The estimator between camera and controller: per control step between frames, and at a frame."""
+    from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
+    from harvestvs.estimation.frames import Frame
+    from harvestvs.estimation.fruit_filter import FruitFilter
+
+    cfg = EstimatorConfig()
+    fruit = FruitFilter(615.0, 1000.0, cfg.fruit_accel, 1 / 30, 0.2, 4.2)
+    est = PredictingEstimator(cfg, fruit, 1e-3)
+    y = np.tile([320.0, 240.0, 500.0], 3)
+    q, dq, dy_hat = np.zeros(6), np.zeros(6), np.ones(9)
+    est.update(0.0, q, dq, Frame(0.0, 0.0, y, y + 1.0), dy_hat)
+    clock = {"t": 0.0}
+
+    def between() -> None:
+        clock["t"] += 1e-3
+        est.update(clock["t"], q, dq, None, dy_hat)
+
+    def at_frame() -> None:
+        clock["t"] += 1e-3
+        est.update(clock["t"], q, dq, Frame(clock["t"] - 0.033, clock["t"], y, y + 1.0), dy_hat)
+
+    n = 500 if quick else 5000
+    t_between, t_frame = median_time(between, n), median_time(at_frame, n // 10)
+    yield ("estimator step between frames (predict)", 1e6 * t_between, "us/step", "")
+    yield ("estimator step at a frame (predict, Kalman update)", 1e6 * t_frame, "us/step", "30 of 1000 steps at 30 Hz")
+    yield ("estimator, mean per control step at 30 Hz", 1e6 * (0.97 * t_between + 0.03 * t_frame), "us/step",
+           "target <= 10 us")  # fmt: skip

@@ -140,6 +140,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scene.sleep": ({"scene.sleep": False}, {}, "orchard"),
     "log_every": ({"log_every": 5}, {}, "series"),
     "steady_from": ({"steady_from": 0.2}, {}, "metrics"),
+    "converge_px": ({"converge_px": 0.01}, {}, "metrics"),
 }
 # A leaf that cannot change at all, with the reason (checked: any change is rejected).
 FIXED = {

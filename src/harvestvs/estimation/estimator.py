@@ -41,7 +41,7 @@ class EstimatorConfig:
     kind: Literal["predict", "zoh"] = "predict"
     """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
     with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
-    fruit_accel: float = bounded(3.0, gt=0, le=100)
+    fruit_accel: float = bounded(0.1, gt=0, le=100)
     """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
     peaks at 2 m/s^2)."""
     pixel_sigma: float | None = bounded(None, ge=0, le=50)
@@ -68,6 +68,12 @@ class Estimator(Protocol):
         """The observation at control time ``t`` [s] from the joint state, the frame arriving now (if any)
         and the controller's predicted image rate of the previous step (if any)."""
         ...
+
+
+_NAN9 = np.full(9, np.nan)
+_ZERO9 = np.zeros(9)
+_NAN9.setflags(write=False)
+_ZERO9.setflags(write=False)
 
 
 def _ok(y: Array | None) -> bool:
@@ -129,10 +135,10 @@ class PredictingEstimator:
         return self._hist_I[i]
 
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
-        if dy_hat is not None and np.all(np.isfinite(dy_hat)):
+        if dy_hat is not None:  # a non-finite rate makes y_hat non-finite: the controller holds until a frame
             step = dy_hat * self.dt
             self._I = self._I + step
-            self.y_hat = self.y_hat + step
+            self.y_hat = self.y_hat + step  # new arrays: observations handed out are never changed later
         slot = self._k % len(self._hist_t)
         self._hist_t[slot] = t
         self._hist_I[slot] = self._I
@@ -151,11 +157,12 @@ class PredictingEstimator:
                 else:
                     self.y_hat = carried  # first frame, or re-acquired after a loss
                 self._eih_seen = t
-        eih_ok = t - self._eih_seen <= self.cfg.coast_s
-        fixed_ok = self.fruit.initialized and t - self._fixed_seen <= self.cfg.coast_s
+        coast = self.cfg.coast_s
+        eih_ok = t - self._eih_seen <= coast
+        fixed_ok = t - self._fixed_seen <= coast  # only ever set after the filter took a frame
         if self.fruit.initialized:
             y_f, dy_f = self.fruit.output(t)
         else:
-            y_f, dy_f = np.full(9, np.nan), np.zeros(9)
+            y_f, dy_f = _NAN9, _ZERO9
         valid = eih_ok and (fixed_ok or not self.needs_fixed)
-        return Observation(t, q, dq, self.y_hat.copy(), y_f, dy_f, valid)
+        return Observation(t, q, dq, self.y_hat, y_f, dy_f, valid)

@@ -94,6 +94,8 @@ class RunConfig:
     """Log one sample every this many control steps."""
     steady_from: float = bounded(5.0, ge=0, le=3600)
     """Steady-state metrics use samples with ``t >= steady_from`` [s] (must be before ``duration``)."""
+    converge_px: float = bounded(5.0, gt=0, le=1000)
+    """``convergence_time_s``: the first time after which the 1 s moving RMS image error stays below this [px]."""
 
     def __post_init__(self) -> None:
         if self.controller not in ("hybrid", "reference", "oracle"):
@@ -313,7 +315,7 @@ def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int
     )
     metrics = compute_metrics(
         series["t"], series["y"], series["y_d"], series["tau"], series["saturated"], series["cond_Q"], series["features_ok"],
-        bounded, cfg.steady_from, rig.approach_end, in_image=series["in_image"], q=series["q"],
+        bounded, cfg.steady_from, rig.approach_end, cfg.converge_px, in_image=series["in_image"], q=series["q"],
     )  # fmt: skip
     metrics["saturation_fraction"] = sat_count / max(steps, 1)
     metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET])

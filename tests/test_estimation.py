@@ -1,0 +1,155 @@
+"""The estimator between camera and controller, on synthetic data with known answers (no MuJoCo)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator, ZohEstimator
+from harvestvs.estimation.frames import Frame
+from harvestvs.estimation.fruit_filter import FruitFilter
+
+T = 1 / 30
+DT = 1e-3
+Y0 = np.array([300.0, 240.0, 800.0, 340.0, 250.0, 790.0, 320.0, 200.0, 805.0])
+V = np.array([40.0, -20.0, 15.0] * 3)  # px/s, px/s, mm/s
+
+
+def _filter(pixel_sigma=0.2, depth_coeff=2.0, accel=0.1, **kw) -> FruitFilter:
+    return FruitFilter(615.0, 1000.0, accel, T, pixel_sigma, depth_coeff, **kw)
+
+
+def test_no_lag_on_a_constant_velocity_target_and_latency_is_predicted_away():
+    f = _filter()
+    for k in range(90):
+        f.update(k * T, Y0 + V * k * T)
+    t_now = 89 * T + 0.05  # 50 ms after the last capture (a late frame)
+    y, dy = f.output(t_now)
+    np.testing.assert_allclose(y, Y0 + V * t_now, atol=1e-3)
+    np.testing.assert_allclose(dy, V, atol=1e-3)
+
+
+def test_noise_is_reduced_in_position_and_velocity():
+    rng = np.random.default_rng(3)
+    f = _filter(pixel_sigma=0.5, depth_coeff=2.0)
+    sigma = np.array([0.5, 0.5, 2.0 * 0.8**2] * 3)
+    pos_err, vel_err, diff_err, prev = [], [], [], None
+    for k in range(600):
+        z = Y0 + V * k * T + rng.normal(0, 1, 9) * sigma
+        f.update(k * T, z)
+        if k > 60:
+            y, dy = f.output(k * T)
+            pos_err.append(y - (Y0 + V * k * T))
+            vel_err.append(dy - V)
+            diff_err.append((z - prev) / T - V)
+        prev = z
+    pos, vel, diff = (np.std(np.array(e), axis=0) for e in (pos_err, vel_err, diff_err))
+    assert np.all(pos < 0.7 * sigma), pos / sigma
+    assert np.all(vel < 0.2 * diff), vel / diff  # 5x better than frame differences
+
+
+def test_normalized_innovation_squared_is_chi2_on_data_from_the_model():
+    """Simulate exactly the filter's model (white-noise acceleration, Gaussian measurements): the mean NIS per
+    point must lie inside the 99 % interval of a chi^2 with 3 dof averaged over the frames."""
+    rng = np.random.default_rng(7)
+    f = _filter(pixel_sigma=0.3, depth_coeff=3.0, accel=0.05, gate=np.inf)
+    p, v = Y0.copy(), np.zeros(9)
+    nis = []
+    cov = np.array([[T**3 / 3, T**2 / 2], [T**2 / 2, T]])
+    chol = np.linalg.cholesky(cov)
+    for k in range(1500):
+        R, S = f._noise(f.p if f.initialized else p)  # the densities the filter uses at this step
+        if k:  # one discrete white-noise-acceleration step of the filter's own model
+            w = (chol @ rng.normal(size=(2, 9))) * np.sqrt(S)
+            p, v = p + T * v + w[0], v + w[1]
+        f.update(k * T, p + rng.normal(0, 1, 9) * np.sqrt(R))
+        if k >= 20:
+            nis.append(f.last_nis)
+    m = len(nis)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], 3 * m) / m
+    mean = np.mean(np.array(nis), axis=0)
+    assert np.all((lo <= mean) & (mean <= hi)), (mean, lo, hi)
+
+
+def test_an_outlier_is_gated_and_a_real_jump_is_reacquired():
+    f = _filter()
+    for k in range(30):
+        f.update(k * T, Y0)
+    jump = Y0.copy()
+    jump[0:3] += [60.0, 0.0, 0.0]  # point 1 seen 60 px away
+    accept = f.update(30 * T, jump)
+    assert not accept[0] and accept[1] and accept[2]
+    np.testing.assert_allclose(f.output(30 * T)[0][:3], Y0[:3], atol=1e-6)  # the outlier did not move it
+    for k in (31, 32):
+        f.update(k * T, jump)
+    np.testing.assert_allclose(f.output(32 * T)[0][:3], jump[:3], atol=1e-9)  # third time: it really is there
+
+
+def _frame(t_capture: float, t_arrival: float, y: np.ndarray | None, y_f: np.ndarray | None = None) -> Frame:
+    return Frame(t_capture, t_arrival, y, Y0 if y_f is None and y is not None else y_f)
+
+
+def test_inter_frame_prediction_and_latency_compensation_track_a_moving_image_exactly():
+    """The image moves at a known rate, which the 'controller' reports as dy_hat: with 50 ms latency and 30 Hz
+    frames the estimate equals the true image *now* at every control step, not the image of the frame."""
+    est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
+    latency = 0.05
+    errors = []
+    for k in range(1000):
+        t = k * DT
+        frame = None
+        if k >= 50 and (k - 50) % 33 == 0:
+            tc = t - latency
+            frame = _frame(tc, t, Y0 + V * tc)
+        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V)
+        if k > 60:
+            assert obs.valid
+            errors.append(np.abs(obs.y - (Y0 + V * t)).max())
+    assert max(errors) < 1e-9
+
+
+def test_coasting_through_a_dropout_burst_then_hold_then_reacquire():
+    cfg = EstimatorConfig(coast_s=0.1)
+    est = PredictingEstimator(cfg, _filter(), DT)
+    y = Y0.copy()
+    valid = []
+    for k in range(600):
+        t = k * DT
+        frame = _frame(t, t, Y0 + V * t) if (k % 33 == 0 and not 100 <= k < 300) else None
+        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V)
+        valid.append(obs.valid)
+        if 100 <= k < 200 and obs.valid:  # coasting: the prediction keeps following the motion
+            y = obs.y
+            np.testing.assert_allclose(y, Y0 + V * t, atol=1e-9)
+    valid_arr = np.array(valid)
+    assert valid_arr[1:100].all()  # frames every 33 ms
+    assert valid_arr[100:199].all()  # coasting for coast_s after the last frame (t = 99 ms)
+    assert not valid_arr[205:330].any()  # then the safe hold
+    assert valid_arr[330:].all()  # re-acquired at the first frame after the burst (k = 330)
+
+
+def test_the_reference_controller_does_not_need_the_fixed_camera():
+    hybrid = PredictingEstimator(EstimatorConfig(), _filter(), DT, needs_fixed=True)
+    eih_only = PredictingEstimator(EstimatorConfig(), _filter(), DT, needs_fixed=False)
+    frame = Frame(0.0, 0.0, Y0, None)
+    assert not hybrid.update(0.0, np.zeros(6), np.zeros(6), frame, None).valid
+    assert eih_only.update(0.0, np.zeros(6), np.zeros(6), frame, None).valid
+
+
+def test_zoh_holds_frames_and_flags_lost_ones():
+    zoh = ZohEstimator(dyf_tau=0.0)
+    a = zoh.update(0.0, np.zeros(6), np.zeros(6), _frame(0.0, 0.0, Y0), None)
+    b = zoh.update(0.01, np.zeros(6), np.zeros(6), None, None)
+    assert a.valid and b.valid and np.array_equal(a.y, b.y)
+    c = zoh.update(T, np.zeros(6), np.zeros(6), _frame(T, T, Y0 + 1.0, Y0 + V * T), None)
+    np.testing.assert_allclose(c.dy_f, V)  # dyf_tau = 0: the raw frame difference
+    lost = zoh.update(2 * T, np.zeros(6), np.zeros(6), Frame(2 * T, 2 * T, None, None), None)
+    assert not lost.valid
+
+
+def test_bad_estimator_config_is_a_clear_error():
+    with pytest.raises(ValueError, match="kind"):
+        EstimatorConfig(kind="magic")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="fruit_accel"):
+        EstimatorConfig(fruit_accel=float("nan"))
