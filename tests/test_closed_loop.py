@@ -133,3 +133,44 @@ def test_run_config_errors_are_clear():
         RunConfig(seed=-3)
     with pytest.raises(ValueError, match="duration"):
         dataclasses.replace(RunConfig(), duration=-1.0)
+
+
+def test_realsense_preset_numbers_and_overrides():
+    from harvestvs.sim.sensors import D435_BASELINE_MM, D435_DEPTH_FX, D435_SUBPIXEL
+
+    m = SensorConfig(preset="realsense_d435").model
+    # Intel's RMS depth error z^2 subpixel / (f B) at z = 1 m: ~4.2 mm
+    assert m.depth_noise == pytest.approx(1000.0**2 * D435_SUBPIXEL / (D435_DEPTH_FX * D435_BASELINE_MM) / 1.0)
+    assert 2.5 <= m.depth_noise <= 5.0 and m.latency_frames == 1 and m.pixel_noise > 0 and m.dropout > 0
+    o = SensorConfig(preset="realsense_d435", latency_frames=2, pixel_noise=0.0).model
+    assert o.latency_frames == 2 and o.pixel_noise == 0.0 and o.depth_noise == m.depth_noise
+    assert SensorConfig().model == SensorConfig(preset="ideal").model and SensorConfig().model.pixel_noise == 0.0
+    with pytest.raises(ValueError, match="preset"):
+        SensorConfig(preset="kinect")  # type: ignore[arg-type]
+
+
+def test_burst_dropout_loses_the_declared_fraction_in_bursts(small):
+    data = small.make_data()
+    sensor = FeatureSensor(small, 1, 0, SensorConfig(dropout=0.2, dropout_burst=4.0), np.random.default_rng(5))
+    lost = np.array([sensor._lost() for _ in range(20000)])
+    assert lost.mean() == pytest.approx(0.2, abs=0.02)
+    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
+    bursts = edges[1::2] - edges[0::2]
+    assert bursts.mean() == pytest.approx(4.0, rel=0.15)
+    jitter = FeatureSensor(small, 1, 0, SensorConfig(jitter_s=0.004), np.random.default_rng(1))
+    times = [f.t_capture for k in range(3000) if (f := jitter.update(data, k * 1e-3)) is not None]
+    gaps = np.diff(times)
+    assert gaps.std() > 1e-3 and abs(gaps.mean() - 1 / 30) < 1e-3
+
+
+@pytest.mark.parametrize("trajectory", ["spiral", "static"])
+@pytest.mark.parametrize("motion", ["circle", "rectangle", "static"])
+@pytest.mark.parametrize("controller", ["hybrid", "reference", "oracle"])
+def test_smoke_matrix_every_controller_motion_and_trajectory(controller, motion, trajectory):
+    cfg = RunConfig(
+        controller=controller, trajectory=trajectory, duration=0.4, steady_from=0.1, scene=SMALL,
+        motion=MotionConfig(kind=motion),
+    )  # fmt: skip
+    res = run_closed_loop(cfg)
+    assert res.metrics["stable"] and res.metrics["steady_rms_px"] < 5.0, res.metrics
+    assert np.all(np.isfinite(res.series["tau"])) and res.series["t"][-1] == pytest.approx(0.4)

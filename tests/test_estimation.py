@@ -17,6 +17,7 @@ V = np.array([40.0, -20.0, 15.0] * 3)  # px/s, px/s, mm/s
 
 
 def _filter(pixel_sigma=0.2, depth_coeff=2.0, accel=0.1, **kw) -> FruitFilter:
+    kw.setdefault("adapt_s", 0.0)  # the fixed model unless a test asks for the adaptive one
     return FruitFilter(615.0, 1000.0, accel, T, pixel_sigma, depth_coeff, **kw)
 
 
@@ -153,3 +154,30 @@ def test_bad_estimator_config_is_a_clear_error():
         EstimatorConfig(kind="magic")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="fruit_accel"):
         EstimatorConfig(fruit_accel=float("nan"))
+
+
+def test_process_noise_adapts_to_how_hard_the_fruit_really_accelerates():
+    """A fruit swinging far harder than the prior: the adaptive filter raises its process noise and tracks with
+    less lag; on a target without acceleration it lowers it (to its floor), never raises it."""
+    rng = np.random.default_rng(2)
+    w = 2 * np.pi * 0.8
+    amp = np.array([60.0, 40.0, 20.0] * 3)  # px, px, mm
+
+    def run(adapt_s: float) -> tuple[float, FruitFilter]:
+        f = _filter(pixel_sigma=0.2, depth_coeff=0.5, accel=0.05, adapt_s=adapt_s)
+        errs = []
+        for k in range(300):
+            t = k * T
+            f.update(t, Y0 + amp * np.sin(w * t) + rng.normal(0, 0.2, 9))
+            if k > 150:
+                errs.append(f.output(t)[1] - amp * w * np.cos(w * t))
+        return float(np.sqrt(np.mean(np.square(errs)))), f
+
+    fixed, _ = run(0.0)
+    adaptive, f = run(0.2)
+    assert adaptive < 0.5 * fixed, (adaptive, fixed)
+    assert np.all(f.q_scale > 3.0)
+    calm = _filter(pixel_sigma=0.5, accel=0.1, adapt_s=0.2)
+    for k in range(300):
+        calm.update(k * T, Y0 + V * k * T + rng.normal(0, 0.5, 9))
+    assert np.all(calm.q_scale <= 1.0), calm.q_scale

@@ -199,3 +199,23 @@ def test_view_says_clearly_when_there_is_no_display(monkeypatch, capsys):
     assert cli.main(["view", "--duration", "1", "--set", "steady_from=0.5"]) == 3
     err = capsys.readouterr().err
     assert "needs a display" in err and "--video" in err
+
+
+def test_one_at_a_time_sweep_trials_and_the_robustness_figure(tmp_path, capsys):
+    spec = SweepSpec(grid={"controller": ["hybrid", "reference"], "seed": [0, 1]},
+                     oat={"sensor.pixel_noise": [0.0, 0.5], "sensor.latency_frames": [0, 1, 2]})  # fmt: skip
+    trials = spec.trials()
+    assert len(trials) == (2 + 3) * 4 and len({json.dumps(t.overrides, sort_keys=True) for t in trials}) == 20
+    assert all(len(t.overrides) == 3 for t in trials)  # one varied key + the crossing, nothing else
+    # the figure is drawn from results.csv only
+    out = tmp_path / "sw"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"oat": spec.oat, "grid": spec.grid, "trials": []}))
+    rows = [dict(t.overrides, steady_rms_px=1.0 + i, stable=i % 3 != 0) for i, t in enumerate(trials)]
+    from harvestvs.experiments.sweep import write_table
+
+    write_table(rows, out)
+    assert cli.main(["plot", str(out)]) == 0
+    assert (out / "figures" / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ConfigError, match="both in the grid and one-at-a-time"):
+        SweepSpec(grid={"seed": [0]}, oat={"seed": [1]})

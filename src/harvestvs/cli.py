@@ -207,6 +207,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         motion = run.get("motion", {})
         label = f"{run.get('controller', '')}, {motion.get('kind', '') if isinstance(motion, dict) else ''}".strip(", ")
         paths = run_figures(load_series(root), root / "figures", label)
+    elif (root / "results.csv").is_file() and (root / "sweep.json").is_file():
+        paths = [_sweep_figure(root)]
     elif (root / "runs").is_dir():
         paths = []
         for motion in ("circle", "rectangle", "static"):
@@ -221,6 +223,25 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for p in paths:
         print(p)
     return 0
+
+
+def _sweep_figure(root: Path) -> Path:
+    """The robustness figure of a one-at-a-time sweep, from its results.csv (no re-simulation)."""
+    import csv
+
+    from harvestvs.experiments.plots import robustness
+    from harvestvs.experiments.rundir import RunDirError
+
+    try:
+        spec = json.loads((root / "sweep.json").read_text())
+        with open(root / "results.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, csv.Error) as err:
+        raise RunDirError(f"{root}: unreadable sweep results ({err})") from err
+    oat = spec.get("oat") if isinstance(spec, dict) else None
+    if not oat:
+        raise RunDirError(f"{root}/sweep.json: not a one-at-a-time sweep (no 'oat' axes) - nothing to draw")
+    return robustness(rows, oat, root / "figures" / "robustness.png")
 
 
 def _interrupted(what: str, done: int, out: Path) -> int:

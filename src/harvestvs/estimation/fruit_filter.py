@@ -13,6 +13,13 @@ and ``sigma_d = k z^2`` the stereo depth noise. Innovations are gated per point 
 innovation squared ``NIS_i = sum_c nu_c^2 / S_c`` (chi^2 with 3 dof); a point rejected
 ``reacquire_after`` times in a row is re-initialized at the measurement (the fruit really moved).
 
+**Adaptive process noise.** How hard the fruit accelerates is not known in advance (a twig swinging at
+0.2 Hz or at 1 Hz differ by 25x), and too much process noise passes measurement noise into ``y_f_dot``
+while too little lags. Each coordinate's density is scaled by ``q_c``, adapted from its innovations
+(covariance matching): ``r_c <- r_c + beta (nu_c^2 / S_c - r_c)`` (``beta = T / adapt_s``) and
+``q_c <- clip(q_c r_c^(beta), q_min, q_max)`` so ``q`` rises while the innovations are larger than the filter
+predicts and falls while they are smaller; ``adapt_s = 0`` keeps ``q_c = 1``.
+
 The filter runs at capture times; :meth:`FruitFilter.output` predicts it to any later time, which
 compensates the frame latency. No MuJoCo here.
 """
@@ -46,6 +53,8 @@ class FruitFilter:
         gate: float = CHI2_3DOF_999,
         reacquire_after: int = 3,
         init_speed: float = 300.0,
+        adapt_s: float = 1.0,
+        q_range: tuple[float, float] = (1e-2, 1e3),
     ) -> None:
         self.focal_px = float(focal_px)
         self.depth_scale = float(depth_scale)
@@ -56,6 +65,11 @@ class FruitFilter:
         self.gate = float(gate)
         self.reacquire_after = int(reacquire_after)
         self.init_speed = float(init_speed)
+        self.adapt_s = float(adapt_s)
+        self.q_range = q_range
+        self.q_scale = np.ones(9)
+        """Per-coordinate scale of the process noise (adapted from the innovations)."""
+        self._ratio = np.ones(9)
         self.p = np.zeros(9)
         self.v = np.zeros(9)
         self.P = np.zeros((9, 2, 2))
@@ -92,6 +106,7 @@ class FruitFilter:
         if h <= 0:
             return
         _, S = self._noise(self.p)
+        S = S * self.q_scale
         P = self.P
         p00 = P[:, 0, 0] + 2 * h * P[:, 0, 1] + h * h * P[:, 1, 1] + S * h**3 / 3
         p01 = P[:, 0, 1] + h * P[:, 1, 1] + S * h * h / 2
@@ -112,8 +127,13 @@ class FruitFilter:
         R, _ = self._noise(z)
         nu = z - self.p
         S = self.P[:, 0, 0] + R
-        nis = (nu * nu / S).reshape(3, 3).sum(axis=1)
+        ratio = nu * nu / S
+        nis = ratio.reshape(3, 3).sum(axis=1)
         self.last_nis = nis
+        if self.adapt_s > 0:
+            beta = min(1.0, self.frame_period / self.adapt_s)
+            self._ratio += beta * (np.minimum(ratio, 100.0) - self._ratio)
+            self.q_scale = np.clip(self.q_scale * self._ratio**beta, *self.q_range)
         accept = nis <= self.gate
         self.rejected = np.where(accept, 0, self.rejected + 1)
         use = np.repeat(accept, 3)

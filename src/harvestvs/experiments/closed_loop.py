@@ -190,6 +190,7 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
         pixel_sigma=model.pixel_noise if est.pixel_sigma is None else est.pixel_sigma,
         depth_coeff=model.depth_noise if est.depth_coeff is None else est.depth_coeff,
         gate=est.gate,
+        adapt_s=est.noise_adapt_s,
     )
     return PredictingEstimator(est, fruit, cfg.gains.dt, needs_fixed=kind == "hybrid")
 

@@ -8,7 +8,7 @@ reference controller side by side, per motion.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +20,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from harvestvs.io import atomic_write_bytes
+from harvestvs.robot.params import UR5
 
 Series = Mapping[str, np.ndarray]
 COLORS = ("tab:orange", "tab:cyan", "tab:purple")
-TORQUE_LIMIT = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
+TORQUE_LIMIT = UR5.torque_limit
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -163,3 +164,51 @@ def comparison_figures(proposed: Series, reference: Series, motion: str, out: Pa
     )
     paths.append(depth_error({"proposed": proposed, "reference": reference}, out / f"{motion}_depth_error.png"))
     return paths
+
+
+AXIS_LABELS = {
+    "sensor.pixel_noise": "pixel noise [px]",
+    "sensor.depth_noise": "depth noise [mm per m$^2$]",
+    "sensor.latency_frames": "latency [frames]",
+    "sensor.rate_hz": "camera rate [Hz]",
+    "motion.frequency": "fruit frequency [Hz]",
+}
+
+
+def robustness(
+    rows: Sequence[Mapping[str, object]], axes: Mapping[str, list[object]], path: Path, cap_px: float = 50.0
+) -> Path:
+    """One panel per one-at-a-time axis: steady RMS image error vs the axis value, one line per controller
+    (median over seeds), the band from the best to the worst seed; unstable runs drawn at ``cap_px``."""
+    keys = list(axes)
+    fig, panels = plt.subplots(1, len(keys), figsize=(3.3 * len(keys), 3.2), squeeze=False)
+    controllers = sorted({str(r.get("controller", "run")) for r in rows})
+    for ax, key in zip(panels[0], keys, strict=True):
+        for ci, ctrl in enumerate(controllers):
+            xs, med, lo, hi = [], [], [], []
+            for v in axes[key]:
+                vals = []
+                for r in rows:
+                    if str(r.get("controller", "run")) != ctrl or r.get(key) in (None, ""):
+                        continue  # another controller, or a trial that varied another key
+                    if float(str(r[key])) != float(str(v)):
+                        continue
+                    rms = r.get("steady_rms_px")
+                    ok = str(r.get("stable")).lower() == "true"
+                    vals.append(min(float(str(rms)), cap_px) if ok and rms not in (None, "") else cap_px)
+                if vals:
+                    xs.append(float(str(v)))
+                    med.append(float(np.median(vals)))
+                    lo.append(float(np.min(vals)))
+                    hi.append(float(np.max(vals)))
+            color = ("tab:blue", "tab:orange", "tab:green")[ci % 3]
+            ax.plot(xs, med, "o-", color=color, label=ctrl)
+            ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
+        ax.set_yscale("log")
+        ax.axhline(cap_px, color="k", lw=0.6, ls=":")
+        ax.set_xlabel(AXIS_LABELS.get(key, key))
+        ax.grid(alpha=0.3, which="both")
+    panels[0][0].set_ylabel(f"steady RMS image error [px] (unstable = {cap_px:g})")
+    panels[0][0].legend(fontsize=8)
+    fig.suptitle("Robustness: one sensor or motion parameter at a time (median, band = best to worst seed)")
+    return _save(fig, path)

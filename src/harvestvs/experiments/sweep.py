@@ -4,6 +4,8 @@ A sweep is a base :class:`RunConfig` plus a list of trials, each a set of dotted
 (``gains.lam``, ``seed``, ``uncertainty.intrinsics``, ``motion.frequency``, ``sensor.rate_hz`` ...):
 
 - ``grid``: the Cartesian product of value lists;
+- ``oat`` (one at a time): each key's values varied alone from the base config, crossed with the ``grid``
+  (e.g. ``controller`` and ``seed``): a robustness study (``configs/robustness.toml``);
 - ``random``: ``n`` draws, each parameter uniform in ``[lo, hi]`` (integers for integer ranges), seeded.
 
 Trial ``i`` runs in ``DIR/trials/<i>_<hash>/`` (a normal run directory). A trial whose
@@ -60,16 +62,26 @@ class SweepSpec:
 
     grid: dict[str, list[Any]] = field(default_factory=dict)
     random: dict[str, tuple[float, float]] = field(default_factory=dict)
+    oat: dict[str, list[Any]] = field(default_factory=dict)
+    """Keys varied one at a time (each crossed with ``grid``)."""
     n: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.grid and self.random:
             raise ConfigError("a sweep is either a grid or random, not both (drop --grid or --random / [sweep.random])")
-        for key, values in self.grid.items():
-            if not isinstance(values, list) or not values:
-                raise ConfigError(f"grid axis '{key}' must be a non-empty list of values, got {values!r}")
+        if self.oat and self.random:
+            raise ConfigError("one-at-a-time axes go with a grid, not with random parameters")
+        for kind, axes in (("grid", self.grid), ("oat", self.oat)):
+            for key, values in axes.items():
+                if not isinstance(values, list) or not values:
+                    raise ConfigError(f"{kind} axis '{key}' must be a non-empty list of values, got {values!r}")
+        overlap = set(self.grid) & set(self.oat)
+        if overlap:
+            raise ConfigError(f"keys both in the grid and one-at-a-time: {sorted(overlap)}")
         size = int(np.prod([len(v) for v in self.grid.values()], dtype=float)) if self.grid else 0
+        if self.oat:
+            size = max(size, 1) * sum(len(v) for v in self.oat.values())
         if size > MAX_TRIALS:
             raise ConfigError(f"the grid has {size} trials, more than the {MAX_TRIALS} a sweep may hold; split it")
         for key, rng in self.random.items():
@@ -88,6 +100,15 @@ class SweepSpec:
             raise ConfigError(f"the sweep seed must be a non-negative integer, got {self.seed!r}")
 
     def trials(self) -> list[Trial]:
+        if self.oat:
+            keys = list(self.grid)
+            crossing = list(itertools.product(*(self.grid[k] for k in keys)))
+            out: list[Trial] = []
+            for key, values in self.oat.items():
+                for v in values:
+                    for c in crossing:
+                        out.append(Trial(len(out), {key: v, **dict(zip(keys, c, strict=True))}))
+            return out
         if self.grid:
             keys = list(self.grid)
             combos = itertools.product(*(self.grid[k] for k in keys))
@@ -266,7 +287,11 @@ def run_sweep(
     with locked(out):
         atomic_write_bytes(
             out / "sweep.json",
-            json.dumps({"base": base, "trials": [t.overrides for t in trials]}, indent=1, default=str).encode(),
+            json.dumps(
+                {"base": base, "grid": spec.grid, "oat": spec.oat, "trials": [t.overrides for t in trials]},
+                indent=1,
+                default=str,
+            ).encode(),
         )
         root = out / "trials"
         try:
@@ -295,16 +320,17 @@ def spec_from_table(sw: Any, where: str = "<sweep>") -> SweepSpec:
     """A :class:`SweepSpec` from a ``[sweep]`` table, every key checked."""
     if not isinstance(sw, dict):
         raise ConfigError(f"{where}: 'sweep' must be a table, got {sw!r}")
-    unknown = set(sw) - {"grid", "random", "n", "seed"}
+    unknown = set(sw) - {"grid", "random", "oat", "n", "seed"}
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) in [sweep]: {sorted(unknown)} (valid: grid, random, n, seed)")
-    for name in ("grid", "random"):
+        raise ConfigError(f"{where}: unknown key(s) in [sweep]: {sorted(unknown)} (valid: grid, oat, random, n, seed)")
+    for name in ("grid", "random", "oat"):
         if not isinstance(sw.get(name, {}), dict):
             raise ConfigError(f"{where}: 'sweep.{name}' must be a table of key = [values], got {sw[name]!r}")
     try:
         return SweepSpec(
             grid=dict(sw.get("grid", {})),
             random=dict(sw.get("random", {})),
+            oat=dict(sw.get("oat", {})),
             n=sw.get("n", 0),
             seed=sw.get("seed", 0),
         )
