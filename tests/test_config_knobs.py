@@ -67,7 +67,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "estimator.pixel_sigma": ({"estimator.pixel_sigma": 2.0}, {}, "series"),
     "estimator.depth_coeff": ({"estimator.depth_coeff": 20.0}, {}, "series"),
     "estimator.gate": ({"estimator.gate": 1e-3}, {}, "series"),
-    "estimator.noise_adapt_s": ({"estimator.noise_adapt_s": 0.0}, {}, "series"),
+    "estimator.noise_adapt_s": ({"estimator.noise_adapt_s": 0.2}, {}, "series"),
     "estimator.eih_gain": ({"estimator.eih_gain": 0.3}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),

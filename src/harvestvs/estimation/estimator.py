@@ -44,8 +44,9 @@ class EstimatorConfig:
     fruit_accel: float = bounded(0.1, gt=0, le=100)
     """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
     peaks at 2 m/s^2)."""
-    noise_adapt_s: float = bounded(0.2, ge=0, le=100)
-    """Time constant [s] over which the fruit filter adapts its process noise to its innovations (0: fixed)."""
+    noise_adapt_s: float = bounded(0.0, ge=0, le=100)
+    """Time constant [s] over which the fruit filter adapts its process noise to its innovations (0: fixed;
+    0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
     pixel_sigma: float | None = bounded(None, ge=0, le=50)
     """Pixel noise the filter assumes [px]; None: the sensor model's."""
     depth_coeff: float | None = bounded(None, ge=0, le=100)

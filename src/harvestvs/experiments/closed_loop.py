@@ -26,9 +26,9 @@ from harvestvs.servo.controller import ControllerConfig, HybridController, Refer
 from harvestvs.servo.estimates import (
     Calibration,
     Uncertainty,
+    estimates_for,
     pack_estimates,
     perturbed_calibration,
-    uncertainty_spread,
 )
 from harvestvs.servo.trajectories import (
     BlendedStart,
@@ -226,10 +226,7 @@ def build(cfg: RunConfig) -> Rig:
         ctrl = make_controller(kind, est, replace(cfg.gains, adapt=False))
     else:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-        est = pack_estimates(cal.eih, cal.fixed, cal.params)
-        spread = uncertainty_spread(cal, cfg.uncertainty, np.random.default_rng(rng.integers(2**63)))
-        est = replace(est, spread=spread)
-        ctrl = make_controller(kind, est, cfg.gains)
+        ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
     sensor = FeatureSensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     y0, _ = sensor.snapshot(data)
     if y0 is None:

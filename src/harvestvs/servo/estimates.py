@@ -140,6 +140,16 @@ def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Genera
     return Estimates(top[0], top[1], top[2], top[3])
 
 
+def estimates_for(cal: Calibration, unc: Uncertainty, rng: np.random.Generator, spread_samples: int = 128) -> Estimates:
+    """The parameter vectors of calibration ``cal`` with the spread of the truth around them under ``unc``
+    (:func:`uncertainty_spread`, from a generator spawned off ``rng``; ``spread_samples = 0``: no spread)."""
+    est = pack_estimates(cal.eih, cal.fixed, cal.params)
+    if spread_samples <= 0:
+        return est
+    spread = uncertainty_spread(cal, unc, np.random.default_rng(rng.integers(2**63)), spread_samples)
+    return Estimates(est.theta_k, est.theta_m, est.theta_e, est.theta_d, spread)
+
+
 def initial_estimates(
     eih: RGBDCamera,
     fixed: RGBDCamera,
@@ -149,10 +159,5 @@ def initial_estimates(
     spread_samples: int = 128,
 ) -> Estimates:
     """Estimates packed from cameras and arm parameters perturbed by ``unc`` (seeded by ``rng``), with the
-    spread of the truth around them (:func:`uncertainty_spread`, from a generator spawned off ``rng``)."""
-    cal = perturbed_calibration(eih, fixed, rng, params, unc)
-    est = pack_estimates(cal.eih, cal.fixed, cal.params)
-    if spread_samples <= 0:
-        return est
-    spread = uncertainty_spread(cal, unc, np.random.default_rng(rng.integers(2**63)), spread_samples)
-    return Estimates(est.theta_k, est.theta_m, est.theta_e, est.theta_d, spread)
+    spread of the truth around them (:func:`estimates_for`)."""
+    return estimates_for(perturbed_calibration(eih, fixed, rng, params, unc), unc, rng, spread_samples)
