@@ -70,18 +70,6 @@ def quat_from_R(R: Array) -> Array:
     return qa / np.linalg.norm(qa)
 
 
-def R_from_quat(q: Array) -> Array:
-    """Rotation matrix of a quaternion ``(w, x, y, z)`` (normalized first)."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def rotation_angle(R: Array) -> float:
     """Angle [rad] of a rotation matrix, accurate near 0 (atan2 of the sine and cosine parts)."""
     s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])

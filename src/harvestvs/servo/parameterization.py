@@ -268,5 +268,5 @@ def theta_eih_from(geom: HybridGeometry) -> Array:
 
 
 def Q_eih_matrix(arm: ArmState, y: Array, theta_e: Array) -> Array:
-    """Eye-in-hand ``Q_hat`` (9x6) from ``theta_e`` (compiled kernel of :func:`Q_eih_matrix_numpy`)."""
+    """Eye-in-hand ``Q_hat`` (9x6) from ``theta_e`` (compiled kernel; equals ``[Y_eih(e_1) theta_e ... Y_eih(e_6) theta_e]``, tested)."""
     return _k.q_eih(arm.R, arm.Jv, arm.Jw, _f(y), _f(theta_e))
