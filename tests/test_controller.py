@@ -178,3 +178,23 @@ def test_bad_joint_state_and_config_are_clear_errors(rng):
         ControllerConfig(K2=(1.0, 2.0))
     with pytest.raises(ValueError, match="unknown controller"):
         make_controller("pid", pack_estimates(setup.eih, setup.fixed))  # type: ignore[arg-type]
+
+
+def test_sigma_modification_pulls_the_estimate_back_to_its_initial_value():
+    from harvestvs.servo.adaptation import AdaptiveParameter
+
+    theta0 = np.array([1.0, -2.0, 3.0])
+    plain = AdaptiveParameter(theta0, np.zeros(3, int), AdaptationConfig(gamma=1.0))
+    leaky = AdaptiveParameter(theta0, np.zeros(3, int), AdaptationConfig(gamma=1.0, leak=5.0))
+    push = np.array([1.0, 1.0, -1.0])
+    for _ in range(200):  # a constant push for 0.2 s
+        plain.step(push, 1e-3)
+        leaky.step(push, 1e-3)
+    moved_plain = np.abs(plain.theta - theta0)
+    moved_leaky = np.abs(leaky.theta - theta0)
+    assert np.all(moved_leaky < 0.7 * moved_plain) and np.all(moved_leaky > 0)
+    for _ in range(2000):  # no push: the leaky estimate relaxes to theta(0) (time constant 1/leak), the plain stays
+        plain.step(np.zeros(3), 1e-3)
+        leaky.step(np.zeros(3), 1e-3)
+    np.testing.assert_allclose(leaky.theta, theta0, atol=1e-3 * np.abs(theta0).max())
+    np.testing.assert_allclose(np.abs(plain.theta - theta0), moved_plain)

@@ -31,6 +31,9 @@ class AdaptationConfig:
     (see :class:`AdaptiveParameter`); 0 freezes the estimate, ``inf`` disables the projection."""
     floor: float = bounded(0.1, gt=0, le=1)
     """Relative scale floor within a parameter group."""
+    leak: float = bounded(0.0, ge=0, le=1000)
+    """sigma-modification [1/s]: ``theta_dot = Psi^-1 Y^T r - leak (theta - theta(0))``, a pull back toward the
+    initial estimate that keeps noisy regressors from drifting the estimates (0: the paper's law)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -77,6 +80,12 @@ class AdaptiveParameter:
     def step(self, direction: Array, dt: float) -> None:
         """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""
         _k.adapt(self.theta, self.gain, np.ascontiguousarray(direction, dtype=float), dt, self.lo, self.hi)
+        self.relax(dt)
+
+    def relax(self, dt: float) -> None:
+        """The sigma-modification part of a step: ``theta -= dt * leak * (theta - theta(0))`` (stays in the box)."""
+        if self.cfg.leak > 0:
+            self.theta -= min(1.0, dt * self.cfg.leak) * (self.theta - self.theta0)
 
     @property
     def at_bound(self) -> int:

@@ -241,6 +241,7 @@ class _ServoBase:
         if adapting:
             p = self.theta_d
             _k.adapt_dynamic(p.theta, p.gain, Yd, s, cfg.dt, p.lo, p.hi)
+            p.relax(cfg.dt)
             if _k.pixel_sq(dy) > 6.0 * cfg.deadzone_px**2:  # RMS over the 6 pixel coordinates above the dead-zone
                 self._adapt_kinematics(obs, arm, K1dy)
         if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
