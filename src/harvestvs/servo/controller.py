@@ -145,6 +145,7 @@ class ControllerConfig:
 
 
 _ZERO9 = np.zeros(9)
+_ZERO9.setflags(write=False)  # shared: the reference controller's (absent) fruit feed-forward
 
 
 def _spread(estimates: Estimates, name: str) -> Array | None:
