@@ -48,6 +48,8 @@ def test_noise_is_reduced_in_position_and_velocity():
     pos, vel, diff = (np.std(np.array(e), axis=0) for e in (pos_err, vel_err, diff_err))
     assert np.all(pos < 0.7 * sigma), pos / sigma
     assert np.all(vel < 0.2 * diff), vel / diff  # 5x better than frame differences
+    reported_pos, _ = f.std  # the reported covariance is never overconfident, never worse than one measurement
+    assert np.all((reported_pos > 0.8 * pos) & (reported_pos < sigma)), (reported_pos, pos)
 
 
 def test_normalized_innovation_squared_is_chi2_on_data_from_the_model():

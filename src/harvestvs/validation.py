@@ -106,15 +106,6 @@ def bounded(
     return dataclasses.field(default=default, metadata=meta)
 
 
-def bounds_of(cls: type, name: str) -> Bounds | None:
-    """The declared range of field ``name`` of dataclass ``cls`` (None if it declares none)."""
-    for f in dataclasses.fields(cls):
-        if f.name == name:
-            b = f.metadata.get("bounds")
-            return b if isinstance(b, Bounds) else None
-    raise KeyError(name)
-
-
 def check_fields(obj: Any) -> None:
     """Check every field of dataclass instance ``obj`` that declares :class:`Bounds`; ``None`` passes."""
     owner = type(obj).__name__
@@ -134,11 +125,3 @@ def check_fields(obj: Any) -> None:
             reason = b.check(value)
             if reason:
                 raise FieldError(owner, f.name, reason)
-
-
-def check_value(name: str, value: Any, **bounds: Any) -> Any:
-    """Check one loose value (a CLI flag) against a range; returns it, or raises ``ValueError`` naming ``name``."""
-    reason = Bounds(**bounds).check(value)
-    if reason:
-        raise ValueError(f"{name} {reason}")
-    return value
