@@ -174,3 +174,26 @@ def test_smoke_matrix_every_controller_motion_and_trajectory(controller, motion,
     res = run_closed_loop(cfg)
     assert res.metrics["stable"] and res.metrics["steady_rms_px"] < 5.0, res.metrics
     assert np.all(np.isfinite(res.series["tau"])) and res.series["t"][-1] == pytest.approx(0.4)
+
+
+@pytest.mark.slow
+def test_hybrid_with_the_realsense_preset_stays_on_the_apple():
+    """With the D435 preset (stereo depth noise, 1 frame latency, bursts of loss) the frame-driven, normalized,
+    settled image laws track the apple on this unseen seed; the paper's plain continuous law on the predicted
+    image (``adapt_on="steps"``, no normalization, no settling) is far worse (it lost the apple when this landed)."""
+    from harvestvs.estimation.estimator import EstimatorConfig
+    from harvestvs.sim.sensors import SensorConfig as S
+
+    cfg = RunConfig(
+        duration=14.0, seed=23, motion=MotionConfig(kind="circle"), scene=SMALL,
+        sensor=S(preset="realsense_d435", dropout=0.05),
+    )  # fmt: skip
+    m = run_closed_loop(cfg).metrics
+    assert m["stable"] and m["steady_rms_px"] < 6.0 and m["steady_rms_depth_mm"] < 5.0, m
+    plain = dataclasses.replace(
+        cfg,
+        gains=dataclasses.replace(cfg.gains, adapt_on="steps", normalize_speed=float("inf")),
+        estimator=EstimatorConfig(settle_s=0.0),
+    )
+    p = run_closed_loop(plain).metrics
+    assert not p["stable"] or p["steady_rms_px"] > 1.5 * m["steady_rms_px"], p

@@ -25,6 +25,7 @@ BASE = {
     "steady_from": 0.1,
     "scene": {"apples_per_tree": 1, "n_trees": 1},
     "spiral": {"approach_s": 1.0},
+    "estimator": {"settle_s": 0.02},  # the image laws adapt within these short runs
 }
 RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
 SATURATED = {"gains.torque_limit": [2.0] * 6}
@@ -70,6 +71,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "estimator.noise_adapt_s": ({"estimator.noise_adapt_s": 0.2}, {}, "series"),
     "estimator.eih_gain": ({"estimator.eih_gain": 0.3}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
+    "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
@@ -81,6 +83,10 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "series"),
     "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "series"),
     "gains.deadzone_px": ({"gains.deadzone_px": 0.0}, {}, "series"),
+    "gains.adapt_on": ({"gains.adapt_on": "steps"}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.max_frame_gap_s": ({"gains.max_frame_gap_s": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.desired_history_s": ({"gains.desired_history_s": 0.001}, {"sensor.latency_frames": 1}, "series"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),

@@ -198,3 +198,95 @@ def test_sigma_modification_pulls_the_estimate_back_to_its_initial_value():
         leaky.step(np.zeros(3), 1e-3)
     np.testing.assert_allclose(leaky.theta, theta0, atol=1e-3 * np.abs(theta0).max())
     np.testing.assert_allclose(np.abs(plain.theta - theta0), moved_plain)
+
+
+# ------------------------------------------------------------- image laws driven by measured frames
+
+
+def _frames_setup(rng, **cfg):
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(7))
+    ctrl = HybridController(est, ControllerConfig(deadzone_px=0.0, **cfg))
+    y, y_f = setup.measure(setup.q0, setup.points(0.0, STILL))
+    return setup, ctrl, y, y_f
+
+
+def _predicted(t, q, dq, y, y_f, measurement=None, settled=True):
+    return Observation(t, q, dq, y, y_f, np.zeros(9), predicted=True, measurement=measurement, settled=settled)
+
+
+def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
+    """adapt_on="frames": a predicted observation alone never moves theta_k / theta_m; a frame moves them by
+    exactly (t_c - t_prev) / (1 + |q_dot_c|^2 / v^2) * Psi^-1 Y(q_c, y_c, y_f, q_dot_c)^T K1 (y_c - y_d(t_c)),
+    with the joint state *of the frame* and y_d at its capture time (not the observation's)."""
+    from harvestvs.robot.pinocchio_model import FastKinematics
+    from harvestvs.servo import parameterization as par
+    from harvestvs.servo.controller import Measurement
+
+    setup, ctrl, y, y_f = _frames_setup(rng)
+    dt = ctrl.cfg.dt
+    q_now, dq_now = setup.q0 + 0.01, np.full(6, 0.3)
+    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
+    refs = {k: TrajectorySample(y + 3.0 + 0.1 * k, np.zeros(9), np.zeros(9)) for k in range(60)}
+    first = Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9))
+    y_c = y + np.tile([2.0, -1.5, 0.8], 3)
+    second = Measurement(0.043, q_c, dq_c, y_c, y_f, np.zeros(9))
+    th_k0 = None
+    for k in range(60):
+        t = k * dt
+        m = first if k == 20 else second if k == 53 else None
+        if k == 53:
+            th_k0, th_m0 = ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy()
+        ctrl.step(_predicted(t, q_now, dq_now, y + 5.0, y_f, m), refs[k])
+        if k == 52:
+            assert ctrl.frames_used == 0  # the first frame only starts the clock; no step between frames
+    assert th_k0 is not None and ctrl.frames_used == 1
+    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
+    e = y_c - refs[43].y  # y_d at the capture time 0.043 s = step 43
+    dk, dm = par.hybrid_adaptation_directions(arm_c, y_c, y_f, dq_c, np.zeros(9), ctrl.K1 * e)
+    h = (0.043 - 0.010) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
+    p = ctrl.theta_k
+    expect_k = np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi)
+    np.testing.assert_allclose(ctrl.theta_k.theta, expect_k, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(ctrl.theta_k.theta, th_k0)
+    pm = ctrl.theta_m
+    np.testing.assert_allclose(ctrl.theta_m.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12)
+
+
+def test_frames_law_waits_for_settling_and_skips_gaps(rng):
+    from harvestvs.servo.controller import Measurement
+
+    def run(settled, gap, **cfg):
+        setup, ctrl, y, y_f = _frames_setup(rng, **cfg)
+        ref = TrajectorySample(y + 4.0, np.zeros(9), np.zeros(9))
+        th_d0 = ctrl.theta_d.theta.copy()
+        dq = np.full(6, 0.1)
+        for t_c in (0.0, gap, 2 * gap):
+            t = t_c + 0.001
+            m = Measurement(t_c, setup.q0, dq, y + 1.0, y_f, np.zeros(9))
+            ctrl.step(_predicted(t, setup.q0, dq, y, y_f, m, settled=settled), ref)
+        return ctrl, th_d0
+
+    ctrl, th_d0 = run(True, 0.033)
+    assert ctrl.frames_used == 2
+    ctrl, th_d0 = run(False, 0.033)
+    assert ctrl.frames_used == 0 and np.allclose(ctrl.theta_k.normalized, 0.0)
+    assert not np.allclose(ctrl.theta_d.theta, th_d0)  # the dynamic law is not held back by settling
+    ctrl, _ = run(True, 0.2)  # frames 0.2 s apart (a loss in between): no step
+    assert ctrl.frames_used == 0
+    ctrl, _ = run(True, 0.2, max_frame_gap_s=0.5)
+    assert ctrl.frames_used == 2
+
+
+def test_steps_law_and_measured_observations_adapt_every_step(rng):
+    """adapt_on="steps" (the paper's continuous law) and a plain measured observation adapt at every step,
+    with the step normalized by the joint speed."""
+    for cfg, predicted in (({"adapt_on": "steps"}, True), ({}, False)):
+        setup, ctrl, y, y_f = _frames_setup(rng, **cfg)
+        ref = TrajectorySample(y + 4.0, np.zeros(9), np.zeros(9))
+        dq = np.full(6, 0.2)
+        obs = Observation(0.0, setup.q0, dq, y, y_f, np.zeros(9), predicted=predicted)
+        th0 = ctrl.theta_k.theta.copy()
+        ctrl.step(obs, ref)
+        assert not np.allclose(ctrl.theta_k.theta, th0)
+        assert ctrl.frames_used == 0

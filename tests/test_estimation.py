@@ -183,3 +183,50 @@ def test_process_noise_adapts_to_how_hard_the_fruit_really_accelerates():
     for k in range(300):
         calm.update(k * T, Y0 + V * k * T + rng.normal(0, 0.5, 9))
     assert np.all(calm.q_scale <= 1.0), calm.q_scale
+
+
+@pytest.mark.parametrize("make", ["predict", "zoh"])
+def test_each_frame_is_handed_on_as_measured_with_the_joint_state_at_capture(make):
+    """The measurement attached to an observation is the frame's own features with q, q_dot logged at its
+    capture time (50 ms before it arrived), and the observation says it is a prediction."""
+    est = (
+        PredictingEstimator(EstimatorConfig(), _filter(), DT) if make == "predict" else ZohEstimator(0.05, 0.0, DT, 0.5)
+    )
+    latency, seen = 0.05, []
+    for k in range(300):
+        t = k * DT
+        q, dq = np.full(6, t), np.full(6, 10 * t)
+        frame = None
+        if k >= 50 and (k - 50) % 33 == 0:
+            tc = t - latency
+            frame = _frame(tc, t, Y0 + V * tc + 0.3)
+        obs = est.update(t, q, dq, frame, V)
+        assert obs.predicted
+        if frame is None:
+            assert obs.measurement is None
+        else:
+            m = obs.measurement
+            assert m is not None and m.t == frame.t_capture
+            np.testing.assert_array_equal(m.y, frame.y)
+            np.testing.assert_allclose(m.q, np.full(6, frame.t_capture), atol=0.6 * DT)
+            np.testing.assert_allclose(m.dq, np.full(6, 10 * frame.t_capture), atol=6 * DT)
+            assert m.y_f is not None and m.dy_f is not None
+            seen.append(k)
+    assert len(seen) == 8
+
+
+def test_settled_only_after_settle_s_of_valid_observations_and_again_after_a_loss():
+    cfg = EstimatorConfig(coast_s=0.05, settle_s=0.2)
+    est = PredictingEstimator(cfg, _filter(), DT)
+    settled, valid = [], []
+    for k in range(900):
+        t = k * DT
+        frame = _frame(t, t, Y0 + V * t) if (k % 33 == 0 and not 400 <= k < 500) else None
+        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V)
+        settled.append(obs.settled)
+        valid.append(obs.valid)
+    s, v = np.array(settled), np.array(valid)
+    assert not s[:200].any() and s[200:400].all()  # 0.2 s after the first frame
+    assert not v[450:528].any() and v[528:].all()  # lost (coast 50 ms after k = 396), re-acquired at k = 528
+    assert not s[450:728].any() and s[730:].all()  # settling again for 0.2 s
+    assert not np.any(s & ~v)  # never settled while invalid

@@ -13,7 +13,12 @@
   history of the arm's motion. At each frame ``y_hat`` is corrected toward that carried-forward
   measurement with gain ``eih_gain`` (1: reset to it);
 - a camera without a valid frame for ``coast_s`` is lost: the observation is invalid and the
-  controller holds.
+  controller holds;
+- each eye-in-hand frame is also handed to the controller as it was measured (``Observation.measurement``:
+  the features, the joint state at the capture time from the history, the fruit filter's estimate then),
+  for the image laws, and for ``settle_s`` after the observation becomes valid (start, re-acquisition)
+  it is marked not ``settled``: the fruit filter's velocity is still converging and the controller does
+  not adapt on it.
 
 ``zoh``: the frame is held until the next one; ``y_f_dot`` from frame differences through a first-order
 low-pass (``sensor.dyf_tau``). The reference controller uses the same estimator (its predicted rate has
@@ -29,7 +34,7 @@ import numpy as np
 
 from harvestvs.estimation.frames import Frame
 from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter
-from harvestvs.servo.controller import Observation
+from harvestvs.servo.controller import Measurement, Observation
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
@@ -58,7 +63,10 @@ class EstimatorConfig:
     coast_s: float = bounded(0.2, ge=0, le=5)
     """How long a camera may go without a valid frame before the controller holds [s]."""
     history_s: float = bounded(0.5, gt=0, le=10)
-    """History of predicted image rates kept for latency compensation [s] (longer than the latency)."""
+    """History of predicted image rates and joint states kept for latency compensation [s] (longer than the latency)."""
+    settle_s: float = bounded(1.0, ge=0, le=60)
+    """After the observation becomes valid (start, re-acquisition) it is not ``settled`` for this long [s]: the
+    controller does not adapt its image laws while the fruit filter's velocity converges."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("predict", "zoh"):
@@ -83,17 +91,57 @@ def _ok(y: Array | None) -> bool:
     return y is not None and bool(np.all(np.isfinite(y))) and bool(np.all(y[2::3] > 0))
 
 
+class _Settling:
+    """When an observation stream became valid, and whether ``settle_s`` [s] has passed since."""
+
+    def __init__(self, settle_s: float) -> None:
+        self.settle_s = settle_s
+        self._since: float | None = None
+
+    def __call__(self, t: float, valid: bool) -> bool:
+        if not valid:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = t
+        return t - self._since >= self.settle_s
+
+
+class _JointHistory:
+    """A ring of ``(t, q, dq)`` at the control rate: the joint state at a frame's capture time."""
+
+    def __init__(self, n: int) -> None:
+        self.t = np.full(n, -np.inf)
+        self.q = np.zeros((n, 6))
+        self.dq = np.zeros((n, 6))
+        self._k = 0
+
+    def push(self, t: float, q: Array, dq: Array) -> None:
+        i = self._k % len(self.t)
+        self.t[i], self.q[i], self.dq[i] = t, q, dq
+        self._k += 1
+
+    def at(self, t: float) -> tuple[Array, Array]:
+        """The logged state nearest to ``t`` (the oldest kept if ``t`` is older)."""
+        i = int(np.argmin(np.abs(self.t - t)))
+        return self.q[i].copy(), self.dq[i].copy()
+
+
 class ZohEstimator:
     """Hold the last frame; ``y_f_dot`` from low-passed frame differences (time constant ``dyf_tau`` [s])."""
 
-    def __init__(self, dyf_tau: float) -> None:
+    def __init__(self, dyf_tau: float, settle_s: float = 0.0, dt: float = 1e-3, history_s: float = 0.5) -> None:
         self.dyf_tau = dyf_tau
         nan = np.full(9, np.nan)
         self._y, self._yf, self._valid = nan, nan, False
         self._dyf = np.zeros(9)
         self._prev: tuple[float, Array] | None = None
+        self._settling = _Settling(settle_s)
+        self._joints = _JointHistory(max(2, int(np.ceil(history_s / dt)) + 2))
 
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
+        self._joints.push(t, q, dq)
+        measurement = None
         if frame is not None:
             if frame.y is None or frame.y_f is None:
                 nan = np.full(9, np.nan)
@@ -106,7 +154,12 @@ class ZohEstimator:
                     self._dyf = self._dyf + alpha * ((yf - self._prev[1]) / h - self._dyf)
                 self._prev = (tc, yf)
                 self._y, self._yf, self._valid = frame.y, yf, True
-        return Observation(t, q, dq, self._y, self._yf, self._dyf.copy(), self._valid)
+                measurement = Measurement(tc, *self._joints.at(tc), frame.y, yf, self._dyf.copy())
+        settled = self._settling(t, self._valid)
+        return Observation(
+            t, q, dq, self._y, self._yf, self._dyf.copy(), self._valid, predicted=True, measurement=measurement,
+            settled=settled,
+        )  # fmt: skip
 
 
 class PredictingEstimator:
@@ -124,6 +177,8 @@ class PredictingEstimator:
         n = max(2, int(np.ceil(cfg.history_s / dt)) + 2)
         self._hist_t = np.full(n, -np.inf)
         self._hist_I = np.zeros((n, 9))
+        self._joints = _JointHistory(n)
+        self._settling = _Settling(cfg.settle_s)
         self._k = 0
         self._I = np.zeros(9)
         self.y_hat = np.full(9, np.nan)
@@ -145,7 +200,9 @@ class PredictingEstimator:
         slot = self._k % len(self._hist_t)
         self._hist_t[slot] = t
         self._hist_I[slot] = self._I
+        self._joints.push(t, q, dq)
         self._k += 1
+        measurement = None
         if frame is not None:
             if _ok(frame.y_f):
                 assert frame.y_f is not None
@@ -160,6 +217,11 @@ class PredictingEstimator:
                 else:
                     self.y_hat = carried  # first frame, or re-acquired after a loss
                 self._eih_seen = t
+                if self.fruit.initialized:
+                    yf_c, dyf_c = self.fruit.output(frame.t_capture)
+                else:
+                    yf_c, dyf_c = None, None
+                measurement = Measurement(frame.t_capture, *self._joints.at(frame.t_capture), frame.y, yf_c, dyf_c)
         coast = self.cfg.coast_s
         eih_ok = t - self._eih_seen <= coast
         fixed_ok = t - self._fixed_seen <= coast  # only ever set after the filter took a frame
@@ -168,4 +230,7 @@ class PredictingEstimator:
         else:
             y_f, dy_f = _NAN9, _ZERO9
         valid = eih_ok and (fixed_ok or not self.needs_fixed)
-        return Observation(t, q, dq, self.y_hat, y_f, dy_f, valid)
+        settled = self._settling(t, valid)
+        return Observation(
+            t, q, dq, self.y_hat, y_f, dy_f, valid, predicted=True, measurement=measurement, settled=settled
+        )

@@ -179,7 +179,7 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
     """The configured estimator, its fruit filter tuned from the estimated fixed camera and the sensor model."""
     est = cfg.estimator
     if est.kind == "zoh":
-        return ZohEstimator(cfg.sensor.dyf_tau)
+        return ZohEstimator(cfg.sensor.dyf_tau, est.settle_s, cfg.gains.dt, est.history_s)
     model = cfg.sensor.model
     intr = cal.fixed.intrinsics
     fruit = FruitFilter(

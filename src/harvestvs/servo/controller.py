@@ -53,12 +53,30 @@ from harvestvs.validation import FieldError, bounded, check_fields
 
 
 @dataclass(frozen=True)
+class Measurement:
+    """One eye-in-hand frame as the image laws use it: features ``y`` (9,) [px, px, mm] measured at capture
+    time ``t`` [s], the joint state ``q`` [rad], ``dq`` [rad/s] (6,) at that time, and the fixed camera's
+    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use)."""
+
+    t: float
+    q: Array
+    dq: Array
+    y: Array
+    y_f: Array | None = None
+    dy_f: Array | None = None
+
+
+@dataclass(frozen=True)
 class Observation:
     """What the controller sees at time ``t`` [s].
 
     ``q`` [rad], ``dq`` [rad/s] (6,); ``y`` eye-in-hand features (9,) [px, px, mm]; ``y_f`` fixed-camera
     features (9,) and ``dy_f`` their estimated rate (9,) [per s] (None for eye-in-hand-only use);
     ``valid`` False when the sensor reports a lost feature.
+
+    An estimator between a camera and the controller sets ``predicted`` (``y`` is its estimate of now, not a
+    measurement), attaches the frame that arrived at this step as ``measurement`` and clears ``settled``
+    while it is still settling after (re)acquisition (the image laws then do not adapt).
     """
 
     t: float
@@ -68,6 +86,9 @@ class Observation:
     y_f: Array | None = None
     dy_f: Array | None = None
     valid: bool = True
+    predicted: bool = False
+    measurement: Measurement | None = None
+    settled: bool = True
 
 
 class Diagnostics(NamedTuple):
@@ -122,6 +143,21 @@ class ControllerConfig:
     deadzone_px: float = bounded(0.5, ge=0, le=100)
     """No kinematic adaptation while the RMS pixel error is below this [px]."""
     freeze_when_saturated: bool = True
+    adapt_on: Literal["frames", "steps"] = "frames"
+    """What drives the image laws (kinematic and mapping; eye-in-hand for the reference) when the observation is
+    an estimator's prediction: ``frames``: each measured frame, with its error ``y(t_c) - y_d(t_c)`` and the
+    joint state at its capture time ``t_c``, stepped by the time between captures; ``steps``: the predicted
+    image at every control step (the paper's continuous law; under sensor noise the prediction's errors
+    correlate with the arm's own motion and drift the estimates, see docs/DECISIONS.md). A measured
+    observation (``predicted`` False) drives them at every step either way."""
+    normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
+    """Normalized gradient for the image laws: their step is divided by ``1 + (||q_dot|| / normalize_speed)^2``
+    [rad/s], so a jolt of the arm (a large regressor) cannot throw the estimates (``inf``: the plain law)."""
+    max_frame_gap_s: float = bounded(0.1, gt=0, le=10)
+    """Frames further apart than this [s] (after a loss) do not step the image laws (``adapt_on="frames"``)."""
+    desired_history_s: float = bounded(2.0, gt=0, le=60)
+    """How long the desired image is remembered [s], to compare late frames with ``y_d`` at their capture time
+    (longer than the latency; an older frame does not step the image laws)."""
     kinematic: AdaptationConfig = field(default_factory=AdaptationConfig)
     mapping: AdaptationConfig = field(default_factory=AdaptationConfig)
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
@@ -137,6 +173,8 @@ class ControllerConfig:
         check_fields(self)
         if np.size(self.K1) not in (1, 9):
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
+        if self.adapt_on not in ("frames", "steps"):
+            raise FieldError("ControllerConfig", "adapt_on", f"must be frames or steps, got {self.adapt_on!r}")
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
                 raise FieldError(
@@ -175,6 +213,12 @@ class _ServoBase:
         self._norms: tuple[float, ...] = (0.0, 0.0, 0.0)
         self.L: Array | None = None
         self.K1z: Array | None = None
+        n = max(2, int(np.ceil(config.desired_history_s / config.dt)) + 1)
+        self._yd_t = np.full(n, np.nan)
+        self._yd = np.zeros((n, 9))
+        self._last_frame_t: float | None = None
+        self.frames_used = 0
+        """Frames that stepped the image laws (``adapt_on="frames"``)."""
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(
@@ -183,7 +227,11 @@ class _ServoBase:
         """``(y_dot_r, Q_hat, J_hat y_f_dot)`` (the last is zeros without a fixed camera)."""
         raise NotImplementedError
 
-    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
+    def _adapt_kinematics(
+        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    ) -> None:
+        """Step the image laws by ``dt`` [s] with the regressors at ``(arm, y, y_f, dq, dy_f)`` and the weighted
+        error ``K1dy``."""
         raise NotImplementedError
 
     def _features_ok(self, obs: Observation) -> bool:
@@ -201,6 +249,51 @@ class _ServoBase:
         self._dq_r_f = None
         self._steps = 0
         self.L = self.K1z = None
+        self._yd_t[:] = np.nan
+        self._last_frame_t = None
+        self.frames_used = 0
+
+    def _weighted(self, dy: Array) -> Array:
+        """``K1 dy``, or ``L^T K1_z L dy`` in the square variant (enters the torque and the laws alike)."""
+        if self.cfg.square and self.L is not None and self.K1z is not None:
+            return np.ascontiguousarray(self.L.T @ (self.K1z @ (self.L @ dy)))
+        return np.ascontiguousarray(self.K1 * dy)
+
+    def _desired_at(self, t: float) -> Array | None:
+        """The desired image remembered nearest to time ``t`` [s] (None if older than the history)."""
+        i = int(np.nanargmin(np.abs(self._yd_t - t)))
+        return self._yd[i] if abs(self._yd_t[i] - t) <= 1.5 * self.cfg.dt else None
+
+    def _norm(self, dq: Array) -> float:
+        """``1 + (||q_dot|| / normalize_speed)^2``: the normalization of the image laws' step."""
+        return 1.0 + float(np.dot(dq, dq)) / self.cfg.normalize_speed**2
+
+    def _measurement_ok(self, m: Measurement) -> bool:
+        return bool(np.shape(m.y) == (9,) and _k.features_ok(np.asarray(m.y, float)))
+
+    def _adapt_image_laws(self, obs: Observation, arm: par.ArmState, dy: Array, K1dy: Array, adapt: bool) -> None:
+        """The kinematic (and mapping) laws, on the observation or on the frame that arrived (``adapt_on``);
+        ``adapt`` False only notes the frame's time (the next frame steps from it)."""
+        cfg = self.cfg
+        dz = 6.0 * cfg.deadzone_px**2  # dead-zone on the RMS over the 6 pixel coordinates
+        if not obs.predicted or cfg.adapt_on == "steps":
+            if adapt and _k.pixel_sq(dy) > dz:
+                self._adapt_kinematics(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1dy, cfg.dt / self._norm(obs.dq))
+            return
+        m = obs.measurement
+        if m is None or not self._measurement_ok(m):
+            return
+        prev, self._last_frame_t = self._last_frame_t, m.t
+        y_d = self._desired_at(m.t)
+        if not adapt or prev is None or y_d is None or not 0 < m.t - prev <= cfg.max_frame_gap_s:
+            return
+        e = np.asarray(m.y, float) - y_d
+        if _k.pixel_sq(e) <= dz:
+            return
+        q_c, dq_c = np.asarray(m.q, float), np.asarray(m.dq, float)
+        arm_c = par.ArmState.from_jacobian(*self.fk(q_c))
+        self._adapt_kinematics(arm_c, m.y, m.y_f, m.dy_f, dq_c, self._weighted(e), (m.t - prev) / self._norm(dq_c))
+        self.frames_used += 1
 
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
@@ -209,6 +302,9 @@ class _ServoBase:
         if q.shape != (6,) or dq.shape != (6,) or not (_k.all_finite(q) and _k.all_finite(dq)):
             raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
         cfg = self.cfg
+        slot = self._steps % len(self._yd_t)
+        self._yd_t[slot] = obs.t
+        self._yd[slot] = ref.y
         self._steps += 1
         zero = np.zeros(6)
         if not self._features_ok(obs):
@@ -221,12 +317,10 @@ class _ServoBase:
             if self.L is None or self.K1z is None:
                 self.L = np.asarray(np.linalg.pinv(Qh), dtype=float)
                 self.K1z = Qh.T @ (self.K1[:, None] * Qh)
-            L, K1z = self.L, self.K1z
-            Qe, yre = L @ Qh, L @ dy_r
-            K1dy = L.T @ (K1z @ (L @ dy))  # enters the torque and the laws like K1 dy
+            Qe, yre = self.L @ Qh, self.L @ dy_r
         else:
             Qe, yre = Qh, dy_r
-            K1dy = self.K1 * dy
+        K1dy = self._weighted(dy)
         init = self._dq_r_f is None
         if self._dq_r_f is None:
             self._dq_r_f = np.zeros(6)
@@ -236,15 +330,13 @@ class _ServoBase:
         )  # fmt: skip
         s = dq - dq_r
         Yd = self.Yd(q, dq, dq_r, ddq_r)
-        K1dy = np.ascontiguousarray(K1dy, dtype=float)
         tau, saturated = _k.torque(Yd, self.theta_d.theta, np.ascontiguousarray(Qh), K1dy, self.K2, s, self.tau_lim)
         adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)
         if adapting:
             p = self.theta_d
             _k.adapt_dynamic(p.theta, p.gain, Yd, s, cfg.dt, p.lo, p.hi)
             p.relax(cfg.dt)
-            if _k.pixel_sq(dy) > 6.0 * cfg.deadzone_px**2:  # RMS over the 6 pixel coordinates above the dead-zone
-                self._adapt_kinematics(obs, arm, K1dy)
+        self._adapt_image_laws(obs, arm, dy, K1dy, adapting and obs.settled)
         if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
             ev = np.linalg.eigvalsh(A)
             self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
@@ -312,11 +404,20 @@ class HybridController(_ServoBase):
         Jdyf = par.J_times(arm, obs.y, obs.y_f, self.theta_m.theta, obs.dy_f)
         return ref.dy - self.cfg.lam * dy - Jdyf, Qh, Jdyf
 
-    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
-        assert obs.y_f is not None and obs.dy_f is not None
-        dk, dm = par.hybrid_adaptation_directions(arm, obs.y, obs.y_f, np.asarray(obs.dq, float), obs.dy_f, K1dy)
-        self.theta_k.step(dk, self.cfg.dt)
-        self.theta_m.step(dm, self.cfg.dt)
+    def _measurement_ok(self, m: Measurement) -> bool:
+        if m.y_f is None or m.dy_f is None or np.shape(m.y_f) != (9,) or np.shape(m.dy_f) != (9,):
+            return False
+        return super()._measurement_ok(m) and bool(
+            _k.features_ok(np.asarray(m.y_f, float)) and _k.all_finite(np.asarray(m.dy_f, float))
+        )
+
+    def _adapt_kinematics(
+        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    ) -> None:
+        assert y_f is not None and dy_f is not None
+        dk, dm = par.hybrid_adaptation_directions(arm, y, y_f, np.asarray(dq, float), dy_f, K1dy)
+        self.theta_k.step(dk, dt)
+        self.theta_m.step(dm, dt)
 
     def theta_norms(self) -> tuple[float, ...]:
         return (
@@ -341,8 +442,10 @@ class ReferenceController(_ServoBase):
     ) -> tuple[Array, Array, Array]:
         return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta), _ZERO9
 
-    def _adapt_kinematics(self, obs: Observation, arm: par.ArmState, K1dy: Array) -> None:
-        self.theta_e.step(par.Y_eih_T_dot(arm, obs.y, np.asarray(obs.dq, float), K1dy), self.cfg.dt)
+    def _adapt_kinematics(
+        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    ) -> None:
+        self.theta_e.step(par.Y_eih_T_dot(arm, y, np.asarray(dq, float), K1dy), dt)
 
     def theta_norms(self) -> tuple[float, ...]:
         return (float(np.linalg.norm(self.theta_e.normalized)), 0.0, float(np.linalg.norm(self.theta_d.normalized)))
