@@ -54,3 +54,17 @@ def test_bad_input_is_clear_error():
         Intrinsics(skew=0.0)
     with pytest.raises(ValueError, match="depth_scale"):
         RGBDCamera(depth_scale=0.0)
+
+
+def test_features_valid_is_the_one_validity_check():
+    from harvestvs.camera import features_valid
+
+    good = np.array([300.0, 240.0, 500.0] * 3)
+    assert features_valid(good) and features_valid(list(good))
+    for bad in (None, good[:6], np.r_[good, 1.0]):
+        assert not features_valid(bad)
+    for i, v in ((0, np.nan), (4, np.inf), (2, 0.0), (8, -1.0)):
+        y = good.copy()
+        y[i] = v
+        assert not features_valid(y), (i, v)
+    assert features_valid(good[:6], n=6)

@@ -103,6 +103,7 @@ def test_circle_drives_the_apple_and_rectangle_drives_the_base(small):
     assert np.abs(b[:, 2]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_short_closed_loop_run_converges_and_reports_metrics():
     cfg = RunConfig(duration=6.0, seed=2, motion=MotionConfig(kind="circle"), scene=SMALL)
     res = run_closed_loop(cfg)
@@ -163,6 +164,7 @@ def test_burst_dropout_loses_the_declared_fraction_in_bursts(small):
     assert gaps.std() > 1e-3 and abs(gaps.mean() - 1 / 30) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("trajectory", ["spiral", "static"])
 @pytest.mark.parametrize("motion", ["circle", "rectangle", "static"])
 @pytest.mark.parametrize("controller", ["hybrid", "reference", "oracle"])
@@ -197,3 +199,29 @@ def test_hybrid_with_the_realsense_preset_stays_on_the_apple():
     )
     p = run_closed_loop(plain).metrics
     assert not p["stable"] or p["steady_rms_px"] > 1.5 * m["steady_rms_px"], p
+
+
+def test_the_kinematic_law_is_changed_in_its_one_object(monkeypatch):
+    """A user's variant of eq18 (here: twice the step) plugged in through ``KinematicLaw`` alone changes the run;
+    the mapping and dynamic laws are untouched by it."""
+    from harvestvs.estimation.estimator import EstimatorConfig
+    from harvestvs.servo.controller import ControllerConfig
+    from harvestvs.servo.laws import KinematicLaw
+
+    cfg = RunConfig(
+        duration=0.4, steady_from=0.1, scene=SMALL, estimator=EstimatorConfig(settle_s=0.0),
+        gains=ControllerConfig(deadzone_px=0.0),
+    )  # fmt: skip
+    base = run_closed_loop(cfg)
+    calls = []
+    original = KinematicLaw.direction
+
+    def doubled(self, arm, y, y_f, dq, K1_e):
+        calls.append(1)
+        return 2.0 * original(self, arm, y, y_f, dq, K1_e)
+
+    monkeypatch.setattr(KinematicLaw, "direction", doubled)
+    changed = run_closed_loop(cfg)
+    assert len(calls) > 5
+    assert not np.array_equal(base.series["y"], changed.series["y"])
+    assert not np.array_equal(base.series["theta_norms"][:, 0], changed.series["theta_norms"][:, 0])

@@ -20,6 +20,8 @@ from harvestvs.experiments.rundir import write_config
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.scene import build_orchard
 
+pytestmark = pytest.mark.slow  # whole simulations; `pytest -m "not slow"` skips them
+
 BASE = {
     "duration": 0.3,
     "steady_from": 0.1,

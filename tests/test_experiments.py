@@ -85,6 +85,7 @@ def _tiny_toml(tmp_path: Path, extra: str = "") -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_run_writes_a_complete_run_directory_and_plot_redraws_without_simulating(tmp_path, monkeypatch, capsys):
     cfg = _tiny_toml(tmp_path)
     out = tmp_path / "run"
@@ -112,6 +113,7 @@ def test_run_writes_a_complete_run_directory_and_plot_redraws_without_simulating
     assert all((out / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in redrawn)
 
 
+@pytest.mark.slow
 def test_reproduce_tiny_gives_a_complete_summary(tmp_path):
     cfg = _tiny_toml(tmp_path, "[reproduce]\nseeds = 1\nworkers = 1\n")
     out = tmp_path / "rep"
@@ -136,6 +138,7 @@ def _base() -> dict:
     return json.loads(json.dumps(TINY))
 
 
+@pytest.mark.slow
 def test_sweep_killed_midway_resumes_without_lost_or_repeated_trials(tmp_path, monkeypatch):
     spec = SweepSpec(grid={"seed": [0, 1, 2], "gains.lam": [3.0]})
     real = closed_loop.run_closed_loop
@@ -182,6 +185,7 @@ def test_random_sweep_is_seeded_and_in_range():
         SweepSpec().trials()
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_same_table_as_local(tmp_path):
     pytest.importorskip("ray")
     spec = SweepSpec(grid={"seed": [0, 1]})
@@ -201,6 +205,7 @@ def test_view_says_clearly_when_there_is_no_display(monkeypatch, capsys):
     assert "needs a display" in err and "--video" in err
 
 
+@pytest.mark.slow
 def test_one_at_a_time_sweep_trials_and_the_robustness_figure(tmp_path, capsys):
     spec = SweepSpec(grid={"controller": ["hybrid", "reference"], "seed": [0, 1]},
                      oat={"sensor.pixel_noise": [0.0, 0.5], "sensor.latency_frames": [0, 1, 2]})  # fmt: skip

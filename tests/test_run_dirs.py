@@ -18,6 +18,8 @@ from harvestvs import cli
 from harvestvs.experiments import rundir
 from harvestvs.io import atomic_write_bytes
 
+pytestmark = pytest.mark.slow  # whole simulations; `pytest -m "not slow"` skips them
+
 TINY = "duration = 1.2\nsteady_from = 0.5\n[spiral]\napproach_s = 1.0\n[scene]\napples_per_tree = 1\nn_trees = 1\n"
 
 

@@ -11,4 +11,6 @@ _gl.configure()
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+from harvestvs.experiments.results import RunResult, load_run  # noqa: E402  (after the GL setup)
+
+__all__ = ["RunResult", "__version__", "load_run"]

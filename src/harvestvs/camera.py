@@ -24,10 +24,32 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import bounded, check_fields
+
+
+@njit(cache=True)
+def _finite_with_positive_depths(y: Array) -> bool:
+    for i in range(y.shape[0]):
+        if not np.isfinite(y[i]):
+            return False
+    for i in range(2, y.shape[0], 3):
+        if y[i] <= 0.0:
+            return False
+    return True
+
+
+def features_valid(y: Array | None, n: int = 9) -> bool:
+    """Whether a stacked feature vector ``(u, v, d)`` per point can be used: shape ``(n,)``, every entry finite,
+    every depth positive. The one validity check of the project (sensor output, estimator, controller)."""
+    if y is None:
+        return False
+    a = np.asarray(y, dtype=float)
+    return a.shape == (n,) and bool(_finite_with_positive_depths(a))
+
 
 HALF_PI = float(np.pi / 2)
 

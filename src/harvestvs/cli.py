@@ -159,6 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from harvestvs.experiments.closed_loop import run_closed_loop
     from harvestvs.experiments.plots import run_figures
+    from harvestvs.experiments.results import HEADLINE_METRICS
     from harvestvs.experiments.rundir import locked, prepare, write_config, write_metrics, write_series
 
     cfg = _run_config(args)
@@ -179,15 +180,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         write_series(out, result)
         run_figures(result.series, out / "figures", f"{cfg.controller}, {cfg.motion.kind}")
         write_metrics(out, result)
-    keys = (
-        "steady_rms_px",
-        "steady_rms_depth_mm",
-        "convergence_time_s",
-        "saturation_fraction",
-        "stable",
-        "wall_time_s",
-    )
-    print(json.dumps({k: result.metrics[k] for k in keys}, indent=1))
+    print(json.dumps({k: result.metrics[k] for k in HEADLINE_METRICS}, indent=1))
     print(
         f"wrote {out}/ (config.json, config.toml, trajectory.npz, figures/, metrics.json{', run.mp4' if args.video else ''})"
     )

@@ -32,6 +32,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from harvestvs.camera import features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter
 from harvestvs.servo.controller import Measurement, Observation
@@ -85,10 +86,6 @@ _NAN9 = np.full(9, np.nan)
 _ZERO9 = np.zeros(9)
 _NAN9.setflags(write=False)
 _ZERO9.setflags(write=False)
-
-
-def _ok(y: Array | None) -> bool:
-    return y is not None and bool(np.all(np.isfinite(y))) and bool(np.all(y[2::3] > 0))
 
 
 class _Settling:
@@ -204,11 +201,11 @@ class PredictingEstimator:
         self._k += 1
         measurement = None
         if frame is not None:
-            if _ok(frame.y_f):
+            if features_valid(frame.y_f):
                 assert frame.y_f is not None
                 self.fruit.update(frame.t_capture, frame.y_f)
                 self._fixed_seen = t
-            if _ok(frame.y):
+            if features_valid(frame.y):
                 assert frame.y is not None
                 carried = frame.y + (self._I - self._integral_at(frame.t_capture))
                 if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:

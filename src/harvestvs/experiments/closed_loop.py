@@ -22,6 +22,7 @@ from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
 from harvestvs.estimation.fruit_filter import FruitFilter
 from harvestvs.experiments.metrics import compute_metrics
+from harvestvs.experiments.results import RunResult
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
 from harvestvs.servo.estimates import (
     Calibration,
@@ -131,15 +132,6 @@ class RunConfig:
     def scene_seed(self) -> int:
         """The scene layout seed actually used: ``scene.seed`` if set, else ``seed``."""
         return self.seed if self.scene.seed is None else self.scene.seed
-
-
-@dataclass
-class RunResult:
-    """Time series (one row per logged sample) and metrics of one run."""
-
-    config: RunConfig
-    series: dict[str, Array]
-    metrics: dict[str, Any]
 
 
 def true_cameras(orchard: Orchard, data: mujoco.MjData) -> tuple[RGBDCamera, RGBDCamera]:

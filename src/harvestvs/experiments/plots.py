@@ -132,6 +132,29 @@ def estimates(s: Series, path: Path) -> Path:
     return _save(fig, path)
 
 
+def overview(s: Series, label: str = "") -> Figure:
+    """One figure of a run for a notebook or a report: the image plane, feature 1's error and the torques."""
+    fig = plt.figure(figsize=(13, 4.2))
+    _uv_axes(fig.add_subplot(1, 3, 1), s, f"{label} image plane".strip())
+    ax = fig.add_subplot(1, 3, 2)
+    e = s["y"][:, :2] - s["y_d"][:, :2]
+    ax.plot(s["t"], e[:, 0], label="u")
+    ax.plot(s["t"], e[:, 1], label="v")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("feature 1 error [px]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(1, 3, 3)
+    for i in range(6):
+        ax.plot(s["t"], s["tau"][:, i], lw=0.9, label=f"joint {i + 1}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("torque [N m]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
 def run_figures(s: Series, out: Path, label: str = "") -> list[Path]:
     """All single-run figures into ``out``."""
     out = Path(out)

@@ -31,14 +31,11 @@ import numpy as np
 from harvestvs.experiments.batch import BatchInterrupted, Job, finished, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
+from harvestvs.experiments.results import SCALAR_METRICS
 from harvestvs.experiments.rundir import locked
 from harvestvs.io import atomic_write_bytes
 
-METRIC_COLUMNS = (
-    "steady_rms_px", "steady_max_px", "steady_rms_depth_mm", "convergence_time_s", "final_error_px",
-    "final_error_mm", "saturation_fraction", "max_cond_Q", "converged", "features_lost_fraction",
-    "steady_undefined_samples", "stable", "wall_time_s",
-)  # fmt: skip
+METRIC_COLUMNS = SCALAR_METRICS
 
 
 @dataclass(frozen=True)

@@ -86,7 +86,7 @@ def j_times(R, y, y_f, th, phi):
 
 
 @njit(cache=True)
-def _g(y, r, i):
+def _DinvT_r(y, r, i):
     """D(y_i)^-T r_i."""
     u, v, d = y[3 * i], y[3 * i + 1], y[3 * i + 2]
     g0, g1 = r[3 * i] / d, r[3 * i + 1] / d
@@ -94,8 +94,8 @@ def _g(y, r, i):
 
 
 @njit(cache=True)
-def hybrid_directions(R, t, Jv, Jw, y, y_f, dq, dy_f, r):
-    """(Y(q, y, y_f, dq)^T r (117,), W(q, y, y_f, dy_f)^T r (81,))."""
+def kinematic_direction(R, t, Jv, Jw, y, y_f, dq, r):
+    """Y(q, y, y_f, dq)^T r (117,)."""
     n = y.shape[0] // 3
     v = Jv @ dq
     w = Jw @ dq
@@ -104,13 +104,10 @@ def hybrid_directions(R, t, Jv, Jw, y, y_f, dq, dy_f, r):
     W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
     X = R.T @ W
     dk = np.zeros(117)
-    dm = np.zeros(81)
     for i in range(n):
-        g = _g(y, r, i)
+        g = _DinvT_r(y, r, i)
         df = y_f[3 * i + 2]
         h = (y_f[3 * i] * df, y_f[3 * i + 1] * df, df, 1.0)
-        p0, p1, p2 = dy_f[3 * i], dy_f[3 * i + 1], dy_f[3 * i + 2]
-        wf = (df * p0 + y_f[3 * i] * p2, df * p1 + y_f[3 * i + 1] * p2, p2)
         for k in range(3):
             gk = g[k]
             base = 39 * k
@@ -121,11 +118,28 @@ def hybrid_directions(R, t, Jv, Jw, y, y_f, dq, dy_f, r):
                     o = base + 3 + aa * 12 + b * 4
                     for cc in range(4):
                         dk[o + cc] -= gk * xab * h[cc]
+    return dk
+
+
+@njit(cache=True)
+def mapping_direction(R, y, y_f, dy_f, r):
+    """W(q, y, y_f, dy_f)^T r (81,)."""
+    n = y.shape[0] // 3
+    dm = np.zeros(81)
+    for i in range(n):
+        g = _DinvT_r(y, r, i)
+        df = y_f[3 * i + 2]
+        p0, p1, p2 = dy_f[3 * i], dy_f[3 * i + 1], dy_f[3 * i + 2]
+        wf = (df * p0 + y_f[3 * i] * p2, df * p1 + y_f[3 * i + 1] * p2, p2)
+        for k in range(3):
+            gk = g[k]
+            for aa in range(3):
+                for b in range(3):
                     rba = R[b, aa]
                     om = 27 * k + 9 * aa + 3 * b
                     for cc in range(3):
                         dm[om + cc] += gk * rba * wf[cc]
-    return dk, dm
+    return dm
 
 
 @njit(cache=True)
@@ -162,7 +176,7 @@ def eih_direction(R, Jv, Jw, y, dq, r):
     we = R.T @ (Jw @ dq)
     de = np.zeros(45)
     for i in range(n):
-        g = _g(y, r, i)
+        g = _DinvT_r(y, r, i)
         u, v, d = y[3 * i], y[3 * i + 1], y[3 * i + 2]
         yb = (u * d, v * d, d)
         for k in range(3):
@@ -177,18 +191,6 @@ def eih_direction(R, Jv, Jw, y, dq, r):
 
 
 # ---------------------------------------------------------------- the rest of a control step
-
-
-@njit(cache=True)
-def features_ok(y):
-    """(3N,) features: every entry finite and every depth positive."""
-    for i in range(y.shape[0]):
-        if not np.isfinite(y[i]):
-            return False
-    for i in range(2, y.shape[0], 3):
-        if y[i] <= 0.0:
-            return False
-    return True
 
 
 @njit(cache=True)
@@ -247,12 +249,6 @@ def adapt(theta, gain, direction, dt, lo, hi):
     for j in range(theta.shape[0]):
         v = theta[j] + dt * gain[j] * direction[j]
         theta[j] = min(max(v, lo[j]), hi[j])
-
-
-@njit(cache=True)
-def adapt_dynamic(theta, gain, Yd, s, dt, lo, hi):
-    """In place: ``theta_d += -dt * gain * Y_d^T s``, then the box."""
-    adapt(theta, gain, -(Yd.T @ s), dt, lo, hi)
 
 
 @njit(cache=True)

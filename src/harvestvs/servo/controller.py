@@ -1,15 +1,17 @@
 """Adaptive visual-servoing tracking controllers (spec sections 5 and 6; the paper's eq15-eq20).
 
-Hybrid controller (eye-in-hand + fixed camera), with ``dy = y - y_d``:
+Hybrid controller (eye-in-hand + fixed camera), with the image error ``e = y - y_d`` (the paper's Delta y):
 
-    y_dot_r = y_dot_d - lam dy - W(q, y, y_f, y_f_dot) theta_m                          (9,)
-    Q_hat   = [Y(q, y, y_f, e_1) theta_k ... Y(e_6) theta_k]                           (9x6)
-    q_dot_r = (Q_hat^T Q_hat + eps^2 I)^-1 Q_hat^T y_dot_r,    eps = rel * ||Q_hat||_F  (>= rel * sigma_max)
-    s       = q_dot - q_dot_r
-    tau     = Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - Q_hat^T K1 dy - K2 s
-    theta_d_dot = -Psi_d^-1 Y_d^T s
-    theta_k_dot = +Psi_k^-1 Y(q, y, y_f, q_dot)^T K1 dy
-    theta_m_dot = +Psi_m^-1 W(q, y, y_f, y_f_dot)^T K1 dy
+    y_dot_r = y_dot_d - lam e - W(q, y, y_f, y_f_dot) theta_m                           (9,)    eq15
+    Q_hat   = [Y(q, y, y_f, e_1) theta_k ... Y(e_6) theta_k]                           (9x6)   eq15
+    q_dot_r = (Q_hat^T Q_hat + eps^2 I)^-1 Q_hat^T y_dot_r,    eps = rel * ||Q_hat||_F          eq15
+    s       = q_dot - q_dot_r                                                                  eq15
+    tau     = Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - Q_hat^T K1 e - K2 s                   eq16
+    theta_d_dot = -Psi_d^-1 Y_d^T s                                                            eq17
+    theta_k_dot = +Psi_k^-1 Y(q, y, y_f, q_dot)^T K1 e                                         eq18
+    theta_m_dot = +Psi_m^-1 W(q, y, y_f, y_f_dot)^T K1 e                                       eq19
+
+(spec section 5; the laws are objects in :mod:`harvestvs.servo.laws`, one per law).
 
 The reference (eye-in-hand only) controller drops the fixed camera: ``y_dot_r = y_dot_d - lam dy``
 and ``Q_hat`` from the 45-parameter eye-in-hand regressor. Units: pixels and millimetres in
@@ -33,20 +35,15 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from harvestvs.camera import features_valid
 from harvestvs.robot.dynamics import DynamicsRegressor
 from harvestvs.robot.params import UR5, UR5Params
 from harvestvs.robot.pinocchio_model import FastKinematics
-from harvestvs.servo import _kernels as _k
-from harvestvs.servo import parameterization as par
-from harvestvs.servo.adaptation import (
-    AdaptationConfig,
-    AdaptiveParameter,
-    dynamics_groups,
-    eih_groups,
-    hybrid_k_groups,
-    hybrid_m_groups,
-)
+from harvestvs.servo import _kernels as kernels
+from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.estimates import Estimates
+from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw
+from harvestvs.servo.parameterization import ArmState
 from harvestvs.servo.trajectories import TrajectorySample
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -186,12 +183,21 @@ _ZERO9 = np.zeros(9)
 _ZERO9.setflags(write=False)  # shared: the reference controller's (absent) fruit feed-forward
 
 
+def _finite9(x: Array | None) -> bool:
+    """A rate vector (9,) with every entry finite."""
+    return x is not None and np.shape(x) == (9,) and bool(kernels.all_finite(np.asarray(x, dtype=float)))
+
+
 def _spread(estimates: Estimates, name: str) -> Array | None:
     return None if estimates.spread is None else getattr(estimates.spread, name)
 
 
 class _ServoBase:
-    """Everything the hybrid and reference controllers share (dynamics, safety, filtering)."""
+    """Everything the hybrid and reference controllers share (dynamics, safety, filtering).
+
+    Names: ``e = y - y_d`` the image error (the paper's Delta y), ``K1_e = K1 e``; ``Q_hat``, ``J_hat`` the
+    estimated image Jacobians; ``y_dot_r``, ``q_dot_r`` the reference rates; ``s = q_dot - q_dot_r``.
+    """
 
     kind: Literal["hybrid", "reference"]
 
@@ -203,9 +209,8 @@ class _ServoBase:
         self.K2 = np.asarray(config.K2, float)
         self.tau_lim = np.asarray(config.torque_limit, float)
         self.v_lim = np.asarray(config.speed_limit, float)
-        self.theta_d = AdaptiveParameter(
-            estimates.theta_d, dynamics_groups(), config.dynamic, _spread(estimates, "theta_d")
-        )
+        self.dynamic = DynamicLaw(estimates.theta_d, config.dynamic, _spread(estimates, "theta_d"))
+        self.theta_d = self.dynamic.param
         self._dq_r_f: Array | None = None
         self._steps = 0
         self._cond = float("nan")
@@ -222,28 +227,27 @@ class _ServoBase:
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(
-        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
+        self, obs: Observation, arm: ArmState, ref: TrajectorySample, e: Array
     ) -> tuple[Array, Array, Array]:
         """``(y_dot_r, Q_hat, J_hat y_f_dot)`` (the last is zeros without a fixed camera)."""
         raise NotImplementedError
 
-    def _adapt_kinematics(
-        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    def _adapt_image_laws(
+        self, arm: ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1_e: Array, dt: float
     ) -> None:
-        """Step the image laws by ``dt`` [s] with the regressors at ``(arm, y, y_f, dq, dy_f)`` and the weighted
-        error ``K1dy``."""
+        """Step the image laws by ``dt`` [s] with their regressors at ``(arm, y, y_f, dq, dy_f)`` and ``K1_e``."""
         raise NotImplementedError
 
     def _features_ok(self, obs: Observation) -> bool:
-        y = obs.y
-        return bool(
-            obs.valid and y is not None and np.shape(y) == (9,) and np.all(np.isfinite(y)) and np.all(y[2::3] > 0)
-        )
+        return obs.valid and features_valid(obs.y)
+
+    def _measurement_ok(self, m: Measurement) -> bool:
+        return features_valid(m.y)
 
     def theta_norms(self) -> tuple[float, ...]:
         raise NotImplementedError
 
-    # the control law ------------------------------------------------------------------------
+    # helpers --------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the filter state and the square variant's ``L`` (call before a new run)."""
         self._dq_r_f = None
@@ -253,11 +257,11 @@ class _ServoBase:
         self._last_frame_t = None
         self.frames_used = 0
 
-    def _weighted(self, dy: Array) -> Array:
-        """``K1 dy``, or ``L^T K1_z L dy`` in the square variant (enters the torque and the laws alike)."""
+    def _weighted(self, e: Array) -> Array:
+        """``K1 e``, or ``L^T K1_z L e`` in the square variant (enters the torque and the laws alike)."""
         if self.cfg.square and self.L is not None and self.K1z is not None:
-            return np.ascontiguousarray(self.L.T @ (self.K1z @ (self.L @ dy)))
-        return np.ascontiguousarray(self.K1 * dy)
+            return np.ascontiguousarray(self.L.T @ (self.K1z @ (self.L @ e)))
+        return np.ascontiguousarray(self.K1 * e)
 
     def _desired_at(self, t: float) -> Array | None:
         """The desired image remembered nearest to time ``t`` [s] (None if older than the history)."""
@@ -268,17 +272,15 @@ class _ServoBase:
         """``1 + (||q_dot|| / normalize_speed)^2``: the normalization of the image laws' step."""
         return 1.0 + float(np.dot(dq, dq)) / self.cfg.normalize_speed**2
 
-    def _measurement_ok(self, m: Measurement) -> bool:
-        return bool(np.shape(m.y) == (9,) and _k.features_ok(np.asarray(m.y, float)))
-
-    def _adapt_image_laws(self, obs: Observation, arm: par.ArmState, dy: Array, K1dy: Array, adapt: bool) -> None:
-        """The kinematic (and mapping) laws, on the observation or on the frame that arrived (``adapt_on``);
-        ``adapt`` False only notes the frame's time (the next frame steps from it)."""
+    def _image_laws(self, obs: Observation, arm: ArmState, e: Array, K1_e: Array, adapt: bool) -> None:
+        """When the image laws step (spec 5 safeguards, docs/DECISIONS.md): on the observation at every step, or on
+        the frame that arrived (``adapt_on``), above the dead-zone, normalized by the joint speed; ``adapt``
+        False only notes the frame's time (the next frame steps from it)."""
         cfg = self.cfg
         dz = 6.0 * cfg.deadzone_px**2  # dead-zone on the RMS over the 6 pixel coordinates
         if not obs.predicted or cfg.adapt_on == "steps":
-            if adapt and _k.pixel_sq(dy) > dz:
-                self._adapt_kinematics(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1dy, cfg.dt / self._norm(obs.dq))
+            if adapt and kernels.pixel_sq(e) > dz:
+                self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, cfg.dt / self._norm(obs.dq))
             return
         m = obs.measurement
         if m is None or not self._measurement_ok(m):
@@ -287,19 +289,20 @@ class _ServoBase:
         y_d = self._desired_at(m.t)
         if not adapt or prev is None or y_d is None or not 0 < m.t - prev <= cfg.max_frame_gap_s:
             return
-        e = np.asarray(m.y, float) - y_d
-        if _k.pixel_sq(e) <= dz:
+        e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
+        if kernels.pixel_sq(e_c) <= dz:
             return
         q_c, dq_c = np.asarray(m.q, float), np.asarray(m.dq, float)
-        arm_c = par.ArmState.from_jacobian(*self.fk(q_c))
-        self._adapt_kinematics(arm_c, m.y, m.y_f, m.dy_f, dq_c, self._weighted(e), (m.t - prev) / self._norm(dq_c))
+        arm_c = ArmState.from_jacobian(*self.fk(q_c))
+        self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, dq_c, self._weighted(e_c), (m.t - prev) / self._norm(dq_c))
         self.frames_used += 1
 
+    # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
-        if q.shape != (6,) or dq.shape != (6,) or not (_k.all_finite(q) and _k.all_finite(dq)):
+        if q.shape != (6,) or dq.shape != (6,) or not (kernels.all_finite(q) and kernels.all_finite(dq)):
             raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
         cfg = self.cfg
         slot = self._steps % len(self._yd_t)
@@ -308,69 +311,64 @@ class _ServoBase:
         self._steps += 1
         zero = np.zeros(6)
         if not self._features_ok(obs):
-            return self._hold(obs, q, dq)
+            return self._hold(obs, q, dq)  # spec 5: lost feature -> hold, adaptation frozen
         T_be, Jb = self.fk(q)
-        arm = par.ArmState.from_jacobian(T_be, Jb)
-        dy = np.asarray(obs.y, dtype=float) - ref.y
-        dy_r, Qh, Jdyf = self._reference(obs, arm, ref, dy)
-        if cfg.square:
+        arm = ArmState.from_jacobian(T_be, Jb)
+        e = np.asarray(obs.y, dtype=float) - ref.y  # Delta y = y - y_d                         (spec 5)
+        y_dot_r, Q_hat, J_dyf = self._reference(obs, arm, ref, e)  # eq15: y_dot_r = y_dot_d - lam e - J_hat y_f_dot
+        if cfg.square:  # spec 5, square variant: z = L y, L = Q_hat(0)^#
             if self.L is None or self.K1z is None:
-                self.L = np.asarray(np.linalg.pinv(Qh), dtype=float)
-                self.K1z = Qh.T @ (self.K1[:, None] * Qh)
-            Qe, yre = self.L @ Qh, self.L @ dy_r
+                self.L = np.asarray(np.linalg.pinv(Q_hat), dtype=float)
+                self.K1z = Q_hat.T @ (self.K1[:, None] * Q_hat)
+            Q_z, y_dot_r_z = self.L @ Q_hat, self.L @ y_dot_r
         else:
-            Qe, yre = Qh, dy_r
-        K1dy = self._weighted(dy)
+            Q_z, y_dot_r_z = Q_hat, y_dot_r
+        K1_e = self._weighted(e)
         init = self._dq_r_f is None
         if self._dq_r_f is None:
             self._dq_r_f = np.zeros(6)
-        dq_r, ddq_r, A = _k.joint_reference(
-            np.ascontiguousarray(Qe), np.ascontiguousarray(yre, dtype=float), cfg.pinv_damping, self.v_lim,
+        dq_r, ddq_r, A = kernels.joint_reference(
+            np.ascontiguousarray(Q_z), np.ascontiguousarray(y_dot_r_z, dtype=float), cfg.pinv_damping, self.v_lim,
             self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau,
-        )  # fmt: skip
-        s = dq - dq_r
-        Yd = self.Yd(q, dq, dq_r, ddq_r)
-        tau, saturated = _k.torque(Yd, self.theta_d.theta, np.ascontiguousarray(Qh), K1dy, self.K2, s, self.tau_lim)
-        adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)
+        )  # eq15: q_dot_r = Q_hat^# y_dot_r (damped, speed-limited); q_ddot_r by dirty derivative (spec 4)  # fmt: skip
+        s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
+        Yd = self.Yd(q, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
+        tau, saturated = kernels.torque(
+            Yd, self.dynamic.theta, np.ascontiguousarray(Q_hat), K1_e, self.K2, s, self.tau_lim
+        )
+        # eq16: tau = Y_d theta_d - Q_hat^T K1 e - K2 s, saturated at the UR5 limits (spec 5)
+        adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)  # spec 5: frozen while saturated
         if adapting:
-            p = self.theta_d
-            _k.adapt_dynamic(p.theta, p.gain, Yd, s, cfg.dt, p.lo, p.hi)
-            p.relax(cfg.dt)
-        self._adapt_image_laws(obs, arm, dy, K1dy, adapting and obs.settled)
+            self.dynamic.update(self.dynamic.direction(Yd, s), cfg.dt)  # eq17
+        self._image_laws(obs, arm, e, K1_e, adapting and obs.settled)  # eq18, eq19 (spec 6 for the reference)
         if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
             ev = np.linalg.eigvalsh(A)
             self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
-            Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.theta_d.theta
-            self._V = float(0.5 * s @ Hs + 0.5 * dy @ K1dy)  # = 1/2 dz^T K1_z dz in the square variant
+            Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.dynamic.theta
+            self._V = float(0.5 * s @ Hs + 0.5 * e @ K1_e)  # = 1/2 dz^T K1_z dz in the square variant
             self._norms = self.theta_norms()
         diag = Diagnostics(
-            obs.t, dy, float(np.sqrt(dy @ dy)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms,
-            Qh @ dq + Jdyf,
+            obs.t, e, float(np.sqrt(e @ e)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms,
+            Q_hat @ dq + J_dyf,
         )  # fmt: skip
         return Command(tau, diag)
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
         zero = np.zeros(6)
-        tau = self.Yd(q, zero, zero, zero) @ self.theta_d.theta - self.K2 * dq
+        tau = self.dynamic.feedforward(self.Yd(q, zero, zero, zero)) - self.K2 * dq  # g_hat(q) - K2 q_dot
         saturated = bool(np.any(np.abs(tau) > self.tau_lim))
         tau = np.clip(tau, -self.tau_lim, self.tau_lim)
         self._dq_r_f = zero.copy()
         nan9 = np.full(9, np.nan)
         diag = Diagnostics(
-            obs.t,
-            nan9,
-            float("nan"),
-            dq.copy(),
-            zero,
-            self._cond,
-            float("nan"),
-            saturated,
-            False,
-            False,
-            self.theta_norms(),
-            np.zeros(9),
-        )
+            obs.t, nan9, float("nan"), dq.copy(), zero, self._cond, float("nan"), saturated, False, False,
+            self.theta_norms(), np.zeros(9),
+        )  # fmt: skip
         return Command(tau, diag)
+
+
+def _norm_of(law: DynamicLaw | KinematicLaw | MappingLaw | EyeInHandLaw) -> float:
+    return float(np.linalg.norm(law.param.normalized))
 
 
 class HybridController(_ServoBase):
@@ -381,50 +379,34 @@ class HybridController(_ServoBase):
     def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
         cfg = config or ControllerConfig()
         super().__init__(estimates, cfg, params)
-        self.theta_k = AdaptiveParameter(
-            estimates.theta_k, hybrid_k_groups(), cfg.kinematic, _spread(estimates, "theta_k")
-        )
-        self.theta_m = AdaptiveParameter(
-            estimates.theta_m, hybrid_m_groups(), cfg.mapping, _spread(estimates, "theta_m")
-        )
+        self.kinematic = KinematicLaw(estimates.theta_k, cfg.kinematic, _spread(estimates, "theta_k"))
+        self.mapping = MappingLaw(estimates.theta_m, cfg.mapping, _spread(estimates, "theta_m"))
+        self.theta_k = self.kinematic.param
+        self.theta_m = self.mapping.param
 
     def _features_ok(self, obs: Observation) -> bool:
-        if not obs.valid or obs.y is None or obs.y_f is None or obs.dy_f is None:
-            return False
-        y, yf, dyf = (np.asarray(a, dtype=float) for a in (obs.y, obs.y_f, obs.dy_f))
-        if y.shape != (9,) or yf.shape != (9,) or dyf.shape != (9,):
-            return False
-        return bool(_k.features_ok(y) and _k.features_ok(yf) and _k.all_finite(dyf))
-
-    def _reference(
-        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
-    ) -> tuple[Array, Array, Array]:
-        assert obs.y_f is not None and obs.dy_f is not None
-        Qh = par.Q_matrix(arm, obs.y, obs.y_f, self.theta_k.theta)
-        Jdyf = par.J_times(arm, obs.y, obs.y_f, self.theta_m.theta, obs.dy_f)
-        return ref.dy - self.cfg.lam * dy - Jdyf, Qh, Jdyf
+        return obs.valid and features_valid(obs.y) and features_valid(obs.y_f) and _finite9(obs.dy_f)
 
     def _measurement_ok(self, m: Measurement) -> bool:
-        if m.y_f is None or m.dy_f is None or np.shape(m.y_f) != (9,) or np.shape(m.dy_f) != (9,):
-            return False
-        return super()._measurement_ok(m) and bool(
-            _k.features_ok(np.asarray(m.y_f, float)) and _k.all_finite(np.asarray(m.dy_f, float))
-        )
+        return features_valid(m.y) and features_valid(m.y_f) and _finite9(m.dy_f)
 
-    def _adapt_kinematics(
-        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    def _reference(
+        self, obs: Observation, arm: ArmState, ref: TrajectorySample, e: Array
+    ) -> tuple[Array, Array, Array]:
+        assert obs.y_f is not None and obs.dy_f is not None
+        Q_hat = self.kinematic.Q_hat(arm, obs.y, obs.y_f)  # eq15 (spec 3, Property 1)
+        J_dyf = self.mapping.J_hat_times(arm, obs.y, obs.y_f, obs.dy_f)  # eq15 (spec 3, Property 2)
+        return ref.dy - self.cfg.lam * e - J_dyf, Q_hat, J_dyf  # eq15: y_dot_r = y_dot_d - lam e - J_hat y_f_dot
+
+    def _adapt_image_laws(
+        self, arm: ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1_e: Array, dt: float
     ) -> None:
         assert y_f is not None and dy_f is not None
-        dk, dm = par.hybrid_adaptation_directions(arm, y, y_f, np.asarray(dq, float), dy_f, K1dy)
-        self.theta_k.step(dk, dt)
-        self.theta_m.step(dm, dt)
+        self.kinematic.update(self.kinematic.direction(arm, y, y_f, dq, K1_e), dt)  # eq18
+        self.mapping.update(self.mapping.direction(arm, y, y_f, dy_f, K1_e), dt)  # eq19
 
     def theta_norms(self) -> tuple[float, ...]:
-        return (
-            float(np.linalg.norm(self.theta_k.normalized)),
-            float(np.linalg.norm(self.theta_m.normalized)),
-            float(np.linalg.norm(self.theta_d.normalized)),
-        )
+        return (_norm_of(self.kinematic), _norm_of(self.mapping), _norm_of(self.dynamic))
 
 
 class ReferenceController(_ServoBase):
@@ -435,20 +417,21 @@ class ReferenceController(_ServoBase):
     def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
         cfg = config or ControllerConfig()
         super().__init__(estimates, cfg, params)
-        self.theta_e = AdaptiveParameter(estimates.theta_e, eih_groups(), cfg.kinematic, _spread(estimates, "theta_e"))
+        self.eye_in_hand = EyeInHandLaw(estimates.theta_e, cfg.kinematic, _spread(estimates, "theta_e"))
+        self.theta_e = self.eye_in_hand.param
 
     def _reference(
-        self, obs: Observation, arm: par.ArmState, ref: TrajectorySample, dy: Array
+        self, obs: Observation, arm: ArmState, ref: TrajectorySample, e: Array
     ) -> tuple[Array, Array, Array]:
-        return ref.dy - self.cfg.lam * dy, par.Q_eih_matrix(arm, obs.y, self.theta_e.theta), _ZERO9
+        return ref.dy - self.cfg.lam * e, self.eye_in_hand.Q_hat(arm, obs.y), _ZERO9  # spec 6: y_dot_d - lam e
 
-    def _adapt_kinematics(
-        self, arm: par.ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1dy: Array, dt: float
+    def _adapt_image_laws(
+        self, arm: ArmState, y: Array, y_f: Array | None, dy_f: Array | None, dq: Array, K1_e: Array, dt: float
     ) -> None:
-        self.theta_e.step(par.Y_eih_T_dot(arm, y, np.asarray(dq, float), K1dy), dt)
+        self.eye_in_hand.update(self.eye_in_hand.direction(arm, y, dq, K1_e), dt)  # spec 6
 
     def theta_norms(self) -> tuple[float, ...]:
-        return (float(np.linalg.norm(self.theta_e.normalized)), 0.0, float(np.linalg.norm(self.theta_d.normalized)))
+        return (_norm_of(self.eye_in_hand), 0.0, _norm_of(self.dynamic))
 
 
 def make_controller(

@@ -189,9 +189,18 @@ def W_hybrid_T_dot(arm: ArmState, y: Array, y_f: Array, phi: Array, r: Array) ->
 def hybrid_adaptation_directions(
     arm: ArmState, y: Array, y_f: Array, dq: Array, dy_f: Array, r: Array
 ) -> tuple[Array, Array]:
-    """``(Y(q, y, y_f, dq)^T r, W(q, y, y_f, dy_f)^T r)`` sharing the ``D(y)^-T r`` they both need (compiled)."""
-    dk, dm = _k.hybrid_directions(arm.R, arm.t, arm.Jv, arm.Jw, _f(y), _f(y_f), _f(dq), _f(dy_f), _f(r))
-    return dk, dm
+    """``(Y(q, y, y_f, dq)^T r, W(q, y, y_f, dy_f)^T r)`` (compiled kernels)."""
+    return Y_hybrid_T_dot_fast(arm, y, y_f, dq, r), W_hybrid_T_dot_fast(arm, y, y_f, dy_f, r)
+
+
+def Y_hybrid_T_dot_fast(arm: ArmState, y: Array, y_f: Array, dq: Array, r: Array) -> Array:
+    """``Y(q, y, y_f, dq)^T r`` (117,) (compiled kernel; equals :func:`Y_hybrid_T_dot`, tested)."""
+    return _k.kinematic_direction(arm.R, arm.t, arm.Jv, arm.Jw, _f(y), _f(y_f), _f(dq), _f(r))
+
+
+def W_hybrid_T_dot_fast(arm: ArmState, y: Array, y_f: Array, dy_f: Array, r: Array) -> Array:
+    """``W(q, y, y_f, dy_f)^T r`` (81,) (compiled kernel; equals :func:`W_hybrid_T_dot`, tested)."""
+    return _k.mapping_direction(arm.R, _f(y), _f(y_f), _f(dy_f), _f(r))
 
 
 def theta_m_from(geom: HybridGeometry) -> Array:

@@ -1,0 +1,157 @@
+"""What one run produces, as objects a user can plot and tabulate: :data:`METRICS` (one definition of every
+metric of ``metrics.json``, its unit and its meaning), :class:`RunResult` and :func:`load_run`.
+
+    >>> import harvestvs
+    >>> r = harvestvs.load_run("runs/circle")        # a directory written by `harvestvs run`
+    >>> r.metrics["steady_rms_px"], r.metric_table()[:2]
+    >>> fig = r.plot()                                 # overview figure (or r.plot("figs/") for the PNGs)
+    >>> df = r.to_pandas()                             # one row per logged sample, one column per channel
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from harvestvs.transforms import Array
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from harvestvs.experiments.closed_loop import RunConfig
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One entry of ``metrics.json``: its unit and what it means (``per_joint``: a list of 6 values)."""
+
+    unit: str
+    meaning: str
+    per_joint: bool = False
+
+
+METRICS: dict[str, Metric] = {
+    "steady_rms_px": Metric("px", "RMS pixel error of the true image over features and samples with t >= steady_from"),
+    "steady_max_px": Metric("px", "largest pixel error of a feature with t >= steady_from"),
+    "steady_rms_depth_mm": Metric("mm", "RMS depth error with t >= steady_from"),
+    "steady_undefined_samples": Metric("samples", "steady samples where a feature was behind a camera"),
+    "convergence_time_s": Metric("s", "first time after which the 1 s moving RMS stays below converge_px"),
+    "converged": Metric("bool", "whether the run converged (convergence_time_s is finite)"),
+    "final_error_px": Metric("px", "RMS pixel error over the 0.2 s before the end of the approach"),
+    "final_error_mm": Metric("mm", "RMS depth error over the 0.2 s before the end of the approach"),
+    "peak_torque_nm": Metric("N m", "largest |torque| per joint", per_joint=True),
+    "rms_torque_nm": Metric("N m", "RMS torque per joint", per_joint=True),
+    "saturation_fraction": Metric("1", "share of control steps with a saturated torque"),
+    "max_cond_Q": Metric("1", "largest logged condition number of Q_hat"),
+    "features_lost_fraction": Metric("1", "share of samples at which the controller held (no valid features)"),
+    "longest_loss_s": Metric("s", "longest stretch without valid features"),
+    "out_of_image_fraction": Metric("1", "share of samples with a true feature outside an image"),
+    "stable": Metric("bool", "finite, no loss > 0.5 s, steady RMS < 50 px, estimates inside their boxes"),
+    "apple_detached": Metric("bool", "whether the target apple's stem broke"),
+    "sim_time_s": Metric("s", "simulated time reached (less than the duration if the physics diverged)"),
+    "wall_time_s": Metric("s", "wall-clock time of the run"),
+}
+"""Every metric a run writes, in ``metrics.json`` order; ``tests/test_metrics.py`` checks the runs write exactly these."""
+
+SCALAR_METRICS: tuple[str, ...] = tuple(k for k, m in METRICS.items() if not m.per_joint)
+"""The columns a sweep's ``results.csv`` carries."""
+
+HEADLINE_METRICS: tuple[str, ...] = (
+    "steady_rms_px", "steady_rms_depth_mm", "convergence_time_s", "saturation_fraction", "stable", "wall_time_s",
+)  # fmt: skip
+"""What ``harvestvs run`` prints."""
+
+
+def _channel_names(key: str, width: int) -> list[str]:
+    if width == 9:
+        return [f"{key}.{c}{j + 1}" for j in range(3) for c in "uvd"]
+    if key == "theta_norms" and width == 3:
+        return [f"{key}.{n}" for n in ("kinematic", "mapping", "dynamic")]
+    return [f"{key}.{j + 1}" for j in range(width)]
+
+
+@dataclass
+class RunResult:
+    """One run: its configuration, its time series (one row per logged sample; see
+    ``closed_loop.LOGGED``) and its metrics (the keys of :data:`METRICS`)."""
+
+    config: RunConfig
+    series: dict[str, Array]
+    metrics: dict[str, Any]
+
+    def metric_table(self) -> list[tuple[str, Any, str, str]]:
+        """``(name, value, unit, meaning)`` for every metric, in :data:`METRICS` order."""
+        return [(k, self.metrics.get(k), m.unit, m.meaning) for k, m in METRICS.items() if k in self.metrics]
+
+    def columns(self) -> dict[str, Array]:
+        """The series flattened to named 1-D columns (``y.u1``, ``tau.3``, ``theta_norms.mapping`` ...)."""
+        out: dict[str, Array] = {}
+        for key, a in self.series.items():
+            a = np.asarray(a)
+            if a.ndim == 1:
+                out[key] = a
+            else:
+                flat = a.reshape(len(a), -1)
+                for name, col in zip(_channel_names(key, flat.shape[1]), flat.T, strict=True):
+                    out[name] = col
+        return out
+
+    def to_pandas(self) -> Any:
+        """A ``pandas.DataFrame`` indexed by time ``t`` [s] (``pip install pandas``)."""
+        try:
+            import pandas as pd
+        except ImportError as err:  # pragma: no cover - depends on the environment
+            raise ImportError("RunResult.to_pandas needs pandas: pip install 'harvestvs[tables]'") from err
+        cols = self.columns()
+        return pd.DataFrame(cols).set_index("t")
+
+    def to_polars(self) -> Any:
+        """A ``polars.DataFrame`` with a ``t`` column (``pip install polars``)."""
+        try:
+            import polars as pl
+        except ImportError as err:
+            raise ImportError("RunResult.to_polars needs polars: pip install polars") from err
+        return pl.DataFrame(self.columns())
+
+    def plot(self, out: str | Path | None = None, label: str = "") -> Figure | list[Path]:
+        """An overview figure (image trajectories, feature-1 error, torques) to show or save; with ``out``,
+        the run's figures as PNGs in that folder (as ``harvestvs run`` writes them) and their paths."""
+        from harvestvs.experiments import plots
+
+        label = label or f"{self.config.controller}, {self.config.motion.kind}"
+        if out is not None:
+            return plots.run_figures(self.series, Path(out), label)
+        return plots.overview(self.series, label)
+
+
+def load_run(run_dir: str | Path) -> RunResult:
+    """The :class:`RunResult` of a finished run directory (``config.json``, ``trajectory.npz``, ``metrics.json``),
+    with a clear :class:`~harvestvs.experiments.rundir.RunDirError` when one is missing or corrupt."""
+    from harvestvs.experiments.closed_loop import RunConfig
+    from harvestvs.experiments.config import ConfigError, from_dict
+    from harvestvs.experiments.rundir import RunDirError, load_config, load_series
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: not a directory")
+    path = run_dir / "metrics.json"
+    if not path.is_file():
+        raise RunDirError(f"{path}: not found (the run did not finish, or {run_dir} is not a run directory)")
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunDirError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(metrics, dict):
+        raise RunDirError(f"{path}: not a metrics table")
+    data = load_config(run_dir)
+    if "run" not in data:
+        raise RunDirError(f"{run_dir / 'config.json'}: not found or without a 'run' table")
+    try:
+        cfg = from_dict(RunConfig, data["run"], where=str(run_dir / "config.json"))
+    except ConfigError as err:
+        raise RunDirError(str(err)) from err
+    return RunResult(cfg, load_series(run_dir), metrics)
