@@ -13,21 +13,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
-
 from harvestvs.experiments.batch import BatchInterrupted, Job, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.plots import comparison_figures
+from harvestvs.experiments.results import SUMMARY, aggregate, summary_columns
 from harvestvs.experiments.rundir import load_series, locked, write_json
 from harvestvs.io import atomic_write_bytes
 from harvestvs.sim.motions import MotionKind
 from harvestvs.validation import FieldError, bounded, check_fields
 
-SUMMARY_KEYS = (
-    "motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
-    "convergence_time_s_mean", "converged_runs", "saturation_fraction_max", "stable_runs",
-)  # fmt: skip
-"""Columns of ``summary.md``. ``convergence_time_s_mean`` is the mean over the ``converged_runs`` only."""
+SUMMARY_KEYS = ("motion", "controller", "seeds", *summary_columns())
+"""Columns of ``summary.md`` (the aggregates are :data:`~harvestvs.experiments.results.SUMMARY`).
+``convergence_time_s_mean`` is the mean over the ``converged_runs`` only."""
 
 
 @dataclass(frozen=True)
@@ -63,15 +60,6 @@ class ReproduceConfig:
         return out
 
 
-def _num(v: Any) -> float:
-    return float("nan") if v is None else float(v)
-
-
-def _mean(xs: list[float]) -> float:
-    arr = np.asarray(xs, float)
-    return float(np.nanmean(arr)) if np.any(np.isfinite(arr)) else float("nan")
-
-
 def summarize(cfg: ReproduceConfig, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (motion, controller) over the seeds that finished (``seeds``; ``seeds_planned`` were asked).
 
@@ -84,23 +72,10 @@ def summarize(cfg: ReproduceConfig, results: dict[str, dict[str, Any]]) -> list[
         for ctrl in cfg.controllers:
             names = [f"{motion}_{ctrl}_s{s}" for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)]
             ms = [results[n] for n in names if n in results]
-            rms = [_num(m.get("steady_rms_px")) for m in ms]
-            conv = [_num(m.get("convergence_time_s")) for m in ms]
-            rows.append(
-                {
-                    "motion": motion,
-                    "controller": ctrl,
-                    "seeds": len(ms),
-                    "seeds_planned": len(names),
-                    "steady_rms_px_mean": _mean(rms),
-                    "steady_rms_px_max": float(np.nanmax(rms)) if np.any(np.isfinite(rms)) else float("nan"),
-                    "steady_rms_depth_mm_mean": _mean([_num(m.get("steady_rms_depth_mm")) for m in ms]),
-                    "convergence_time_s_mean": _mean(conv),
-                    "converged_runs": int(np.sum(np.isfinite(conv))),
-                    "saturation_fraction_max": float(max((m["saturation_fraction"] for m in ms), default=float("nan"))),
-                    "stable_runs": int(sum(bool(m["stable"]) for m in ms)),
-                }
-            )
+            row: dict[str, Any] = {"motion": motion, "controller": ctrl, "seeds": len(ms), "seeds_planned": len(names)}
+            for metric, how in SUMMARY:
+                row[f"{metric}_{how}"] = aggregate(metric, how, ms)
+            rows.append(row)
     return rows
 
 

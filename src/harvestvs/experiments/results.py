@@ -66,6 +66,35 @@ HEADLINE_METRICS: tuple[str, ...] = (
 """What ``harvestvs run`` prints."""
 
 
+SUMMARY: tuple[tuple[str, str], ...] = (
+    ("steady_rms_px", "mean"), ("steady_rms_px", "max"), ("steady_rms_depth_mm", "mean"),
+    ("convergence_time_s", "mean"), ("converged", "runs"), ("saturation_fraction", "max"), ("stable", "runs"),
+)  # fmt: skip
+"""A reproduction's summary over seeds: ``(metric, aggregate)`` -> column ``<metric>_<aggregate>``; ``mean`` and
+``max`` skip undefined values, ``runs`` counts the runs where the flag is true."""
+
+
+def summary_columns() -> tuple[str, ...]:
+    """The aggregate columns of ``summary.md`` / ``summary.json``, in order."""
+    return tuple(f"{m}_{agg}" for m, agg in SUMMARY)
+
+
+def aggregate(metric: str, how: str, runs: list[dict[str, Any]]) -> float | int:
+    """One summary cell: ``how`` in ``mean`` / ``max`` (skipping undefined values) / ``runs`` (count of true flags)."""
+    if metric not in METRICS:
+        raise KeyError(f"unknown metric {metric!r}")
+    if how == "runs":
+        return int(sum(bool(r.get(metric)) for r in runs))
+    vals = np.asarray([np.nan if r.get(metric) is None else float(r[metric]) for r in runs], dtype=float)
+    if not np.any(np.isfinite(vals)):
+        return float("nan")
+    if how == "mean":
+        return float(np.nanmean(vals))
+    if how == "max":
+        return float(np.nanmax(vals))
+    raise ValueError(f"unknown aggregate {how!r}")
+
+
 def _channel_names(key: str, width: int) -> list[str]:
     if width == 9:
         return [f"{key}.{c}{j + 1}" for j in range(3) for c in "uvd"]
