@@ -31,6 +31,7 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", "target <= 60 us (hybrid)")
     yield from estimator_rows(quick)
     duration = 5.0 if quick else 20.0
+    run_closed_loop(RunConfig(duration=0.05, steady_from=0.01, log_every=1))  # compiled kernels warm
     t0 = time.perf_counter()
     res = run_closed_loop(RunConfig(duration=duration, steady_from=1.0))
     wall = time.perf_counter() - t0
@@ -38,9 +39,37 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         "closed loop, ideal 30 Hz sensor, circle",
         duration / wall,
         "x realtime",
-        f"{duration:g} s sim incl. scene build; target >= 10x",
+        f"{duration:g} s sim incl. scene build; target >= 12x",
     )
     del res
+    yield from stage_rows(duration)
+
+
+def stage_rows(duration: float) -> Iterator[tuple[str, float, str, str]]:
+    """Where a closed-loop step's time goes (one run, timed per stage), and the physics alone on the same scene."""
+    import mujoco
+
+    from harvestvs.experiments.closed_loop import RunConfig, StageTimes, build, simulate
+
+    cfg = RunConfig(duration=duration, steady_from=1.0)
+    rig = build(cfg)
+    clock = StageTimes()
+    t0 = time.perf_counter()
+    simulate(rig, cfg, clock=clock)
+    wall = time.perf_counter() - t0
+    n = round(duration / cfg.gains.dt)
+    for stage, total in clock.total.items():
+        yield (f"closed loop stage: {stage}", 1e6 * total / n, "us/step", f"{100 * total / wall:.0f} % of the loop")
+    rig = build(cfg)
+    m, d = rig.orchard.model, rig.data
+    t0 = time.perf_counter()
+    for k in range(n):
+        rig.motion.apply(d, k * cfg.gains.dt)
+        rig.holder.apply(d)
+        mujoco.mj_step(m, d)
+    alone = time.perf_counter() - t0
+    yield ("physics alone (same scene, fruit motion, arm holder)", 1e6 * alone / n, "us/step", "")
+    yield ("closed loop / physics alone", wall / alone, "x", f"{duration:g} s sim; target <= 2x")
 
 
 def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:

@@ -242,6 +242,21 @@ LOGGED = (
 ``y_f_hat``; desired ``y_d``; torques, joints and the controller's diagnostics."""
 
 
+class StageTimes:
+    """Wall time [s] per stage of the loop, accumulated by :func:`simulate` when given one (``benchmarks/``)."""
+
+    STAGES = ("scene", "sensor+estimator", "controller", "physics", "breaker", "logging")
+
+    def __init__(self) -> None:
+        self.total = dict.fromkeys(self.STAGES, 0.0)
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.total[stage] += now - self._t
+        self._t = now
+
+
 def simulate(
     rig: Rig,
     cfg: RunConfig,
@@ -249,8 +264,10 @@ def simulate(
     recorder: Any = None,
     video_every: int = 1,
     hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
+    clock: StageTimes | None = None,
 ) -> tuple[dict[str, Array], int, int]:
-    """Step the rig for ``cfg.duration``; returns the logged series, the saturated steps and the steps taken."""
+    """Step the rig for ``cfg.duration``; returns the logged series, the saturated steps and the steps taken.
+    ``clock`` (optional) accumulates the wall time of each stage."""
     data, m = rig.data, rig.orchard.model
     dt = cfg.gains.dt
     n_steps = round(cfg.duration / dt)
@@ -260,14 +277,22 @@ def simulate(
     for k in range(n_steps + 1):
         t = k * dt
         rig.motion.apply(data, t)
+        if clock is not None:
+            clock.lap("scene")
         frame = rig.sensor.update(data, t)
         obs = rig.estimator.update(t, data.qpos[rig.qadr].copy(), data.qvel[rig.vadr].copy(), frame, dy_hat)
         ref = rig.traj(t)
+        if clock is not None:
+            clock.lap("sensor+estimator")
         cmd = rig.ctrl.step(obs, ref)
         dy_hat = cmd.diag.dy_hat
         data.ctrl[rig.act] = cmd.tau
+        if clock is not None:
+            clock.lap("controller")
         rig.holder.apply(data)
         sat_count += cmd.diag.saturated
+        if clock is not None:
+            clock.lap("scene")
         if k % cfg.log_every == 0:
             y_true, yf_true, in_image = rig.sensor.true_projection(data)
             for key, value in (
@@ -285,10 +310,16 @@ def simulate(
         if recorder is not None and k % video_every == 0:
             y_v, yf_v = rig.sensor.true_features(data)
             recorder.frame(data, y_v, ref.y, yf_v)
+        if clock is not None:
+            clock.lap("logging")
         if k == n_steps:
             break
         mujoco.mj_step(m, data)
+        if clock is not None:
+            clock.lap("physics")
         rig.breaker.update(data)
+        if clock is not None:
+            clock.lap("breaker")
         if not np.all(np.isfinite(data.qpos)):
             break  # diverged: stop, keep what was logged
     return {key: np.asarray(v, dtype=float) for key, v in log.items()}, sat_count, k + 1

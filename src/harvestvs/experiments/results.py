@@ -74,6 +74,10 @@ SUMMARY: tuple[tuple[str, str], ...] = (
 ``max`` skip undefined values, ``runs`` counts the runs where the flag is true."""
 
 
+def _finite(v: Any) -> bool:
+    return v is not None and bool(np.isfinite(float(v)))
+
+
 def summary_columns() -> tuple[str, ...]:
     """The aggregate columns of ``summary.md`` / ``summary.json``, in order."""
     return tuple(f"{m}_{agg}" for m, agg in SUMMARY)
@@ -84,6 +88,10 @@ def aggregate(metric: str, how: str, runs: list[dict[str, Any]]) -> float | int:
     if metric not in METRICS:
         raise KeyError(f"unknown metric {metric!r}")
     if how == "runs":
+        if metric == "converged":  # runs written before the flag existed: converged <=> a finite convergence time
+            return int(
+                sum(bool(r["converged"]) if "converged" in r else _finite(r.get("convergence_time_s")) for r in runs)
+            )
         return int(sum(bool(r.get(metric)) for r in runs))
     vals = np.asarray([np.nan if r.get(metric) is None else float(r[metric]) for r in runs], dtype=float)
     if not np.any(np.isfinite(vals)):

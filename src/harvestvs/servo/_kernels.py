@@ -202,18 +202,18 @@ def all_finite(x):
 
 
 @njit(cache=True)
-def joint_reference(Qe, yre, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
-    """Damped least squares ``q_dot_r = (Qe^T Qe + eps^2 I)^-1 Qe^T yre`` (eps^2 = damping^2 trace),
+def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
+    """Damped least squares ``q_dot_r = (Q^T Q + eps^2 I)^-1 Q^T y_dot_r`` (eps^2 = damping^2 trace),
     speed-limited by uniform scaling, and its dirty derivative; updates the filter ``dq_r_f`` in place.
-    Returns ``(dq_r, ddq_r, Qe^T Qe)``."""
-    A = Qe.T @ Qe
+    Returns ``(dq_r, ddq_r, Q^T Q)``."""
+    A = Q.T @ Q
     tr = 0.0
     for j in range(A.shape[0]):
         tr += A[j, j]
     Ad = A.copy()
     for j in range(A.shape[0]):
         Ad[j, j] += pinv_damping * pinv_damping * tr
-    dq_r = np.linalg.solve(Ad, Qe.T @ yre)
+    dq_r = np.linalg.solve(Ad, Q.T @ y_dot_r)
     over = 0.0
     for j in range(dq_r.shape[0]):
         r = abs(dq_r[j]) / v_lim[j]
@@ -229,9 +229,9 @@ def joint_reference(Qe, yre, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
 
 
 @njit(cache=True)
-def torque(Yd, theta_d, Qh, K1dy, K2, s, tau_lim):
-    """``tau = Y_d theta_d - Q_hat^T K1 dy - K2 s`` clipped to the limits; returns ``(tau, saturated)``."""
-    tau = Yd @ theta_d - Qh.T @ K1dy - K2 * s
+def torque(Yd, theta_d, Q_hat, K1_e, K2, s, tau_lim):
+    """``tau = Y_d theta_d - Q_hat^T K1 e - K2 s`` clipped to the limits; returns ``(tau, saturated)``."""
+    tau = Yd @ theta_d - Q_hat.T @ K1_e - K2 * s
     sat = False
     for j in range(tau.shape[0]):
         if tau[j] > tau_lim[j]:

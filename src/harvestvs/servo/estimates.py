@@ -14,7 +14,7 @@ import numpy as np
 from harvestvs.camera import RGBDCamera
 from harvestvs.robot.dynamics import perturb_params, theta_d_from
 from harvestvs.robot.params import UR5, UR5Params
-from harvestvs.servo import parameterization as par
+from harvestvs.servo import parameterization as image_models
 from harvestvs.servo.geometry import HybridGeometry
 from harvestvs.transforms import Array, make_T
 from harvestvs.validation import bounded, check_fields
@@ -99,7 +99,12 @@ class Calibration:
 def pack_estimates(eih: RGBDCamera, fixed: RGBDCamera, params: UR5Params = UR5) -> Estimates:
     """All parameter vectors from physical values (true ones for oracles and tests, perturbed ones otherwise)."""
     geom = HybridGeometry.from_cameras(eih, fixed)
-    return Estimates(par.theta_k_from(geom), par.theta_m_from(geom), par.theta_eih_from(geom), theta_d_from(params))
+    return Estimates(
+        image_models.theta_k_from(geom),
+        image_models.theta_m_from(geom),
+        image_models.theta_eih_from(geom),
+        theta_d_from(params),
+    )
 
 
 def perturbed_calibration(

@@ -12,10 +12,22 @@ import logging
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from harvestvs.sim.scene import Orchard
 
 log = logging.getLogger(__name__)
+
+
+@njit(cache=True)
+def _max_weld_force_sq(efc_force: np.ndarray, ne: int) -> float:
+    """Largest squared translational force over the welds in the first ``ne`` (equality) rows, 6 rows each."""
+    top = 0.0
+    for i in range(0, ne, 6):
+        v = efc_force[i] * efc_force[i] + efc_force[i + 1] * efc_force[i + 1] + efc_force[i + 2] * efc_force[i + 2]
+        if v > top:
+            top = v
+    return top
 
 
 class StemBreaker:
@@ -32,29 +44,27 @@ class StemBreaker:
             np.all(self.model.eq_type == mujoco.mjtEq.mjEQ_WELD)
         )
 
-    def _weld_rows(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray] | None:
-        """(eq ids, translational forces (n, 3)) of the welds in the constraint rows (sleeping ones are absent).
+    def _fast_forces(self, data: mujoco.MjData) -> np.ndarray | None:
+        """Translational weld force norms from the equality rows, or None when the layout is not the plain one.
 
-        MuJoCo lays out each active weld as 6 consecutive equality rows, translational first.
+        MuJoCo puts the equality rows first in the constraint arrays (``data.ne`` of them; sleeping islands
+        are absent) and lays out each active weld as 6 consecutive rows, translational first.
         """
-        rows = np.flatnonzero(data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-        if rows.size == 0 or rows.size % 6:
-            return None if rows.size else (np.zeros(0, int), np.zeros((0, 3)))
-        ids = data.efc_id[rows].reshape(-1, 6)
-        if not np.all(ids == ids[:, :1]):
-            return None
-        return ids[:, 0], data.efc_force[rows].reshape(-1, 6)[:, :3]
-
-    def junction_forces(self, data: mujoco.MjData) -> np.ndarray:
-        """Norm [N] of the translational weld force of each apple (0 once detached or while asleep)."""
         out = np.zeros(len(self.eq_ids))
-        got = self._weld_rows(data) if self._welds_only else None
-        if got is not None:
-            ids, f = got
-            slot = self._slot[ids]
-            keep = slot >= 0
-            out[slot[keep]] = np.sqrt(np.einsum("ij,ij->i", f[keep], f[keep]))
+        ne = int(data.ne)
+        if ne == 0:
             return out
+        if not self._welds_only or ne % 6:
+            return None
+        ids = data.efc_id[:ne:6]
+        f = data.efc_force[:ne].reshape(-1, 6)[:, :3]
+        slot = self._slot[ids]
+        out[slot] = np.sqrt(np.einsum("ij,ij->i", f, f))
+        return out
+
+    def _general_forces(self, data: mujoco.MjData) -> np.ndarray:
+        """The same from a scan of every constraint row (any equality layout)."""
+        out = np.zeros(len(self.eq_ids))
         rows = np.flatnonzero(data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
         for k, eq in enumerate(self.eq_ids):
             r = rows[data.efc_id[rows] == eq]
@@ -62,8 +72,21 @@ class StemBreaker:
                 out[k] = float(np.linalg.norm(data.efc_force[r[:3]]))
         return out
 
+    def junction_forces(self, data: mujoco.MjData) -> np.ndarray:
+        """Norm [N] of the translational weld force of each apple (0 once detached or while asleep)."""
+        fast = self._fast_forces(data)
+        return fast if fast is not None else self._general_forces(data)
+
     def update(self, data: mujoco.MjData) -> list[int]:
-        """Break welds loaded above the threshold; returns the indices of apples detached now."""
+        """Break welds loaded above the threshold; returns the indices of apples detached now.
+
+        Called after every physics step, so the common case (nothing near the threshold) is a few array
+        operations on the equality rows only."""
+        ne = int(data.ne)
+        if ne == 0:
+            return []
+        if self._welds_only and ne % 6 == 0 and _max_weld_force_sq(data.efc_force, ne) <= self.threshold**2:
+            return []
         forces = self.junction_forces(data)
         if not np.any(forces > self.threshold):
             return []
