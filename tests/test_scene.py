@@ -103,6 +103,9 @@ def test_apple_hangs_swings_settles_and_detaches(orchard):
     for _ in range(300):
         _settle(orchard, data, 0.002, holders, breaker)
         swing = max(swing, float(np.linalg.norm(data.body(apple.body).xpos - hang)))
+        fast = breaker._fast_forces(data)  # the per-step path reads the equality rows only ...
+        assert fast is not None
+        np.testing.assert_allclose(fast, breaker._general_forces(data), rtol=1e-12, atol=1e-12)  # ... = full scan
     assert swing > 2e-3
     assert breaker.attached(data).all()
     # ... and it settles back
