@@ -43,6 +43,10 @@ class DynamicsRegressor:
         self.model = build_model(params)
         self.model.armature[:] = 0.0
         self.data = self.model.createData()
+        self.model0 = build_model(params)  # the same arm without gravity
+        self.model0.armature[:] = 0.0
+        self.model0.gravity.linear = np.zeros(3)
+        self.data0 = self.model0.createData()
         self.n = self.model.nv
         self._zero = np.zeros(self.n)
 
@@ -52,14 +56,11 @@ class DynamicsRegressor:
         if q.shape != (n,) or dq.shape != (n,) or dq_r.shape != (n,) or ddq_r.shape != (n,):
             shapes = [np.shape(x) for x in (q, dq, dq_r, ddq_r)]
             raise ValueError(f"q, dq, dq_r, ddq_r must each have shape ({n},), got {shapes}")
-        m, d, z = self.model, self.data, self._zero
         out = np.zeros((n, N_INERTIAL * n + 2 * n))
         ni = N_INERTIAL * n
         # each call returns a fresh contiguous array (pinocchio copies out of its data): combine in place
-        r = pin.computeJointTorqueRegressor(m, d, q, dq + dq_r, z)
-        r -= pin.computeJointTorqueRegressor(m, d, q, dq - dq_r, z)
-        r *= 0.25
-        r += pin.computeJointTorqueRegressor(m, d, q, z, ddq_r)
+        r = pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (dq + dq_r), ddq_r)
+        r -= pin.computeJointTorqueRegressor(self.model0, self.data0, q, 0.5 * (dq - dq_r), self._zero)
         out[:, :ni] = r
         out.ravel()[ni :: out.shape[1] + 1] = ddq_r  # diagonal of the armature block
         out.ravel()[ni + n :: out.shape[1] + 1] = dq_r  # diagonal of the damping block
