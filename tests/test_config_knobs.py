@@ -73,6 +73,12 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "estimator.noise_adapt_s": ({"estimator.noise_adapt_s": 0.2}, {}, "series"),
     "estimator.eih_gain": ({"estimator.eih_gain": 0.3}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
+    "estimator.fruit_model": ({"estimator.fruit_model": "imm"}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.swing_accel": (
+        {"estimator.swing_accel": 5.0},
+        {"estimator.fruit_model": "imm", "sensor.pixel_noise": 0.5},
+        "series",
+    ),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),

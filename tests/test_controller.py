@@ -39,6 +39,7 @@ def _simulate(ctrl, setup, arm, ref, seconds, dt, record=None):
     return y
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["hybrid", "reference"])
 def test_short_closed_loop_converges_from_perturbed_estimates(rng, kind):
     setup = make_setup(rng)
@@ -55,6 +56,7 @@ def test_short_closed_loop_converges_from_perturbed_estimates(rng, kind):
     assert np.all(np.abs(y - goal)[2::3] < 1.0)  # mm
 
 
+@pytest.mark.slow
 def test_lyapunov_function_decreases_in_the_ideal_square_case(rng):
     """Square variant, exact sensing, no safeguard active: V = 1/2 s^T H s + 1/2 dz^T K1z dz + 1/2 sum dtheta^T Psi dtheta
     is non-increasing and falls (the rigorous version of the paper's claim, spec section 5)."""

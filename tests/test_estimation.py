@@ -230,3 +230,92 @@ def test_settled_only_after_settle_s_of_valid_observations_and_again_after_a_los
     assert not v[450:528].any() and v[528:].all()  # lost (coast 50 ms after k = 396), re-acquired at k = 528
     assert not s[450:728].any() and s[730:].all()  # settling again for 0.2 s
     assert not np.any(s & ~v)  # never settled while invalid
+
+
+# ------------------------------------------------------------------ the two-model (IMM) fruit filter
+
+
+def _imm(**kw):
+    from harvestvs.estimation.fruit_filter import ImmFruitFilter
+
+    return ImmFruitFilter(615.0, 1000.0, (0.1, 1.0), T, 0.2, 4.18, **kw)
+
+
+def _swing_errors(make, f_hz: float, seed: int = 4) -> tuple[float, float]:
+    """RMS velocity error (u [px/s], d [mm/s]) predicted one frame ahead on a 5 cm swing seen with D435 noise."""
+    rng = np.random.default_rng(seed)
+    w, A, z0 = 2 * np.pi * f_hz, 50.0, 800.0
+    f, eu, ed = make(), [], []
+    for k in range(900):
+        t = k * T
+        d, u = z0 + A * np.sin(w * t), 320 + 615 * A * np.cos(w * t) / z0
+        z = np.tile([u, 240.0, d], 3) + rng.normal(0, 1, 9) * np.tile([0.2, 0.2, 4.18 * (d / 1000) ** 2], 3)
+        f.update(t, z)
+        if k > 90:
+            _, v = f.output(t + T)
+            eu.append(v[0] + 615 * A * w * np.sin(w * (t + T)) / z0)
+            ed.append(v[2] - A * w * np.cos(w * (t + T)))
+    return float(np.sqrt(np.mean(np.square(eu)))), float(np.sqrt(np.mean(np.square(ed))))
+
+
+@pytest.mark.slow
+def test_imm_follows_a_fast_swing_without_losing_the_calm_case():
+    """Against one calm constant-velocity model: a 0.5 Hz / 1 Hz swing is tracked with half the velocity error,
+    a 0.2 Hz one (what the calm model is tuned for) no worse than 15 %."""
+    cv = lambda: _filter(pixel_sigma=0.2, depth_coeff=4.18, accel=0.1)  # noqa: E731
+    for f_hz, ratio in ((0.2, 1.15), (0.5, 0.6), (1.0, 0.6)):
+        (cu, cd), (iu, idd) = _swing_errors(cv, f_hz), _swing_errors(_imm, f_hz)
+        assert iu < ratio * cu and idd < max(ratio, 1.15) * cd, (f_hz, cu, cd, iu, idd)
+
+
+def test_imm_mode_probabilities_say_which_model_fits():
+    """Averaged over the last second: a still fruit is the calm model's, a 1 Hz swing the swinging model's."""
+    still, swing = _imm(), _imm()
+    rng = np.random.default_rng(2)
+    mu_still, mu_swing = [], []
+    for k in range(300):
+        t = k * T
+        still.update(t, Y0 + rng.normal(0, 0.2, 9))
+        swing.update(t, Y0 + 60.0 * np.sin(2 * np.pi * 1.0 * t) + rng.normal(0, 0.2, 9))
+        if k >= 270:
+            mu_still.append(still.mu.copy())
+            mu_swing.append(swing.mu.copy())
+    calm, swinging = np.mean(mu_still, axis=0)[0], np.mean(mu_swing, axis=0)[1]
+    uv = np.ones(9, bool)
+    uv[2::3] = False  # depth: its 2.7 mm noise makes the two models harder to tell apart
+    assert np.all(calm > 0.8) and np.all(swinging[uv] > 0.6) and np.all(swinging[~uv] > 1.0 - calm[~uv]), (
+        calm,
+        swinging,
+    )
+    np.testing.assert_allclose(still.mu.sum(axis=0), 1.0)
+    pos, vel = swing.std
+    assert np.all(np.isfinite(pos)) and np.all(vel > 0)
+
+
+def test_imm_has_no_lag_on_a_constant_velocity_target_and_gates_like_the_single_model():
+    f = _imm()
+    for k in range(90):
+        f.update(k * T, Y0 + V * k * T)
+    y, dy = f.output(89 * T + 0.05)
+    np.testing.assert_allclose(y, Y0 + V * (89 * T + 0.05), atol=1e-3)
+    np.testing.assert_allclose(dy, V, atol=1e-3)
+    g = _imm()
+    for k in range(30):
+        g.update(k * T, Y0)
+    jump = Y0.copy()
+    jump[0:3] += [60.0, 0.0, 0.0]
+    accept = g.update(30 * T, jump)
+    assert not accept[0] and accept[1] and accept[2]
+    np.testing.assert_allclose(g.output(30 * T)[0][:3], Y0[:3], atol=1e-6)
+    for k in (31, 32):
+        g.update(k * T, jump)
+    np.testing.assert_allclose(g.output(32 * T)[0][:3], jump[:3], atol=1e-9)
+
+
+def test_imm_config_errors_are_clear():
+    from harvestvs.estimation.fruit_filter import ImmFruitFilter
+
+    with pytest.raises(ValueError, match="two models"):
+        ImmFruitFilter(615.0, 1000.0, (0.1,), T, 0.2, 4.18)
+    with pytest.raises(ValueError, match="fruit_model"):
+        EstimatorConfig(fruit_model="pendulum")  # type: ignore[arg-type]

@@ -34,7 +34,7 @@ import numpy as np
 
 from harvestvs.camera import features_valid
 from harvestvs.estimation.frames import Frame
-from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter
+from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter, ImmFruitFilter
 from harvestvs.servo.controller import Measurement, Observation
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -47,9 +47,15 @@ class EstimatorConfig:
     kind: Literal["predict", "zoh"] = "predict"
     """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
     with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
+    fruit_model: Literal["cv", "imm"] = "cv"
+    """Fruit filter: ``cv`` one constant-velocity model with ``fruit_accel``; ``imm`` a calm (``fruit_accel``)
+    and a swinging (``swing_accel``) model mixed by how well each predicts (:class:`ImmFruitFilter`): follows fast
+    swings with clean cameras, but passes stereo depth noise into ``y_f_dot`` (see docs/DECISIONS.md)."""
     fruit_accel: float = bounded(0.1, gt=0, le=100)
     """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
     peaks at 2 m/s^2)."""
+    swing_accel: float = bounded(3.0, gt=0, le=100)
+    """Typical acceleration of a swinging fruit [m/s^2] (the second model of ``fruit_model = "imm"``)."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
     """Time constant [s] over which the fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
@@ -72,6 +78,8 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         if self.kind not in ("predict", "zoh"):
             raise FieldError("EstimatorConfig", "kind", f"must be predict or zoh, got {self.kind!r}")
+        if self.fruit_model not in ("cv", "imm"):
+            raise FieldError("EstimatorConfig", "fruit_model", f"must be cv or imm, got {self.fruit_model!r}")
         check_fields(self)
 
 
@@ -166,7 +174,9 @@ class PredictingEstimator:
     observation is invalid without the fixed camera (hybrid) or not (reference).
     """
 
-    def __init__(self, cfg: EstimatorConfig, fruit: FruitFilter, dt: float, needs_fixed: bool = True) -> None:
+    def __init__(
+        self, cfg: EstimatorConfig, fruit: FruitFilter | ImmFruitFilter, dt: float, needs_fixed: bool = True
+    ) -> None:
         self.cfg = cfg
         self.fruit = fruit
         self.dt = dt

@@ -161,3 +161,126 @@ class FruitFilter:
     def std(self) -> tuple[Array, Array]:
         """Standard deviations of position and velocity (9,) each, at the filter's time."""
         return np.sqrt(self.P[:, 0, 0]), np.sqrt(self.P[:, 1, 1])
+
+
+class ImmFruitFilter:
+    """Interacting multiple models (IMM) of the fixed camera's features: a calm fruit and a swinging one.
+
+    A fruit on its stem is still, drifts with the base, or swings at 0.2-2 Hz: accelerations from ~0.05 to
+    ~2 m/s^2. One constant-velocity model tuned for the calm case lags a swing; one tuned for the swing passes
+    stereo depth noise into ``y_f_dot``. The IMM runs one :class:`FruitFilter` per typical acceleration
+    (``accels`` [m/s^2]) and weighs them per coordinate by how well each predicted the last frames
+    (Bar-Shalom's IMM: mixing with the Markov matrix ``stay`` on the diagonal, model-conditioned Kalman
+    updates, mode probabilities from the innovation likelihoods, the estimate their mixture). Gating (chi^2 per
+    point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
+    """
+
+    def __init__(
+        self,
+        focal_px: float,
+        depth_scale: float,
+        accels: tuple[float, ...],
+        frame_period: float,
+        pixel_sigma: float,
+        depth_coeff: float,
+        gate: float = CHI2_3DOF_999,
+        reacquire_after: int = 3,
+        init_speed: float = 300.0,
+        stay: float = 0.98,
+    ) -> None:
+        if len(accels) < 2 or not 0.0 < stay < 1.0:
+            raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {accels}, {stay}")
+        self.models = [
+            FruitFilter(
+                focal_px, depth_scale, a, frame_period, pixel_sigma, depth_coeff, gate=np.inf,
+                reacquire_after=2**31, init_speed=init_speed, adapt_s=0.0,
+            )
+            for a in accels
+        ]  # fmt: skip
+        m = len(accels)
+        self.Pi = np.full((m, m), (1.0 - stay) / (m - 1))
+        np.fill_diagonal(self.Pi, stay)
+        self.mu = np.full((m, 9), 1.0 / m)
+        """Mode probabilities per model and coordinate."""
+        self.gate = float(gate)
+        self.reacquire_after = int(reacquire_after)
+        self.rejected = np.zeros(3, dtype=int)
+        self.last_nis = np.full(3, np.nan)
+        self.initialized = False
+        self.t = float("nan")
+
+    def _stack(self) -> tuple[Array, Array, Array]:
+        return (
+            np.array([f.p for f in self.models]),
+            np.array([f.v for f in self.models]),
+            np.array([f.P for f in self.models]),
+        )
+
+    def _mixture(self, w: Array, p: Array, v: Array, P: Array) -> tuple[Array, Array, Array]:
+        """Moment-matched mixture with weights ``w`` (M, 9) of states ``p, v`` (M, 9) and covariances (M, 9, 2, 2)."""
+        pm = np.sum(w * p, axis=0)
+        vm = np.sum(w * v, axis=0)
+        dp, dv = p - pm, v - vm
+        Pm = np.empty((9, 2, 2))
+        Pm[:, 0, 0] = np.sum(w * (P[:, :, 0, 0] + dp * dp), axis=0)
+        Pm[:, 0, 1] = Pm[:, 1, 0] = np.sum(w * (P[:, :, 0, 1] + dp * dv), axis=0)
+        Pm[:, 1, 1] = np.sum(w * (P[:, :, 1, 1] + dv * dv), axis=0)
+        return pm, vm, Pm
+
+    def update(self, t: float, z: Array) -> Array:
+        """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
+        z = np.asarray(z, dtype=float)
+        if not self.initialized:
+            for f in self.models:
+                f.update(t, z)
+            self.t, self.initialized = t, True
+            return np.ones(3, dtype=bool)
+        # mixing: c_j = sum_i Pi_ij mu_i, mu_{i|j} = Pi_ij mu_i / c_j
+        c = self.Pi.T @ self.mu
+        p, v, P = self._stack()
+        for j, f in enumerate(self.models):
+            w = self.Pi[:, j][:, None] * self.mu / c[j]
+            f.p, f.v, f.P = self._mixture(w, p, v, P)
+        for f in self.models:
+            f.predict(t)
+        p, v, P = self._stack()
+        R, _ = self.models[0]._noise(z)
+        pm, _, Pm = self._mixture(c, p, v, P)
+        nu = z - pm
+        nis = (nu * nu / (Pm[:, 0, 0] + R)).reshape(3, 3).sum(axis=1)
+        self.last_nis = nis
+        accept = nis <= self.gate
+        self.rejected = np.where(accept, 0, self.rejected + 1)
+        use = np.repeat(accept, 3)
+        S = P[:, :, 0, 0] + R
+        nu_j = z - p
+        loglik = -0.5 * (nu_j * nu_j / S + np.log(S))
+        for f, p0, v0, P0 in zip(self.models, p, v, P, strict=True):
+            f.update(t, z)
+            f.p = np.where(use, f.p, p0)
+            f.v = np.where(use, f.v, v0)
+            f.P = np.where(use[:, None, None], f.P, P0)
+        post = c * np.exp(loglik - loglik.max(axis=0))
+        post /= post.sum(axis=0)
+        self.mu = np.where(use, post, c)
+        lost = self.rejected >= self.reacquire_after
+        if lost.any():  # the fruit is somewhere else: every model starts that point afresh
+            idx = np.flatnonzero(np.repeat(lost, 3))
+            for f in self.models:
+                f._init(z, idx)
+            self.mu[:, idx] = 1.0 / len(self.models)
+            self.rejected[lost] = 0
+        self.t = t
+        return accept
+
+    def output(self, t: float) -> tuple[Array, Array]:
+        """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s]."""
+        p, v, _ = self._stack()
+        h = t - self.t
+        return np.sum(self.mu * (p + h * v), axis=0), np.sum(self.mu * v, axis=0)
+
+    @property
+    def std(self) -> tuple[Array, Array]:
+        """Standard deviations of position and velocity (9,) each, of the mixture at the filter's time."""
+        _, _, Pm = self._mixture(self.mu, *self._stack())
+        return np.sqrt(Pm[:, 0, 0]), np.sqrt(Pm[:, 1, 1])

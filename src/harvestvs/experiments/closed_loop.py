@@ -20,7 +20,7 @@ import numpy as np
 
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
-from harvestvs.estimation.fruit_filter import FruitFilter
+from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
@@ -174,16 +174,14 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
         return ZohEstimator(cfg.sensor.dyf_tau, est.settle_s, cfg.gains.dt, est.history_s)
     model = cfg.sensor.model
     intr = cal.fixed.intrinsics
-    fruit = FruitFilter(
-        focal_px=0.5 * (intr.fu + intr.fv),
-        depth_scale=cal.fixed.depth_scale,
-        fruit_accel=est.fruit_accel,
-        frame_period=1.0 / cfg.sensor.rate_hz,
-        pixel_sigma=model.pixel_noise if est.pixel_sigma is None else est.pixel_sigma,
-        depth_coeff=model.depth_noise if est.depth_coeff is None else est.depth_coeff,
-        gate=est.gate,
-        adapt_s=est.noise_adapt_s,
-    )
+    focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / cfg.sensor.rate_hz
+    pixel = model.pixel_noise if est.pixel_sigma is None else est.pixel_sigma
+    depth = model.depth_noise if est.depth_coeff is None else est.depth_coeff
+    fruit: FruitFilter | ImmFruitFilter
+    if est.fruit_model == "imm":
+        fruit = ImmFruitFilter(focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate)
+    else:
+        fruit = FruitFilter(focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s)
     return PredictingEstimator(est, fruit, cfg.gains.dt, needs_fixed=kind == "hybrid")
 
 
