@@ -65,6 +65,8 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.dropout_burst": ({"sensor.dropout_burst": 4.0}, {"sensor.dropout": 0.3}, "series"),
     "sensor.jitter_s": ({"sensor.jitter_s": 0.005}, {}, "series"),
     "sensor.depth_holes": ({"sensor.depth_holes": 0.3}, {}, "series"),
+    "sensor.source": ({"sensor.source": "rendered"}, {}, "series"),
+    "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "series"),
     "estimator.kind": ({"estimator.kind": "zoh"}, {}, "series"),
     "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "series"),
     "estimator.pixel_sigma": ({"estimator.pixel_sigma": 2.0}, {}, "series"),
@@ -164,6 +166,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
 FIXED = {
     "scene.eih_intrinsics.skew": "rendered cameras cannot have skew",
     "scene.fixed_intrinsics.skew": "rendered cameras cannot have skew",
+    "sensor.detector": "classical",  # one detector so far; the YOLO detector will make this a CHANGES entry
 }
 
 

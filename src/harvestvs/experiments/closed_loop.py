@@ -42,6 +42,7 @@ from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.motions import FruitMotion, MotionConfig, make_motion
+from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
@@ -172,11 +173,11 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
     est = cfg.estimator
     if est.kind == "zoh":
         return ZohEstimator(cfg.sensor.dyf_tau, est.settle_s, cfg.gains.dt, est.history_s)
-    model = cfg.sensor.model
+    pixel_noise, depth_noise = cfg.sensor.noise
     intr = cal.fixed.intrinsics
     focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / cfg.sensor.rate_hz
-    pixel = model.pixel_noise if est.pixel_sigma is None else est.pixel_sigma
-    depth = model.depth_noise if est.depth_coeff is None else est.depth_coeff
+    pixel = pixel_noise if est.pixel_sigma is None else est.pixel_sigma
+    depth = depth_noise if est.depth_coeff is None else est.depth_coeff
     fruit: FruitFilter | ImmFruitFilter
     if est.fruit_model == "imm":
         fruit = ImmFruitFilter(focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate)
@@ -217,9 +218,10 @@ def build(cfg: RunConfig) -> Rig:
     else:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
         ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
-    sensor = FeatureSensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
+    sensor = make_sensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     y0, _ = sensor.snapshot(data)
     if y0 is None:
+        sensor.close()
         raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
     traj, approach_end = desired_trajectory(cfg, cal.eih, y0)
     names = orchard.arms[ARM]
@@ -367,6 +369,7 @@ def run_closed_loop(
             rig, cfg, progress, recorder, max(1, round(1.0 / (video_fps * cfg.gains.dt))), hook
         )
     finally:
+        rig.sensor.close()
         if recorder is not None:
             recorder.close()
     metrics = summarize(rig, cfg, series, sat_count, steps)

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from harvestvs.camera import Intrinsics, RGBDCamera
+from harvestvs.perception.markers import MARKERS
 from harvestvs.robot.ik import solve_ik
 from harvestvs.robot.params import UR5
 from harvestvs.sim.apple_mesh import AppleShape, apple_mesh
@@ -28,8 +29,8 @@ from harvestvs.transforms import Array, inv_T, look_at, make_T, quat_from_R, rot
 WORLD_BITS = (1, 0)
 APPLE_BITS = (4, 1 | 2 | 4 | 8)
 BASE_BITS = (8, 0)
-MARKER_RGBA = ((1.0, 0.85, 0.0, 1.0), (0.0, 0.85, 1.0, 1.0), (0.9, 0.0, 0.9, 1.0))
-MARKER_RADIUS = 0.0035
+MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
+MARKER_RADIUS = MARKERS[0].radius_m
 FIXED_CAM = "fixed_cam"
 OVERVIEW_CAM = "overview"
 R_MJ_CV = rot_x(np.pi)

@@ -11,6 +11,12 @@ emits frames; what the controller sees between them is the estimator's business
 
 ``preset`` names a real camera; each part stays settable and overrides it
 (``--set sensor.preset="realsense_d435" --set sensor.latency_frames=2``).
+
+``source`` picks where the features come from: ``projected`` (above; for controller studies) or
+``rendered`` (:mod:`harvestvs.sim.rendered_sensor`: render both cameras, stereo noise and holes on the
+depth *image*, sensor noise on the colour image, detect, track, extract the markers). With
+``rendered`` the image is the noise source, so ``pixel_noise`` does not apply (setting it is an error)
+and ``depth_holes`` is the fraction of depth-image blocks without depth.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ class SensorModel:
     dropout_burst: float = 1.0
     jitter_s: float = 0.0
     depth_holes: float = 0.0
+    image_noise: float = 0.0
 
 
 D435_DEPTH_FX = 383.0
@@ -67,11 +74,23 @@ PRESETS: dict[str, SensorModel] = {
         jitter_s=1e-3,
         # invalid depth at a marker (edges of the apple, specular spots)
         depth_holes=0.01,
+        # colour sensor read noise in good light, 8-bit levels (OV2740 class sensor; rendered source only)
+        image_noise=2.0,
     ),
 }
 """Sensor presets. ``realsense_d435``: 1 frame (33 ms at 30 Hz) latency, 0.2 px marker-centroid noise,
 4.2 mm RMS depth noise at 1 m (2.7 mm at 0.8 m, 0.4 mm at 0.3 m), 2 % of frames lost in bursts of two,
-1 ms frame-time jitter, 1 % depth holes per marker."""
+1 ms frame-time jitter, 1 % depth holes per marker, 2 levels of colour noise (rendered source)."""
+
+RENDERED_PIXEL_SIGMA = 0.2
+"""Marker-centroid noise [px] the estimator assumes for the rendered source at least (measured on rendered
+frames of seed 0 without added noise: error std 0.08-0.11 px, 95th percentile 0.36-0.50 px)."""
+RENDERED_DEPTH_COEFF = 1.0
+"""Depth noise coefficient [mm per m^2] the estimator assumes for the rendered source at least (marker depth
+from the visible cap of a 3.5 mm sphere varies with the view by ~0.1-0.7 mm)."""
+
+FeatureSource = Literal["projected", "rendered"]
+DetectorName = Literal["classical"]
 
 
 @dataclass(frozen=True)
@@ -95,7 +114,13 @@ class SensorConfig:
     jitter_s: float | None = bounded(None, ge=0, le=0.1)
     """Standard deviation of the capture times about their nominal schedule [s]."""
     depth_holes: float | None = bounded(None, ge=0, lt=1)
-    """Probability that a marker's depth is missing in a frame."""
+    """Probability that a marker's depth is missing in a frame (``rendered``: fraction of depth blocks lost)."""
+    image_noise: float | None = bounded(None, ge=0, le=100)
+    """Standard deviation of the colour image's noise [8-bit levels] (``rendered`` source only)."""
+    source: FeatureSource = "projected"
+    """``projected``: marker sites through the true cameras; ``rendered``: detected in rendered RGB-D images."""
+    detector: DetectorName = "classical"
+    """The apple detector of the ``rendered`` source."""
     dyf_tau: float = bounded(0.05, ge=0, le=10)
     """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``) of the ``zoh`` estimator."""
     margin_px: float = bounded(2.0, ge=0, le=200)
@@ -105,8 +130,27 @@ class SensorConfig:
         if self.preset not in PRESETS:
             raise FieldError("SensorConfig", "preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         check_fields(self)
+        if self.source not in ("projected", "rendered"):
+            raise FieldError("SensorConfig", "source", f"must be projected or rendered, got {self.source!r}")
+        if self.detector != "classical":
+            raise FieldError(
+                "SensorConfig", "detector", f"must be classical (the only detector so far), got {self.detector!r}"
+            )
+        if self.source == "rendered" and self.pixel_noise is not None:
+            raise FieldError(
+                "SensorConfig", "pixel_noise",
+                "does not apply to the rendered source (its noise comes from the image: image_noise, depth_noise)",
+            )  # fmt: skip
         if self.jitter_s is not None and self.jitter_s >= 0.25 / self.rate_hz:
             raise FieldError("SensorConfig", "jitter_s", f"must be below a quarter frame period, got {self.jitter_s}")
+
+    @property
+    def noise(self) -> tuple[float, float]:
+        """``(pixel_sigma [px], depth_coeff [mm per m^2])`` of the features this sensor delivers, for the estimator."""
+        m = self.model
+        if self.source == "rendered":
+            return max(m.pixel_noise, RENDERED_PIXEL_SIGMA), max(m.depth_noise, RENDERED_DEPTH_COEFF)
+        return m.pixel_noise, m.depth_noise
 
     @property
     def model(self) -> SensorModel:
@@ -202,10 +246,17 @@ class FeatureSensor:
         self._losing = bool(self.rng.random() < (1.0 - leave if self._losing else enter))
         return self._losing
 
-    def snapshot(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
-        """One noisy look now, outside the frame schedule (the first image a run starts from)."""
+    def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """What both cameras measure now: noisy ``(y, y_f)``, None where a camera lost a feature."""
         y, yf = self.true_features(data)
         return (None if y is None else self._noisy(y)), (None if yf is None else self._noisy(yf))
+
+    def snapshot(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """One noisy look now, outside the frame schedule (the first image a run starts from)."""
+        return self.capture(data)
+
+    def close(self) -> None:
+        """Release what the sensor holds (renderers); the projected sensor holds nothing."""
 
     def update(self, data: mujoco.MjData, t: float) -> Frame | None:
         """Advance to time ``t`` [s]: capture a frame when one is due; return the frame that arrives now, if any."""
@@ -213,11 +264,7 @@ class FeatureSensor:
             return None
         self._nominal += self.period
         self._next = self._jittered(self._nominal)
-        y, yf = self.true_features(data)
-        if self._lost():
-            y = yf = None
-        y = None if y is None else self._noisy(y)
-        yf = None if yf is None else self._noisy(yf)
+        y, yf = (None, None) if self._lost() else self.capture(data)
         self._queue.append((t, y, yf))
         if len(self._queue) <= self.model.latency_frames:
             return None

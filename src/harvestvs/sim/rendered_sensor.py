@@ -1,0 +1,77 @@
+"""The rendered feature source: render both cameras, corrupt them like a stereo camera, perceive the markers.
+
+Per frame and camera: :class:`~harvestvs.sim.render.SensorRenderer` (colour + z-depth in one pass) ->
+:func:`~harvestvs.sim.stereo.stereo_frame` (depth noise and holes on the image, colour noise) ->
+:class:`~harvestvs.perception.FeaturePipeline` (detect, track, extract) -> ``(u, v, d [mm])`` per marker.
+Frame timing, latency and dropout are :class:`~harvestvs.sim.sensors.FeatureSensor`'s. The only
+ground truth used is the target's choice: the first frame acquires the apple nearest to the projection of
+its markers' centroid (what an operator's click or the harvest planner gives); from then on the tracker
+keeps it or reports it lost.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from harvestvs.perception import ClassicalDetector, FeaturePipeline, PipelineResult
+from harvestvs.perception.frames import RGBDFrame
+from harvestvs.sim.render import SensorRenderer
+from harvestvs.sim.scene import Orchard
+from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
+from harvestvs.sim.stereo import stereo_frame
+from harvestvs.transforms import Array
+
+
+class RenderedFeatureSensor(FeatureSensor):
+    """:class:`FeatureSensor` whose features are perceived in rendered RGB-D frames (module docstring)."""
+
+    def __init__(self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> None:
+        super().__init__(orchard, arm, apple, cfg, rng)
+        self.cameras = (self.eih_name, "fixed_cam")
+        self.renderers: dict[str, SensorRenderer] = {}
+        try:
+            for name in self.cameras:
+                self.renderers[name] = SensorRenderer(orchard.model, name)
+        except Exception:
+            self.close()
+            raise
+        self.pipelines = {name: FeaturePipeline(ClassicalDetector()) for name in self.cameras}
+        self.frames: dict[str, RGBDFrame] = {}
+        """The last corrupted frame of each camera (for videos and diagnostics)."""
+        self.results: dict[str, PipelineResult] = {}
+        """The last perception result of each camera."""
+        self._acquired = False
+
+    def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        hints: list[tuple[float, float] | None] = [None, None]
+        if not self._acquired:
+            for i, p in enumerate(self.true_projection(data)[:2]):
+                hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
+            self._acquired = True
+        out: list[Array | None] = []
+        m = self.model
+        for name, cam, hint in zip(self.cameras, (self.eih, self.fixed), hints, strict=True):
+            frame = stereo_frame(
+                self.renderers[name].render(data), m.depth_noise, m.depth_holes, m.image_noise, self.rng
+            )
+            res = self.pipelines[name].process(frame, hint)
+            self.frames[name], self.results[name] = frame, res
+            y: Array | None = None if res.features is None else res.features.copy()
+            if y is not None:
+                y[2::3] *= MM_PER_M
+                if not np.all(cam.in_image(y.reshape(3, 3), self.cfg.margin_px)):
+                    y = None
+            out.append(y)
+        return out[0], out[1]
+
+    def close(self) -> None:
+        for r in self.renderers.values():
+            r.close()
+        self.renderers.clear()
+
+
+def make_sensor(orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> FeatureSensor:
+    """The configured feature sensor: ``projected`` or ``rendered`` (``cfg.source``)."""
+    cls = RenderedFeatureSensor if cfg.source == "rendered" else FeatureSensor
+    return cls(orchard, arm, apple, cfg, rng)
