@@ -18,6 +18,7 @@ from harvestvs.perception import (
 )
 from harvestvs.perception._kernels import colour_mask, components, red_mask
 from harvestvs.perception.detection import box_iou, centre_from_surface
+from harvestvs.perception.evaluate import ImageResult, Truth, average_precision, by_band, evaluate
 from harvestvs.sim.stereo import stereo_frame
 
 W, H = 320, 240
@@ -212,3 +213,40 @@ def test_frame_rejects_mismatched_buffers():
         RGBDFrame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 5), np.float32))
     with pytest.raises(ValueError, match="uint8"):
         RGBDFrame(np.zeros((4, 4, 3), np.float32), np.zeros((4, 4), np.float32))  # type: ignore[arg-type]
+
+
+def _truth(box, z=0.8, occ=0.0, ignore=False):
+    return Truth(box, np.array([0.0, 0.0, z]), occ, ignore)
+
+
+def _d(box, score, depth=0.8):
+    return Detection(box, score, ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2), depth, 10.0)
+
+
+def test_average_precision_of_known_rankings():
+    assert average_precision([(0.9, True), (0.8, True)], 2)[0] == pytest.approx(1.0)
+    assert average_precision([(0.9, True)], 2)[0] == pytest.approx(51 / 101)  # recall 0.5 at precision 1
+    # a false positive ranked first halves the precision at every recall
+    assert average_precision([(0.9, False), (0.8, True), (0.7, True)], 2)[0] == pytest.approx(2 / 3)
+    assert np.isnan(average_precision([], 0)[0])
+
+
+def test_evaluate_counts_hits_misses_false_positives_and_ignores():
+    a, b, c = (0, 0, 10, 10), (20, 20, 30, 30), (50, 50, 60, 60)
+    img = ImageResult(
+        [_d(a, 0.9), _d((1, 0, 11, 10), 0.8), _d(c, 0.7)],  # a hit, a duplicate (FP), a hit on an ignored truth
+        [_truth(a), _truth(b), _truth(c, ignore=True)],
+    )
+    m = evaluate([img])
+    assert m.n_truths == 2
+    assert m.recall == pytest.approx(0.5) and m.precision == pytest.approx(0.5)
+    assert m.iou_mean == pytest.approx(1.0)
+    assert m.map50 == pytest.approx(51 / 101 * 1.0)
+
+
+def test_evaluate_per_distance_band_keeps_each_truth_in_its_band():
+    near, far = (0, 0, 10, 10), (20, 20, 30, 30)
+    img = ImageResult([_d(near, 0.9, 0.4)], [_truth(near, z=0.4), _truth(far, z=0.9)])
+    bands = by_band([img])
+    assert bands["eye_in_hand_0.3-0.6m"].recall == 1.0
+    assert bands["fixed_0.6-1.2m"].recall == 0.0

@@ -6,6 +6,8 @@ harvestvs plot       RUN_DIR | REPRODUCE_DIR
 harvestvs reproduce  [CONFIG] --out DIR [--seeds N] [--duration S] [--workers W]
 harvestvs sweep      CONFIG --out DIR (--grid key=v1,v2 ... | --random N --param key=lo:hi ...) [--backend local|ray]
 harvestvs view       [CONFIG]
+harvestvs dataset    --split train|test --scenes N --seed S --out DIR
+harvestvs eval-detector --detector classical --scenes N --seed S --out DIR
 """
 
 from __future__ import annotations
@@ -333,6 +335,34 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dataset(args: argparse.Namespace) -> int:
+    """Render a labelled, domain-randomized dataset (YOLO layout, plus depth and 3-D truth)."""
+    from tqdm import tqdm
+
+    from harvestvs.experiments.detector_eval import export_dataset
+
+    out = Path(args.out)
+    with tqdm(total=3 * args.scenes, desc=f"dataset {args.split}", unit="image", disable=args.quiet) as bar:
+        n = export_dataset(out, args.split, args.scenes, args.seed, lambda k: bar.update(k - bar.n))
+    print(f"wrote {n} {args.split} images to {out}/ (images/, labels/, depth/, truth/, dataset.yaml)")
+    return 0
+
+
+def cmd_eval_detector(args: argparse.Namespace) -> int:
+    """Evaluate a detector on held-out rendered scenes: DIR/metrics.json, pr_curve.png, examples.png."""
+    from tqdm import tqdm
+
+    from harvestvs.experiments.detector_eval import evaluate_detector
+
+    out = Path(args.out)
+    with tqdm(total=3 * args.scenes, desc=f"eval {args.detector}", unit="image", disable=args.quiet) as bar:
+        res = evaluate_detector(args.detector, out, args.scenes, args.seed, lambda k: bar.update(k - bar.n))
+    keys = ("map50", "map50_95", "precision", "recall", "iou_mean", "centre_error_mm_median", "fps", "n_truths")
+    print(json.dumps({k: res[k] for k in keys}, indent=1))
+    print(f"wrote {out}/ (metrics.json, pr_curve.png, examples.png)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="harvestvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"harvestvs {harvestvs.__version__}")
@@ -404,6 +434,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=cmd_sweep)
+
+    ds = sub.add_parser("dataset", help="render a labelled apple dataset (YOLO layout) from randomized scenes")
+    ds.add_argument("--split", choices=["train", "test"], default="train", help="test: the held-out scenes")
+    ds.add_argument("--scenes", type=_number(int, 1, 100_000), default=100, help="scenes (3 images each)")
+    ds.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed")
+    ds.add_argument("--out", default="data/apples")
+    ds.add_argument("--quiet", action="store_true")
+    ds.set_defaults(func=cmd_dataset)
+
+    ev = sub.add_parser("eval-detector", help="detector metrics on held-out rendered scenes (metrics.json)")
+    ev.add_argument("--detector", choices=["classical"], default="classical")
+    ev.add_argument("--scenes", type=_number(int, 1, 100_000), default=40, help="held-out scenes (3 images each)")
+    ev.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed of the held-out set")
+    ev.add_argument("--out", default="runs/detector")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=cmd_eval_detector)
 
     v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
     run_flags(v)

@@ -309,7 +309,7 @@ def simulate(
                 break
         if recorder is not None and k % video_every == 0:
             y_v, yf_v = rig.sensor.true_features(data)
-            recorder.frame(data, y_v, ref.y, yf_v)
+            recorder.frame(data, y_v, ref.y, yf_v, getattr(rig.sensor, "results", None))
         if clock is not None:
             clock.lap("logging")
         if k == n_steps:

@@ -132,6 +132,15 @@ def estimates(s: Series, path: Path) -> Path:
     return _save(fig, path)
 
 
+def pr_curve(curve: Mapping[str, Sequence[float]], path: Path, title: str = "") -> Path:
+    """Precision against recall of a detector (``curve`` from :func:`harvestvs.perception.evaluate.evaluate`)."""
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    ax.plot(curve["recall"], curve["precision"], lw=2)
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.02), ylim=(0, 1.02), title=title)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
 def overview(s: Series, label: str = "") -> Figure:
     """One figure of a run for a notebook or a report: the image plane, feature 1's error and the torques."""
     fig = plt.figure(figsize=(13, 4.2))

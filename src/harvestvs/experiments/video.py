@@ -6,6 +6,7 @@ is downloaded), to a temporary file renamed into place when complete.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,19 @@ def draw_disk(img: RGB, u: float, v: float, r: float, color: tuple[int, int, int
     img[y0:y1, x0:x1][mask] = color
 
 
+def draw_box(img: RGB, box: tuple[float, float, float, float], color: tuple[int, int, int], inset: int = 0) -> None:
+    """Draw a 1-px rectangle ``(x0, y0, x1, y1)`` [px] (``inset`` px inside it)."""
+    h, w = img.shape[:2]
+    x0, y0 = int(np.clip(box[0] + inset, 0, w - 1)), int(np.clip(box[1] + inset, 0, h - 1))
+    x1, y1 = int(np.clip(box[2] - 1 - inset, 0, w - 1)), int(np.clip(box[3] - 1 - inset, 0, h - 1))
+    if x1 < x0 or y1 < y0:
+        return
+    img[y0, x0 : x1 + 1] = color
+    img[y1, x0 : x1 + 1] = color
+    img[y0 : y1 + 1, x0] = color
+    img[y0 : y1 + 1, x1] = color
+
+
 def _shrink(img: RGB, factor: int) -> RGB:
     return img[::factor, ::factor]
 
@@ -59,10 +73,25 @@ class VideoRecorder:
         )
         self.frames = 0
 
-    def frame(self, data: mujoco.MjData, y: Array | None, y_d: Array, y_f: Array | None) -> None:
+    def frame(
+        self, data: mujoco.MjData, y: Array | None, y_d: Array, y_f: Array | None, seen: Mapping[str, Any] | None = None
+    ) -> None:
+        """Add one video frame; ``seen`` (camera name -> :class:`~harvestvs.perception.PipelineResult`, the
+        rendered source's last perception) draws every detection (grey), the target (cyan) and the markers
+        it extracted (white crosses)."""
         over = self.renderer.render(data, "overview", depth=False).rgb
         eih = self.renderer.render(data, self.eih, depth=False).rgb
         fixed = self.renderer.render(data, "fixed_cam", depth=False).rgb
+        for img, name in ((eih, self.eih), (fixed, "fixed_cam")):
+            res = None if seen is None else seen.get(name)
+            if res is None:
+                continue
+            for d in res.detections:
+                draw_box(img, d.box, (0, 230, 255) if d is res.target else (150, 150, 150))
+            for u, v, _ in res.markers:
+                if np.isfinite(u):
+                    img[int(np.clip(v, 0, img.shape[0] - 1)), max(int(u) - 3, 0) : int(u) + 4] = (255, 255, 255)
+                    img[max(int(v) - 3, 0) : int(v) + 4, int(np.clip(u, 0, img.shape[1] - 1))] = (255, 255, 255)
         for j in range(3):
             draw_disk(eih, y_d[3 * j], y_d[3 * j + 1], 7.0, RING, ring=True)
             if y is not None:

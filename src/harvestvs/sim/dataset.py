@@ -1,0 +1,121 @@
+"""Labelled RGB-D images of the orchard for training and evaluating apple detectors (domain-randomized).
+
+Each scene draws a layout seed, apple size, leaf and branch density, the right arm's approach distance
+(0.3-0.6 m: the eye-in-hand band), light intensity, exposure and colour noise; it gives three views:
+the right and left eye-in-hand cameras and the fixed camera (0.6-1.2 m). Labels come from the
+segmentation: an apple's box is that of its visible pixels (markers included); its occlusion is the
+hidden fraction of the silhouette a sphere of its radius would have at its depth; an apple with fewer
+than ``MIN_VISIBLE_PX`` visible pixels, or cut by the image border, is *ignored* (neither a miss nor a
+false positive).
+
+Held out by construction: ``split="test"`` scenes use seeds from ``TEST_SEED_BASE`` on (training uses
+seeds below it), light and exposure from bands training never draws, and denser branches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from harvestvs.camera import Intrinsics
+from harvestvs.perception.evaluate import Truth
+from harvestvs.perception.frames import RGBDFrame
+from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.render import Renderer
+from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
+from harvestvs.sim.stereo import stereo_frame
+from harvestvs.transforms import inv_T
+
+Split = Literal["train", "test"]
+TEST_SEED_BASE = 1_000_000
+MIN_VISIBLE_PX = 30
+VIEWS = ("right_eih_cam", "left_eih_cam", "fixed_cam")
+_LIGHT = {"train": ((0.55, 0.8), (1.0, 1.25)), "test": ((0.8, 1.0), (1.25, 1.45))}
+_EXPOSURE = {"train": ((0.8, 0.95), (1.05, 1.2)), "test": ((0.95, 1.05), (1.2, 1.3))}
+_BRANCHES = {"train": (3, 7), "test": (7, 10)}
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One labelled view: the frame (as the stereo camera delivers it), its truths and the camera's intrinsics."""
+
+    frame: RGBDFrame
+    truths: list[Truth]
+    intrinsics: Intrinsics
+    scene_seed: int
+
+
+def _two_band(rng: np.random.Generator, bands: tuple[tuple[float, float], ...]) -> float:
+    lo, hi = bands[int(rng.integers(len(bands)))]
+    return float(rng.uniform(lo, hi))
+
+
+def samples(split: Split, n_scenes: int, seed: int = 0, depth_noise: float = 4.18) -> Iterator[Sample]:
+    """``3 * n_scenes`` labelled views of ``split`` (see the module docstring); deterministic in ``seed``."""
+    if split not in ("train", "test"):
+        raise ValueError(f"split must be train or test, got {split!r}")
+    rng = np.random.default_rng([seed, 0 if split == "train" else 1])
+    for k in range(n_scenes):
+        scene_seed = (TEST_SEED_BASE if split == "test" else 0) + seed * 10_000 + k
+        if split == "train" and scene_seed >= TEST_SEED_BASE:
+            raise ValueError(f"training seed {seed} reaches the held-out seeds")
+        base = SceneConfig(
+            seed=scene_seed,
+            apples_per_tree=int(rng.integers(3, 9)),
+            branches_per_tree=int(rng.integers(*_BRANCHES[split])),
+            apple_radius=float(rng.uniform(0.032, 0.045)),
+        )
+        for _ in range(10):  # some distances put the arm's IK out of reach: draw another
+            try:
+                orchard = build_orchard(replace(base, approach_distance=float(rng.uniform(0.3, 0.6))))
+                break
+            except ValueError:
+                continue
+        else:
+            raise RuntimeError(f"scene seed {scene_seed}: no approach distance in 0.3-0.6 m the arms can reach")
+        yield from _scene_views(orchard, split, rng, depth_noise)
+
+
+def _scene_views(orchard: Orchard, split: Split, rng: np.random.Generator, depth_noise: float) -> Iterator[Sample]:
+    m = orchard.model
+    data = orchard.make_data()
+    light = _two_band(rng, _LIGHT[split])
+    m.light_diffuse[:] *= light
+    m.vis.headlight.diffuse[:] = np.asarray(m.vis.headlight.diffuse) * light
+    mujoco.mj_forward(m, data)
+    apple_geoms = {
+        a.index: {g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body(a.body).id} for a in orchard.apples
+    }
+    with Renderer(m) as renderer:
+        for view in VIEWS:
+            clean = renderer.render(data, view, depth=True, segmentation=True)
+            exposure = _two_band(rng, _EXPOSURE[split])
+            rgb = np.clip(clean.rgb.astype(np.float32) * exposure, 0, 255).astype(np.uint8)
+            frame = stereo_frame(
+                RGBDFrame(rgb, clean.depth, clean.seg, 0.0, view), depth_noise, 0.01, float(rng.uniform(1, 4)), rng
+            )
+            intr = orchard.camera(view).model.intrinsics
+            T_cam_w = inv_T(camera_pose_world(orchard, data, view))
+            truths = []
+            assert clean.seg is not None
+            ids = clean.seg[..., 0]
+            is_geom = clean.seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+            for a in orchard.apples:
+                centre = T_cam_w[:3, :3] @ data.xpos[m.body(a.body).id] + T_cam_w[:3, 3]
+                if centre[2] <= 0.05:
+                    continue
+                mask = is_geom & np.isin(ids, list(apple_geoms[a.index]))
+                n = int(mask.sum())
+                if n == 0:
+                    continue
+                ys, xs = np.nonzero(mask)
+                box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+                r_px = 0.5 * (intr.fu + intr.fv) * a.shape.radius / centre[2]
+                full = np.pi * r_px**2 * a.shape.height_ratio
+                cut = box[0] <= 0 or box[1] <= 0 or box[2] >= intr.width or box[3] >= intr.height
+                truths.append(Truth(box, centre, float(np.clip(1 - n / full, 0, 1)), ignore=n < MIN_VISIBLE_PX or cut))
+            yield Sample(frame, truths, intr, orchard.config.layout_seed)
