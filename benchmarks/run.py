@@ -5,7 +5,8 @@
 Rows: physics steps per second of the full orchard (both arms held), render frames per
 second (RGB + depth) at 640x480 and 424x240 for each headless GL backend that works here
 (each backend in its own process, since MuJoCo picks one per process), and per-call times of
-the controller's model pieces. Times are medians over repeated calls on this machine.
+the controller's model pieces, the closed loop, and perception (detectors, the rendered sensor, the
+closed loop on rendered images). Times are medians over repeated calls on this machine.
 """
 
 from __future__ import annotations
@@ -112,6 +113,12 @@ def bench_loop(quick: bool) -> list[tuple[str, float, str, str]]:
     return list(loop_rows(quick))
 
 
+def bench_perception(quick: bool) -> list[tuple[str, float, str, str]]:
+    from benchmarks_perception import rows as perception_rows  # type: ignore[import-not-found]
+
+    return list(perception_rows(quick))
+
+
 def print_table(rows: list[tuple[str, float, str, str]]) -> None:
     w = max(len(r[0]) for r in rows)
     print(f"{'benchmark':<{w}}  {'value':>12}  {'unit':<9}  note")
@@ -133,6 +140,7 @@ def main() -> int:
         print(json.dumps(bench_render_in_this_process(args.quick)))
         return 0
     rows = bench_physics(args.quick) + bench_render(args.quick) + bench_models(args.quick) + bench_loop(args.quick)
+    rows += bench_perception(args.quick)
     print_table(rows)
     return 0
 

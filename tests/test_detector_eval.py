@@ -29,7 +29,7 @@ def test_dataset_writes_yolo_labels_that_match_the_truth(tmp_path):
             assert r == pytest.approx([0, (x0 + x1) / 2 / w, (y0 + y1) / 2 / h, (x1 - x0) / w, (y1 - y0) / h], abs=1e-5)
         depth = np.load(out / "depth" / "train" / f"{name}.npz")["depth_mm"]
         assert depth.shape == (h, w) and depth.dtype == np.uint16
-    assert "val: images/test" in (out / "dataset.yaml").read_text()
+    assert "val: images/val" in (out / "dataset.yaml").read_text()
 
 
 def test_held_out_scenes_never_share_a_seed_with_training():

@@ -101,7 +101,7 @@ def test_rendered_source_rejects_pixel_noise_and_unknown_detectors():
     with pytest.raises(FieldError, match=r"pixel_noise.*rendered"):
         SensorConfig(source="rendered", pixel_noise=0.3)
     with pytest.raises(FieldError, match="detector"):
-        SensorConfig(source="rendered", detector="yolo")  # type: ignore[arg-type]
+        SensorConfig(source="rendered", detector="sift")  # type: ignore[arg-type]
     assert SensorConfig(source="rendered", preset="realsense_d435").noise == (0.2, pytest.approx(4.18, abs=0.01))
     assert SensorConfig(source="rendered").noise == (0.2, 1.0)  # the perception floor
     assert SensorConfig().noise == (0.0, 0.0)

@@ -7,7 +7,8 @@ harvestvs reproduce  [CONFIG] --out DIR [--seeds N] [--duration S] [--workers W]
 harvestvs sweep      CONFIG --out DIR (--grid key=v1,v2 ... | --random N --param key=lo:hi ...) [--backend local|ray]
 harvestvs view       [CONFIG]
 harvestvs dataset    --split train|test --scenes N --seed S --out DIR
-harvestvs eval-detector --detector classical --scenes N --seed S --out DIR
+harvestvs eval-detector --detector classical|yolo --scenes N --seed S --out DIR
+harvestvs train-detector --data DIR --out DIR [--epochs N --imgsz S]   (needs the train extra)
 """
 
 from __future__ import annotations
@@ -363,6 +364,15 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_detector(args: argparse.Namespace) -> int:
+    """Train YOLOv8n from scratch on a rendered dataset and export ONNX (the ``train`` extra)."""
+    from harvestvs.experiments.train_detector import train_detector
+
+    onnx = train_detector(Path(args.data), Path(args.out), args.epochs, args.imgsz, args.batch, args.seed)
+    print(f"wrote {onnx} (copy it to src/harvestvs/perception/models/ to make it the default)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="harvestvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"harvestvs {harvestvs.__version__}")
@@ -444,12 +454,21 @@ def build_parser() -> argparse.ArgumentParser:
     ds.set_defaults(func=cmd_dataset)
 
     ev = sub.add_parser("eval-detector", help="detector metrics on held-out rendered scenes (metrics.json)")
-    ev.add_argument("--detector", choices=["classical"], default="classical")
+    ev.add_argument("--detector", choices=["classical", "yolo"], default="classical")
     ev.add_argument("--scenes", type=_number(int, 1, 100_000), default=40, help="held-out scenes (3 images each)")
     ev.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed of the held-out set")
     ev.add_argument("--out", default="runs/detector")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_eval_detector)
+
+    tr = sub.add_parser("train-detector", help="train the YOLO apple detector from scratch (the train extra)")
+    tr.add_argument("--data", default="data/apples", help="a `harvestvs dataset` folder")
+    tr.add_argument("--out", default="runs/train-detector")
+    tr.add_argument("--epochs", type=_number(int, 1, 10_000), default=60)
+    tr.add_argument("--imgsz", type=_number(int, 32, 1280), default=320, help="network input size [px]")
+    tr.add_argument("--batch", type=_number(int, 1, 1024), default=16)
+    tr.add_argument("--seed", type=_number(int, 0, 2**31 - 1), default=0, help="training seed")
+    tr.set_defaults(func=cmd_train_detector)
 
     v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
     run_flags(v)
@@ -484,6 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(EXIT_USAGE, f"{where}{err.strerror or err}")
     except (ValueError, KeyError) as err:
         return fail(EXIT_USAGE, err.args[0] if isinstance(err, KeyError) and err.args else err)
+    except ImportError as err:
+        return fail(EXIT_USAGE, err)
     except Exception as err:
         if args.verbose:
             raise

@@ -1,8 +1,10 @@
 """Detector studies: export a labelled dataset (YOLO layout) and evaluate a detector on the held-out split.
 
-``export_dataset`` writes ``DIR/images/{split}/*.png``, ``DIR/labels/{split}/*.txt`` (YOLO: class
-cx cy w h, normalized), ``DIR/depth/{split}/*.npz`` (z-depth, uint16 mm) and ``DIR/truth/{split}/*.json``
-(boxes, centres, occlusion, ignore flags), plus ``DIR/dataset.yaml`` for ultralytics.
+``export_dataset`` writes ``DIR/images/{part}/*.png``, ``DIR/labels/{part}/*.txt`` (YOLO: class
+cx cy w h, normalized), ``DIR/depth/{part}/*.npz`` (z-depth, uint16 mm) and ``DIR/truth/{part}/*.json``
+(boxes, centres, occlusion, ignore flags), plus ``DIR/dataset.yaml`` for ultralytics. ``part`` is the
+split, except that every tenth training scene goes to ``val`` (training's validation, same
+distribution; the held-out ``test`` split is never seen in training).
 ``evaluate_detector`` renders the held-out scenes, runs the detector, and writes ``DIR/metrics.json`` (overall,
 per distance band and occlusion level), ``DIR/pr_curve.png`` and ``DIR/examples.png``.
 All data here is synthetic (rendered); see docs/perception.md for what changes on real images.
@@ -15,24 +17,16 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
+from harvestvs.camera import Intrinsics
 from harvestvs.io import atomic_write_bytes, write_png
-from harvestvs.perception import ClassicalDetector
 from harvestvs.perception.detection import Detector
 from harvestvs.perception.evaluate import ImageResult, by_band, by_occlusion, evaluate
+from harvestvs.perception.registry import make_detector
 from harvestvs.sim.dataset import Sample, Split, samples
-
-DetectorName = Literal["classical"]
-
-
-def make_detector(name: str, sample: Sample) -> Detector:
-    """The named detector for ``sample``'s camera (nominal intrinsics for the 3-D centre)."""
-    if name == "classical":
-        return ClassicalDetector(sample.intrinsics)
-    raise ValueError(f"unknown detector {name!r}; available: classical")
 
 
 def _json(path: Path, obj: Any) -> None:
@@ -46,20 +40,21 @@ def export_dataset(
     n = 0
     for k, s in enumerate(samples(split, n_scenes, seed)):
         name = f"{s.scene_seed:07d}_{s.frame.camera}"
+        part = "val" if split == "train" and (k // 3) % 10 == 9 else split
         w, h = s.frame.size
-        write_png(out / "images" / split / f"{name}.png", s.frame.rgb)
+        write_png(out / "images" / part / f"{name}.png", s.frame.rgb)
         lines = [
             f"0 {(g.box[0] + g.box[2]) / 2 / w:.6f} {(g.box[1] + g.box[3]) / 2 / h:.6f} "
             f"{(g.box[2] - g.box[0]) / w:.6f} {(g.box[3] - g.box[1]) / h:.6f}"
             for g in s.truths
             if not g.ignore
         ]
-        atomic_write_bytes(out / "labels" / split / f"{name}.txt", ("\n".join(lines) + "\n" if lines else "").encode())
-        path = out / "depth" / split / f"{name}.npz"
+        atomic_write_bytes(out / "labels" / part / f"{name}.txt", ("\n".join(lines) + "\n" if lines else "").encode())
+        path = out / "depth" / part / f"{name}.npz"
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, depth_mm=np.clip(np.round(s.frame.depth * 1000), 0, 65535).astype(np.uint16))
         _json(
-            out / "truth" / split / f"{name}.json",
+            out / "truth" / part / f"{name}.json",
             {
                 "camera": s.frame.camera,
                 "scene_seed": s.scene_seed,
@@ -73,7 +68,7 @@ def export_dataset(
         n += 1
         if progress is not None:
             progress(k + 1)
-    yaml = f"path: {out.resolve()}\ntrain: images/train\nval: images/test\nnames:\n  0: apple\n"
+    yaml = f"path: {out.resolve()}\ntrain: images/train\nval: images/val\nnames:\n  0: apple\n"
     atomic_write_bytes(out / "dataset.yaml", yaml.encode())
     return n
 
@@ -91,11 +86,9 @@ def evaluate_detector(
     images: list[ImageResult] = []
     examples: list[tuple[Sample, list[Any]]] = []
     seconds = 0.0
-    det: Detector | None = None
+    detectors: dict[Intrinsics, Detector] = {}
     for k, s in enumerate(samples("test", n_scenes, seed)):
-        det = (
-            det if isinstance(det, ClassicalDetector) and det.intrinsics == s.intrinsics else make_detector(detector, s)
-        )
+        det = detectors.get(s.intrinsics) or detectors.setdefault(s.intrinsics, make_detector(detector, s.intrinsics))
         t0 = time.perf_counter()
         found = det.detect(s.frame)
         seconds += time.perf_counter() - t0

@@ -10,9 +10,11 @@ from harvestvs.perception.detection import Detection, Detector
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.perception.markers import MARKERS, MarkerExtractor, MarkerSpec
 from harvestvs.perception.pipeline import FeaturePipeline, PipelineResult
+from harvestvs.perception.registry import DETECTORS, make_detector
 from harvestvs.perception.tracking import TargetTracker
 
 __all__ = [
+    "DETECTORS",
     "MARKERS",
     "ClassicalDetector",
     "Detection",
@@ -23,4 +25,5 @@ __all__ = [
     "PipelineResult",
     "RGBDFrame",
     "TargetTracker",
+    "make_detector",
 ]

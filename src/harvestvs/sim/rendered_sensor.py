@@ -14,7 +14,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from harvestvs.perception import ClassicalDetector, FeaturePipeline, PipelineResult
+from harvestvs.perception import FeaturePipeline, PipelineResult, make_detector
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.sim.render import SensorRenderer
 from harvestvs.sim.scene import Orchard
@@ -36,7 +36,7 @@ class RenderedFeatureSensor(FeatureSensor):
         except Exception:
             self.close()
             raise
-        self.pipelines = {name: FeaturePipeline(ClassicalDetector()) for name in self.cameras}
+        self.pipelines = {name: FeaturePipeline(make_detector(cfg.detector)) for name in self.cameras}
         self.frames: dict[str, RGBDFrame] = {}
         """The last corrupted frame of each camera (for videos and diagnostics)."""
         self.results: dict[str, PipelineResult] = {}

@@ -30,6 +30,7 @@ import numpy as np
 
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.frames import Frame
+from harvestvs.perception.registry import DETECTORS, DetectorName
 from harvestvs.sim.scene import Orchard, camera_pose_world
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -90,7 +91,6 @@ RENDERED_DEPTH_COEFF = 1.0
 from the visible cap of a 3.5 mm sphere varies with the view by ~0.1-0.7 mm)."""
 
 FeatureSource = Literal["projected", "rendered"]
-DetectorName = Literal["classical"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,7 @@ class SensorConfig:
     source: FeatureSource = "projected"
     """``projected``: marker sites through the true cameras; ``rendered``: detected in rendered RGB-D images."""
     detector: DetectorName = "classical"
-    """The apple detector of the ``rendered`` source."""
+    """The apple detector of the ``rendered`` source: ``classical`` (colour + depth) or ``yolo`` (the ONNX model)."""
     dyf_tau: float = bounded(0.05, ge=0, le=10)
     """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``) of the ``zoh`` estimator."""
     margin_px: float = bounded(2.0, ge=0, le=200)
@@ -132,9 +132,9 @@ class SensorConfig:
         check_fields(self)
         if self.source not in ("projected", "rendered"):
             raise FieldError("SensorConfig", "source", f"must be projected or rendered, got {self.source!r}")
-        if self.detector != "classical":
+        if self.detector not in DETECTORS:
             raise FieldError(
-                "SensorConfig", "detector", f"must be classical (the only detector so far), got {self.detector!r}"
+                "SensorConfig", "detector", f"must be one of {', '.join(DETECTORS)}, got {self.detector!r}"
             )
         if self.source == "rendered" and self.pixel_noise is not None:
             raise FieldError(
