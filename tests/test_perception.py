@@ -250,3 +250,13 @@ def test_evaluate_per_distance_band_keeps_each_truth_in_its_band():
     bands = by_band([img])
     assert bands["eye_in_hand_0.3-0.6m"].recall == 1.0
     assert bands["fixed_0.6-1.2m"].recall == 0.0
+
+
+def test_tracker_gate_stops_growing():
+    tr = TargetTracker(gate_px=20.0, gate_growth_px=10.0)
+    tr.acquire([_det(100, 100, size=20.0)], (100, 100))
+    for k in range(1, 40):
+        assert tr.update([], k / 30) is None
+    # 20 + 10 + 10 * 15 = 180 px at most: a detection 300 px away is never taken
+    assert tr.update([_det(400, 100, size=20.0)], 41 / 30) is None
+    assert tr.update([_det(270, 100, size=20.0)], 42 / 30) is not None

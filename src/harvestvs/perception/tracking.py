@@ -2,7 +2,8 @@
 
 The target is acquired once from a hint (the image point an operator or a planner picks); then each
 frame takes the detection nearest to the constant-velocity prediction of its image centroid, within a
-gate that grows while the target is unseen: ``gate = gate_px + 0.5 * size + gate_growth_px * n_missed``,
+gate that grows while the target is unseen, up to 15 frames:
+``gate = gate_px + 0.5 * size + gate_growth_px * min(n_missed, 15)``,
 and with a depth within ``gate_depth_m`` of the last one. Nothing in the gate: the target is lost this
 frame (None), never swapped for a neighbour far away.
 """
@@ -12,6 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from harvestvs.perception.detection import Detection
+
+MAX_GROWTH_FRAMES = 15
+"""The gate stops growing after this many frames without the target (it never spans the whole image)."""
 
 
 class TargetTracker:
@@ -49,7 +53,7 @@ class TargetTracker:
         if self.uv is None:
             return None
         pred = self.uv + self.vel * (t - self.t)
-        gate = self.gate_px + 0.5 * self.size + self.gate_growth_px * self.missed
+        gate = self.gate_px + 0.5 * self.size + self.gate_growth_px * min(self.missed, MAX_GROWTH_FRAMES)
 
         def in_depth(d: Detection) -> bool:
             return (

@@ -141,6 +141,10 @@ class SensorConfig:
                 "SensorConfig", "pixel_noise",
                 "does not apply to the rendered source (its noise comes from the image: image_noise, depth_noise)",
             )  # fmt: skip
+        if self.source == "projected" and self.image_noise is not None:
+            raise FieldError(
+                "SensorConfig", "image_noise", 'applies to the rendered source only (sensor.source = "rendered")'
+            )
         if self.jitter_s is not None and self.jitter_s >= 0.25 / self.rate_hz:
             raise FieldError("SensorConfig", "jitter_s", f"must be below a quarter frame period, got {self.jitter_s}")
 
