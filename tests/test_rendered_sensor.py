@@ -100,7 +100,7 @@ def test_make_sensor_picks_the_source(scene):
 def test_rendered_source_rejects_pixel_noise_and_unknown_detectors():
     with pytest.raises(FieldError, match=r"pixel_noise.*rendered"):
         SensorConfig(source="rendered", pixel_noise=0.3)
-    with pytest.raises(FieldError, match="image_noise.*rendered source only"):
+    with pytest.raises(FieldError, match=r"image_noise.*rendered source only"):
         SensorConfig(image_noise=2.0)
     with pytest.raises(FieldError, match="detector"):
         SensorConfig(source="rendered", detector="sift")  # type: ignore[arg-type]

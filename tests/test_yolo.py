@@ -4,6 +4,9 @@ offline training smoke run (skipped, with the reason, without the train extra)."
 from __future__ import annotations
 
 import importlib.util
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -77,17 +80,36 @@ def test_committed_model_detects_the_target_in_a_rendered_frame():
 @pytest.mark.skipif(
     importlib.util.find_spec("ultralytics") is None, reason="the train extra (ultralytics, torch) is not installed"
 )
-def test_training_smoke_run_is_offline(tmp_path, monkeypatch):
-    from harvestvs.experiments.detector_eval import export_dataset
-    from harvestvs.experiments.train_detector import train_detector
-    from harvestvs.perception.yolo import YoloDetector as Yolo
-
-    export_dataset(tmp_path / "data", "train", 2, seed=5)
-    # ultralytics needs a validation folder: reuse the training images for the smoke run
-    (tmp_path / "data" / "dataset.yaml").write_text(
-        (tmp_path / "data" / "dataset.yaml").read_text().replace("val: images/val", "val: images/train")
+def test_training_smoke_run_is_offline(tmp_path):
+    # separate processes: torch must not share a process with an OpenGL (Mesa) context (it crashes)
+    env = dict(os.environ, YOLO_OFFLINE="1")
+    cmd = [sys.executable, "-m", "harvestvs.cli"]
+    data, run = tmp_path / "data", tmp_path / "run"
+    subprocess.run(
+        [*cmd, "dataset", "--scenes", "2", "--seed", "5", "--out", str(data), "--quiet"], check=True, env=env
     )
-    monkeypatch.setenv("YOLO_OFFLINE", "1")
-    onnx = train_detector(tmp_path / "data", tmp_path / "run", epochs=1, imgsz=64, batch=2, workers=0)
+    # ultralytics needs a validation folder: the training images do for a smoke run
+    yaml = data / "dataset.yaml"
+    yaml.write_text(yaml.read_text().replace("val: images/val", "val: images/train"))
+    subprocess.run(
+        [
+            *cmd,
+            "train-detector",
+            "--data",
+            str(data),
+            "--out",
+            str(run),
+            "--epochs",
+            "1",
+            "--imgsz",
+            "64",
+            "--batch",
+            "2",
+        ],
+        check=True,
+        env=env,
+        timeout=600,
+    )
+    onnx = run / "apple_yolov8n.onnx"
     assert onnx.is_file()
-    assert Yolo(onnx).size == 64
+    assert YoloDetector(onnx).size == 64

@@ -447,7 +447,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     ds = sub.add_parser("dataset", help="render a labelled apple dataset (YOLO layout) from randomized scenes")
     ds.add_argument("--split", choices=["train", "test"], default="train", help="test: the held-out scenes")
-    ds.add_argument("--scenes", type=_number(int, 1, 100_000), default=100, help="scenes (3 images each)")
+    ds.add_argument(
+        "--scenes",
+        type=_number(int, 1, 10_000),
+        default=100,
+        help="scenes (3 images each; seed S uses scene seeds S*10000+k)",
+    )
     ds.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed")
     ds.add_argument("--out", default="data/apples")
     ds.add_argument("--quiet", action="store_true")
@@ -455,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval-detector", help="detector metrics on held-out rendered scenes (metrics.json)")
     ev.add_argument("--detector", choices=["classical", "yolo"], default="classical")
-    ev.add_argument("--scenes", type=_number(int, 1, 100_000), default=40, help="held-out scenes (3 images each)")
+    ev.add_argument("--scenes", type=_number(int, 1, 10_000), default=40, help="held-out scenes (3 images each)")
     ev.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed of the held-out set")
     ev.add_argument("--out", default="runs/detector")
     ev.add_argument("--quiet", action="store_true")

@@ -5,6 +5,8 @@ Needs the ``train`` extra (ultralytics, torch; ``pip install -e .[train]``); inf
 Kept offline: ``YOLO_OFFLINE=1``, the architecture from ultralytics' bundled ``yolov8n.yaml`` (no
 ``*.pt`` name, so no weights are fetched), ``pretrained=False``, ``plots=False`` (no font download),
 ``amp=False`` (its check fetches a model), ONNX export with ``simplify=False`` (no onnxslim install).
+Run it in a process that has not rendered: torch crashes (segfault) in a process holding a Mesa OpenGL
+context (seen with torch 2.14.1 and Mesa's EGL/OSMesa); the ``train-detector`` command never renders.
 """
 
 from __future__ import annotations
