@@ -67,6 +67,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.depth_holes": ({"sensor.depth_holes": 0.3}, {}, "series"),
     "sensor.source": ({"sensor.source": "rendered"}, {}, "series"),
     "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "series"),
+    "sensor.detector": ({"sensor.detector": "yolo"}, {"sensor.source": "rendered"}, "series"),
     "estimator.kind": ({"estimator.kind": "zoh"}, {}, "series"),
     "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "series"),
     "estimator.pixel_sigma": ({"estimator.pixel_sigma": 2.0}, {}, "series"),
@@ -166,7 +167,6 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
 FIXED = {
     "scene.eih_intrinsics.skew": "rendered cameras cannot have skew",
     "scene.fixed_intrinsics.skew": "rendered cameras cannot have skew",
-    "sensor.detector": "classical",  # one detector so far; the YOLO detector will make this a CHANGES entry
 }
 
 

@@ -43,7 +43,11 @@ def test_a_missing_or_broken_model_is_a_clear_error(tmp_path):
         YoloDetector(bad)
 
 
-@pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no committed ONNX model")
+def test_the_committed_model_is_there():
+    assert DEFAULT_MODEL.is_file(), f"{DEFAULT_MODEL} is missing (it ships with the package)"
+    assert YoloDetector().size == 320
+
+
 def test_committed_model_detects_the_target_in_a_rendered_frame():
     from harvestvs.perception import FeaturePipeline
     from harvestvs.sim.config import SceneConfig

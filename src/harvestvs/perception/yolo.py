@@ -35,15 +35,19 @@ def letterbox(rgb: np.ndarray, size: int) -> tuple[np.ndarray, float, tuple[floa
     nw, nh = round(w * s), round(h * s)
     k = round(1 / s)
     if abs(1 / s - k) < 1e-9 and h % k == 0 and w % k == 0:
-        small = rgb.reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3))
+        acc = np.zeros((h // k, w // k, 3), np.uint16)
+        for i in range(k):
+            for j in range(k):
+                acc += rgb[i::k, j::k]
+        small = acc.astype(np.float32) * np.float32(1.0 / (k * k))
     else:
         ys = np.minimum(((np.arange(nh) + 0.5) / s).astype(int), h - 1)
         xs = np.minimum(((np.arange(nw) + 0.5) / s).astype(int), w - 1)
         small = rgb[ys][:, xs].astype(np.float32)
-    out = np.full((size, size, 3), 114.0, np.float32)
+    out = np.full((1, 3, size, size), np.float32(114 / 255), np.float32)
     py, px = (size - nh) // 2, (size - nw) // 2
-    out[py : py + nh, px : px + nw] = small
-    return (out.transpose(2, 0, 1)[None] / 255.0).astype(np.float32), s, (float(px), float(py))
+    out[0, :, py : py + nh, px : px + nw] = small.transpose(2, 0, 1) * np.float32(1 / 255)
+    return out, s, (float(px), float(py))
 
 
 def nms(boxes: Array, scores: Array, iou: float) -> list[int]:
