@@ -55,6 +55,6 @@ def test_eval_detector_writes_the_metrics(tmp_path, capsys):
 
 def test_eval_detector_rejects_an_unknown_detector(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
-        cli.main(["eval-detector", "--detector", "yolo", "--out", str(tmp_path)])
+        cli.main(["eval-detector", "--detector", "sift", "--out", str(tmp_path)])
     assert exit_.value.code == 2
     assert "invalid choice" in capsys.readouterr().err

@@ -91,6 +91,7 @@ def test_make_sensor_picks_the_source(scene):
     orchard, _ = scene
     s = make_sensor(orchard, 1, 0, SensorConfig(), np.random.default_rng(0))
     assert type(s) is FeatureSensor
+    assert np.isnan(s.boxes()).all()  # no detector behind projected features
     r = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
     assert isinstance(r, RenderedFeatureSensor)
     r.close()
@@ -119,3 +120,6 @@ def test_closed_loop_on_rendered_images_tracks():
     assert res.metrics["stable"]
     assert res.metrics["steady_rms_px"] < 8.0
     assert np.mean(res.series["features_ok"]) > 0.95
+    boxes = res.series["target_box"]
+    assert boxes.shape[1] == 8 and np.mean(np.isfinite(boxes[:, 0])) > 0.95  # the target was detected
+    assert np.all(boxes[:, 2] > boxes[:, 0], where=np.isfinite(boxes[:, 0]))

@@ -236,10 +236,11 @@ def build(cfg: RunConfig) -> Rig:
 
 LOGGED = (
     "t", "y", "y_d", "y_hat", "y_f", "y_f_hat", "tau", "q", "dq", "saturated", "cond_Q", "V", "features_ok",
-    "in_image", "theta_norms", "adapting",
+    "in_image", "theta_norms", "adapting", "target_box",
 )  # fmt: skip
 """Time series of a run (``trajectory.npz``): true images ``y``, ``y_f``; what the controller saw ``y_hat``,
-``y_f_hat``; desired ``y_d``; torques, joints and the controller's diagnostics."""
+``y_f_hat``; desired ``y_d``; torques, joints and the controller's diagnostics; ``target_box`` (8,) the
+detected target's box in the last eye-in-hand and fixed frame (NaN without a detector)."""
 
 
 class StageTimes:
@@ -300,7 +301,7 @@ def simulate(
                 ("in_image", in_image), ("tau", cmd.tau), ("q", obs.q), ("dq", obs.dq),
                 ("saturated", cmd.diag.saturated), ("cond_Q", cmd.diag.cond_Q), ("V", cmd.diag.V),
                 ("features_ok", cmd.diag.features_ok), ("theta_norms", cmd.diag.theta_norms),
-                ("adapting", cmd.diag.adapting),
+                ("adapting", cmd.diag.adapting), ("target_box", rig.sensor.boxes()),
             ):  # fmt: skip
                 log[key].append(value)
             if progress is not None:

@@ -108,6 +108,8 @@ def _channel_names(key: str, width: int) -> list[str]:
         return [f"{key}.{c}{j + 1}" for j in range(3) for c in "uvd"]
     if key == "theta_norms" and width == 3:
         return [f"{key}.{n}" for n in ("kinematic", "mapping", "dynamic")]
+    if key == "target_box" and width == 8:
+        return [f"{key}.{cam}.{c}" for cam in ("eih", "fixed") for c in ("x0", "y0", "x1", "y1")]
     return [f"{key}.{j + 1}" for j in range(width)]
 
 

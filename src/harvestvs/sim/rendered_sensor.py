@@ -65,6 +65,14 @@ class RenderedFeatureSensor(FeatureSensor):
             out.append(y)
         return out[0], out[1]
 
+    def boxes(self) -> Array:
+        out = np.full(8, np.nan)
+        for i, name in enumerate(self.cameras):
+            res = self.results.get(name)
+            if res is not None and res.target is not None:
+                out[4 * i : 4 * i + 4] = res.target.box
+        return out
+
     def close(self) -> None:
         for r in self.renderers.values():
             r.close()

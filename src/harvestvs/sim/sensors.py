@@ -259,6 +259,11 @@ class FeatureSensor:
         """One noisy look now, outside the frame schedule (the first image a run starts from)."""
         return self.capture(data)
 
+    def boxes(self) -> Array:
+        """(8,) the target's box ``(x0, y0, x1, y1)`` [px] in the last eye-in-hand and fixed frame; NaN where no
+        detector ran (the projected source) or the target was lost."""
+        return np.full(8, np.nan)
+
     def close(self) -> None:
         """Release what the sensor holds (renderers); the projected sensor holds nothing."""
 
