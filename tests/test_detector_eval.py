@@ -10,6 +10,8 @@ import pytest
 from harvestvs import cli
 from harvestvs.sim.dataset import TEST_SEED_BASE, samples
 
+pytestmark = pytest.mark.slow  # renders whole scenes with shadows; `pytest -m "not slow"` skips them
+
 
 def test_dataset_writes_yolo_labels_that_match_the_truth(tmp_path):
     out = tmp_path / "data"
