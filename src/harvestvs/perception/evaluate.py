@@ -78,8 +78,13 @@ def _match(
     return out, int(sum(counted)), pairs
 
 
+UNKNOWN_DEPTH_M = 0.8
+"""Depth [m] a false positive without valid depth is counted at (the fixed-camera band)."""
+
+
 def _det_in_subset(d: Detection, keep: Callable[[Truth], bool]) -> bool:
-    z = d.depth if np.isfinite(d.depth) else 0.8
+    """Whether an unmatched detection counts in the subset ``keep`` selects, placed at its own depth."""
+    z = d.depth if np.isfinite(d.depth) else UNKNOWN_DEPTH_M
     probe = Truth(d.box, np.array([0.0, 0.0, z]), 0.0)
     return keep(probe)
 

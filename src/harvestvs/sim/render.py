@@ -42,11 +42,7 @@ class Renderer:
 
     def camera_size(self, camera: str) -> tuple[int, int]:
         """(width, height) [px] of a named camera, with a clear error for unknown names."""
-        cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        if cam_id < 0:
-            names = [self.model.camera(i).name for i in range(self.model.ncam)]
-            raise KeyError(f"unknown camera {camera!r}; the model has {names}")
-        w, h = (int(x) for x in self.model.cam_resolution[cam_id])
+        w, h = (int(x) for x in self.model.cam_resolution[_camera_id(self.model, camera)])
         return w, h
 
     def render(self, data: mujoco.MjData, camera: str, depth: bool = True, segmentation: bool = False) -> RGBDFrame:
