@@ -18,6 +18,7 @@ from harvestvs.experiments.closed_loop import RunConfig, RunResult, run_closed_l
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
 from harvestvs.experiments.rundir import write_config
 from harvestvs.sim.apples import StemBreaker
+from harvestvs.sim.gripper import SuctionCup
 from harvestvs.sim.scene import build_orchard
 
 pytestmark = pytest.mark.slow  # whole simulations; `pytest -m "not slow"` skips them
@@ -159,6 +160,11 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scene.overview_resolution": ({"scene.overview_resolution": [640, 480]}, {}, "orchard"),
     "scene.timestep": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
     "scene.sleep": ({"scene.sleep": False}, {}, "orchard"),
+    "scene.branch_heights": ({"scene.branch_heights": [0.8, 1.5]}, {}, "orchard"),
+    "scene.end_effector": ({"scene.end_effector": "suction_cup"}, {}, "orchard"),
+    "scene.bin": ({"scene.bin": True}, {}, "orchard"),
+    "scene.suction_force": ({"scene.suction_force": 30.0}, {"scene.end_effector": "suction_cup"}, "cup"),
+    "scene.eih_pitch_deg": ({"scene.eih_pitch_deg": 3.0}, {}, "series"),
     "log_every": ({"log_every": 5}, {}, "series"),
     "steady_from": ({"steady_from": 0.2}, {}, "metrics"),
     "converge_px": ({"converge_px": 0.01}, {}, "metrics"),
@@ -212,6 +218,10 @@ def test_changing_a_leaf_changes_config_json_and_the_run(key, tmp_path):
     elif what == "orchard":
         a, b = build_orchard(before.scene), build_orchard(after.scene)
         assert a.spec.to_xml() != b.spec.to_xml(), f"{key} does not reach the compiled orchard"
+    elif what == "cup":
+        assert (
+            SuctionCup(build_orchard(before.scene), 1).threshold != SuctionCup(build_orchard(after.scene), 1).threshold
+        )
     elif what == "breaker":
         assert StemBreaker(build_orchard(before.scene)).threshold != StemBreaker(build_orchard(after.scene)).threshold
     else:

@@ -25,8 +25,13 @@ TINY = {
 
 
 def test_shipped_configs_load():
+    from harvestvs.experiments.harvest import HarvestConfig
+
     for path in sorted((ROOT / "configs").glob("*.toml")):
         data = read_toml(path)
+        if path.name.startswith("harvest_"):
+            assert isinstance(from_dict(HarvestConfig, data, str(path)), HarvestConfig)
+            continue
         data.pop("reproduce", None)
         data.pop("sweep", None)
         cfg = from_dict(RunConfig, data, str(path))

@@ -137,9 +137,13 @@ def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dic
 
 def _run_config(args: argparse.Namespace) -> Any:
     from harvestvs.experiments.closed_loop import RunConfig
-    from harvestvs.experiments.config import apply_overrides, from_dict, toml_value
+    from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
 
     base, where = _base_dict(args.config)
+    if {"pick", "stops", "stop_spacing"} & set(base):
+        raise ConfigError(
+            f"{where}: a harvest config (it has a [pick] table or stops): run it with `harvestvs harvest {where}`"
+        )
     base, _, _ = _split_tables(base, where)  # a reproduce or sweep file is also a valid run template
     sets = []
     for flag, key in (
@@ -187,6 +191,51 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(
         f"wrote {out}/ (config.json, config.toml, trajectory.npz, figures/, metrics.json{', run.mp4' if args.video else ''})"
     )
+    return 0
+
+
+def _harvest_config(args: argparse.Namespace) -> Any:
+    from harvestvs.experiments.config import apply_overrides, from_dict, toml_value
+    from harvestvs.experiments.harvest import HarvestConfig
+
+    base, where = _base_dict(args.config)
+    sets = [
+        f"{k}={toml_value(getattr(args, k))}" for k in ("controller", "seed", "stops") if getattr(args, k) is not None
+    ]
+    return from_dict(HarvestConfig, apply_overrides(base, sets + list(args.set or []), where), where)
+
+
+def cmd_harvest(args: argparse.Namespace) -> int:
+    """A harvest episode with both arms: DIR/config first, then series, tables, figures, metrics.json last."""
+    from tqdm import tqdm
+
+    from harvestvs.experiments.harvest import run_harvest
+    from harvestvs.experiments.harvest_dir import finished_with, write_config, write_result
+    from harvestvs.experiments.rundir import locked, prepare
+
+    cfg = _harvest_config(args)
+    with locked(Path(args.out)) as out:
+        if not args.force and finished_with(out, cfg):
+            print(f"{out}/ already holds this finished episode (metrics.json); --force runs it again")
+            return 0
+        prepare(out)
+        write_config(out, cfg, args.config)
+        label = f"harvest {cfg.controller}/{cfg.sensor.source}/seed {cfg.seed}"
+        with tqdm(total=100, desc=label, unit="%", disable=args.quiet,
+                  bar_format="{l_bar}{bar}| {elapsed}<{remaining}") as bar:  # fmt: skip
+
+            def progress(frac: float) -> None:
+                bar.update(round(100 * frac) - bar.n)
+
+            result = run_harvest(cfg, progress, video=out / "harvest.mp4" if args.video else None,
+                                 video_fps=args.video_fps)  # fmt: skip
+        write_result(out, result)
+    m = result.metrics
+    keys = ("apples_reachable", "apples_harvested", "success_rate", "cycle_time_s_mean", "failures", "collisions_total",
+            "dropped_outside_bin", "episode_sim_s", "wall_time_s")  # fmt: skip
+    print(json.dumps({k: m[k] for k in keys}, indent=1))
+    print(f"wrote {out}/ (config, trajectory.npz, events.csv, timeline.csv, collisions.csv, figures/, metrics.json"
+          f"{', harvest.mp4' if args.video else ''})")  # fmt: skip
     return 0
 
 
@@ -411,6 +460,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--video-fps", type=_number(float, 0, 120, lo_open=True), default=10.0)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    hv = sub.add_parser("harvest", help="a harvest episode along the row with both arms (metrics, events, video)")
+    hv.add_argument(
+        "config", nargs="?", default=None, help="harvest TOML (configs/harvest_row.toml); defaults if omitted"
+    )
+    hv.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
+    hv.add_argument("--controller", choices=["hybrid", "reference"], default=None)
+    hv.add_argument("--seed", type=_number(int, 0, 2**31 - 1), default=None, help="row layout and estimate seed")
+    hv.add_argument("--stops", type=_number(int, 1, 100), default=None, help="base stops along the row (default 5)")
+    hv.add_argument("--out", default="runs/harvest", help="run directory")
+    hv.add_argument("--video", action="store_true", help="also write harvest.mp4 (chase camera + arm cameras)")
+    hv.add_argument("--video-fps", type=_number(float, 0, 120, lo_open=True), default=10.0)
+    hv.add_argument("--force", action="store_true", help="run again even if DIR holds this finished episode")
+    hv.add_argument("--quiet", action="store_true", help="no progress bar")
+    hv.set_defaults(func=cmd_harvest)
 
     pl = sub.add_parser("plot", help="redraw figures from a saved run (no re-simulation)")
     pl.add_argument("run_dir")

@@ -39,7 +39,7 @@ from harvestvs.servo.trajectories import (
     spiral_from_image,
 )
 from harvestvs.sim.apples import StemBreaker
-from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.config import ARM_PREFIXES, SceneConfig
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.motions import FruitMotion, MotionConfig, make_motion
 from harvestvs.sim.rendered_sensor import make_sensor
@@ -135,10 +135,10 @@ class RunConfig:
         return self.seed if self.scene.seed is None else self.scene.seed
 
 
-def true_cameras(orchard: Orchard, data: mujoco.MjData) -> tuple[RGBDCamera, RGBDCamera]:
-    """The servoing arm's eye-in-hand camera (T_e_c) and the fixed camera in that arm's base frame (T_b_f), depth in mm."""
-    eih = orchard.camera("right_eih_cam").model
-    T_w_b = orchard.T_world_base(data, ARM)
+def true_cameras(orchard: Orchard, data: mujoco.MjData, arm: int = ARM) -> tuple[RGBDCamera, RGBDCamera]:
+    """Arm ``arm``'s eye-in-hand camera (T_e_c) and the fixed camera in that arm's base frame (T_b_f), depth in mm."""
+    eih = orchard.camera(f"{ARM_PREFIXES[arm]}eih_cam").model
+    T_w_b = orchard.T_world_base(data, arm)
     T_b_f = inv_T(T_w_b) @ camera_pose_world(orchard, data, "fixed_cam")
     fixed = orchard.camera("fixed_cam").model
     return (
@@ -170,12 +170,16 @@ class Rig:
 
 def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
     """The configured estimator, its fruit filter tuned from the estimated fixed camera and the sensor model."""
-    est = cfg.estimator
+    return estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, kind)
+
+
+def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Calibration, kind: str) -> Estimator:
+    """:func:`make_estimator` from its parts: estimator and sensor configs, control period ``dt`` [s]."""
     if est.kind == "zoh":
-        return ZohEstimator(cfg.sensor.dyf_tau, est.settle_s, cfg.gains.dt, est.history_s)
-    pixel_noise, depth_noise = cfg.sensor.noise
+        return ZohEstimator(sensor.dyf_tau, est.settle_s, dt, est.history_s)
+    pixel_noise, depth_noise = sensor.noise
     intr = cal.fixed.intrinsics
-    focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / cfg.sensor.rate_hz
+    focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / sensor.rate_hz
     pixel = pixel_noise if est.pixel_sigma is None else est.pixel_sigma
     depth = depth_noise if est.depth_coeff is None else est.depth_coeff
     fruit: FruitFilter | ImmFruitFilter
@@ -183,7 +187,7 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
         fruit = ImmFruitFilter(focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate)
     else:
         fruit = FruitFilter(focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s)
-    return PredictingEstimator(est, fruit, cfg.gains.dt, needs_fixed=kind == "hybrid")
+    return PredictingEstimator(est, fruit, dt, needs_fixed=kind == "hybrid")
 
 
 def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[TabulatedTrajectory, float | None]:

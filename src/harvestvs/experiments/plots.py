@@ -244,3 +244,35 @@ def robustness(
     panels[0][0].legend(fontsize=8)
     fig.suptitle("Robustness: one sensor or motion parameter at a time (median, band = best to worst seed)")
     return _save(fig, path)
+
+
+HARVEST_PHASES = ("idle", "view", "approach", "grasp", "pull", "place", "release")
+HARVEST_COLORS = ("#bbbbbb", "#2870e6", "#ff8c00", "#00c850", "#00963c", "#aa3cc8", "#7828a0")
+
+
+def harvest_timeline(s: Series, path: Path) -> Path:
+    """A harvest episode from its saved series: each arm's phase over time (colour bands), the approach's image
+    error [px] and the base position along the row [m]."""
+    t = np.asarray(s["t"])
+    phase = np.asarray(s["phase"]).astype(int)
+    fig, axes = plt.subplots(3, 1, figsize=(11, 6.5), sharex=True, gridspec_kw={"height_ratios": [1.2, 2, 1]})
+    ax = axes[0]
+    for arm in range(phase.shape[1]):
+        for k, color in enumerate(HARVEST_COLORS):
+            on = phase[:, arm] == k
+            if np.any(on):
+                ax.fill_between(t, arm - 0.4, arm + 0.4, where=on, color=color, step="post", linewidth=0,
+                                label=HARVEST_PHASES[k] if arm == 0 else None)  # fmt: skip
+    ax.set_yticks([0, 1], ["left arm", "right arm"])
+    ax.legend(ncol=7, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 1.45))
+    err = np.asarray(s["image_error_px"])
+    for arm in range(err.shape[1]):
+        axes[1].plot(t, err[:, arm], lw=0.8, label=f"arm {arm}")
+    axes[1].set_ylabel("approach RMS\nimage error [px]")
+    axes[1].set_yscale("log")
+    axes[1].legend(fontsize=8)
+    axes[2].plot(t, s["base_x"], color="k", lw=1)
+    axes[2].set_ylabel("base x [m]")
+    axes[2].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _save(fig, path)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
@@ -109,6 +109,57 @@ class VideoRecorder:
         canvas[:, over.shape[1] :] = right[:hh]
         hh2, ww2 = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
         self.writer.append_data(canvas[:hh2, :ww2])
+        self.frames += 1
+
+    def close(self, keep: bool = True) -> Path | None:
+        self.writer.close()
+        self.renderer.close()
+        if keep and self.frames:
+            os.replace(self.tmp, self.path)
+            return self.path
+        self.tmp.unlink(missing_ok=True)
+        return None
+
+
+class HarvestVideo:
+    """Harvest episodes: the chase camera on the base beside both eye-in-hand views and the fixed camera,
+    with each arm's phase written as a coloured bar (grey idle, blue view, orange approach, green grasp/pull,
+    violet place/release)."""
+
+    PHASE_RGB: ClassVar[dict[str, tuple[int, int, int]]] = {
+        "idle": (90, 90, 90), "view": (40, 110, 230), "approach": (255, 140, 0), "grasp": (0, 200, 80),
+        "pull": (0, 150, 60), "place": (170, 60, 200), "release": (120, 40, 160),
+    }  # fmt: skip
+
+    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0) -> None:
+        import imageio.v2 as imageio
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self.renderer = Renderer(orchard.model)
+        self.writer: Any = imageio.get_writer(
+            str(self.tmp), fps=fps, codec="libx264", quality=7, macro_block_size=16, ffmpeg_log_level="error"
+        )
+        self.frames = 0
+
+    def frame(self, data: mujoco.MjData, episode: Any) -> None:
+        chase = self.renderer.render(data, "chase_cam", depth=False).rgb
+        side = [
+            _shrink(self.renderer.render(data, name, depth=False).rgb, 2)
+            for name in ("left_eih_cam", "right_eih_cam", "fixed_cam")
+        ]
+        for img, rig in zip(side[:2], episode.arms, strict=True):
+            img[:8, :] = self.PHASE_RGB.get(rig.agent.phase.value, (0, 0, 0))
+        right = np.vstack(side)
+        h = chase.shape[0]
+        if right.shape[0] > h:
+            right = right[:h]
+        canvas = np.zeros((h, chase.shape[1] + right.shape[1], 3), np.uint8)
+        canvas[:, : chase.shape[1]] = chase
+        canvas[: right.shape[0], chase.shape[1] :] = right
+        hh, ww = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
+        self.writer.append_data(canvas[:hh, :ww])
         self.frames += 1
 
     def close(self, keep: bool = True) -> Path | None:

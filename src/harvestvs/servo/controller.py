@@ -224,6 +224,9 @@ class _ServoBase:
         self._last_frame_t: float | None = None
         self.frames_used = 0
         """Frames that stepped the image laws (``adapt_on="frames"``)."""
+        self.adapt = config.adapt
+        """Whether the adaptive laws run (``ControllerConfig.adapt`` at first); a phase layer may freeze and resume
+        them without rebuilding the controller (the estimates are kept)."""
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(
@@ -337,7 +340,7 @@ class _ServoBase:
             Yd, self.dynamic.theta, np.ascontiguousarray(Q_hat), K1_e, self.K2, s, self.tau_lim
         )
         # eq16: tau = Y_d theta_d - Q_hat^T K1 e - K2 s, saturated at the UR5 limits (spec 5)
-        adapting = cfg.adapt and not (saturated and cfg.freeze_when_saturated)  # spec 5: frozen while saturated
+        adapting = self.adapt and not (saturated and cfg.freeze_when_saturated)  # spec 5: frozen while saturated
         if adapting:
             self.dynamic.update(self.dynamic.direction(Yd, s), cfg.dt)  # eq17
         self._image_laws(obs, arm, e, K1_e, adapting and obs.settled)  # eq18, eq19 (spec 6 for the reference)

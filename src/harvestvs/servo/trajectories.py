@@ -227,6 +227,94 @@ class BlendedStart:
         return TrajectorySample(y[0], dy[0], ddy[0])
 
 
+@dataclass(frozen=True)
+class ApproachSpiral:
+    """A spiral that narrows onto a goal: the harvest approach (the paper's spiral, converging).
+
+    The fruit centre's image ``c(t) = a(t) + r(t) [cos wt, sin wt]`` with ``a`` moving from ``start_px - (r0, 0)``
+    to ``goal_px`` and the radius ``r`` from ``radius_px`` to 0, both along the quintic ``s(t / duration_s)``,
+    so ``c(0) = start_px`` and ``c = goal_px`` from ``duration_s`` [s] on; depth [camera units] goes
+    ``depth_start -> depth_end`` along the same ``s``. Feature points ride rigidly at ``offsets`` (3, 3) [m]
+    from the centre (optical frame). Derivatives are exact; after ``duration_s`` the image is at rest.
+    """
+
+    camera: RGBDCamera
+    offsets: Array
+    start_px: tuple[float, float]
+    goal_px: tuple[float, float]
+    depth_start: float
+    depth_end: float
+    duration_s: float
+    radius_px: float = 15.0
+    period_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0 or self.period_s <= 0:
+            raise ValueError("approach duration and spiral period must be positive")
+        if self.depth_start <= 0 or self.depth_end <= 0:
+            raise ValueError("approach depths must be positive")
+        if np.shape(self.offsets) != (3, 3):
+            raise ValueError(f"offsets must be (3, 3) [m], got {np.shape(self.offsets)}")
+
+    def evaluate(self, ts: Array) -> tuple[Array, Array, Array]:
+        """``y_d, dy_d, ddy_d`` (n, 9) at times ``ts`` (n,) [s]."""
+        ts = np.asarray(ts, dtype=float)
+        T = self.duration_s
+        tau = np.clip(ts / T, 0.0, 1.0)
+        inside = (ts > 0) & (ts < T)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = np.where(inside, 30 * tau**2 - 60 * tau**3 + 30 * tau**4, 0.0) / T
+        dds = np.where(inside, 60 * tau - 180 * tau**2 + 120 * tau**3, 0.0) / T**2
+        r0 = self.radius_px
+        a0 = np.array([self.start_px[0] - r0, self.start_px[1]])
+        a1 = np.asarray(self.goal_px, float)
+        a, da, dda = a0 + s[:, None] * (a1 - a0), ds[:, None] * (a1 - a0), dds[:, None] * (a1 - a0)
+        r, dr, ddr = r0 * (1 - s), -r0 * ds, -r0 * dds
+        w = 2 * np.pi / self.period_s
+        cs, sn = np.cos(w * ts), np.sin(w * ts)
+        e, de, dde = np.stack([cs, sn], 1), w * np.stack([-sn, cs], 1), -(w**2) * np.stack([cs, sn], 1)
+        c = a + r[:, None] * e
+        dc = da + dr[:, None] * e + r[:, None] * de
+        ddc = dda + ddr[:, None] * e + 2 * dr[:, None] * de + r[:, None] * dde
+        n = len(ts)
+        ones, zeros = np.ones((n, 1)), np.zeros((n, 1))
+        Kinv = np.linalg.inv(self.camera.K)
+        hom, dhom, ddhom = (
+            np.hstack([c, ones]) @ Kinv.T,
+            np.hstack([dc, zeros]) @ Kinv.T,
+            np.hstack([ddc, zeros]) @ Kinv.T,
+        )
+        mu = self.camera.depth_scale
+        span = self.depth_end - self.depth_start
+        z, dz, ddz = (
+            ((self.depth_start + span * s) / mu)[:, None],
+            (span * ds / mu)[:, None],
+            (span * dds / mu)[:, None],
+        )
+        p, dp, ddp = z * hom, dz * hom + z * dhom, ddz * hom + 2 * dz * dhom + z * ddhom
+        x = (p[:, None, :] + np.asarray(self.offsets)[None]).reshape(-1, 3)
+        out = project_with_derivatives(self.camera, x, np.repeat(dp, 3, axis=0), np.repeat(ddp, 3, axis=0))
+        return out.y.reshape(n, 9), out.dy.reshape(n, 9), out.ddy.reshape(n, 9)
+
+    def __call__(self, t: float) -> TrajectorySample:
+        y, dy, ddy = self.evaluate(np.array([t]))
+        return TrajectorySample(y[0], dy[0], ddy[0])
+
+    @classmethod
+    def from_image(
+        cls, camera: RGBDCamera, y0: Array, goal_cam: Array, duration_s: float, radius_px: float, period_s: float
+    ) -> ApproachSpiral:
+        """From the first measured image ``y0`` (9,) and a goal point of the centre ``goal_cam`` (3,) [m] in the
+        optical frame, both through the controller's *estimated* camera: ``y_d(0)`` reproduces ``y0`` (its
+        three points are back-projected and kept rigid about their centroid)."""
+        x = camera.back_project(np.asarray(y0, float).reshape(3, 3))
+        c = x.mean(axis=0)
+        cu, cv, cd = camera.project(c)
+        gu, gv, gd = camera.project(np.asarray(goal_cam, float))
+        return cls(camera, x - c, (float(cu), float(cv)), (float(gu), float(gv)), float(cd), float(gd),
+                   duration_s, radius_px, period_s)  # fmt: skip
+
+
 def offset_vector(start_offset_px: float) -> Array:
     """An image offset of ``start_offset_px`` [px] along +u for each of the three features (9,)."""
     o = np.zeros(9)

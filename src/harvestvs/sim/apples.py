@@ -40,9 +40,8 @@ class StemBreaker:
         self.names = [a.body for a in orchard.apples]
         self._slot = np.full(self.model.neq, -1, dtype=int)
         self._slot[self.eq_ids] = np.arange(len(self.eq_ids))
-        self._welds_only = self.model.neq == len(self.eq_ids) and bool(
-            np.all(self.model.eq_type == mujoco.mjtEq.mjEQ_WELD)
-        )
+        self._welds_only = bool(np.all(self.model.eq_type == mujoco.mjtEq.mjEQ_WELD))
+        """Every equality is a weld (apples' stems, suction cups), so the equality rows come 6 per active weld."""
 
     def _fast_forces(self, data: mujoco.MjData) -> np.ndarray | None:
         """Translational weld force norms from the equality rows, or None when the layout is not the plain one.
@@ -59,7 +58,8 @@ class StemBreaker:
         ids = data.efc_id[:ne:6]
         f = data.efc_force[:ne].reshape(-1, 6)[:, :3]
         slot = self._slot[ids]
-        out[slot] = np.sqrt(np.einsum("ij,ij->i", f, f))
+        mine = slot >= 0  # other welds (suction cups) are not stems
+        out[slot[mine]] = np.sqrt(np.einsum("ij,ij->i", f[mine], f[mine]))
         return out
 
     def _general_forces(self, data: mujoco.MjData) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Literal
 
 import numpy as np
 
@@ -31,6 +32,9 @@ class SceneConfig:
     wire_heights: tuple[float, ...] = bounded((0.6, 1.0, 1.4, 1.8), gt=0, le=10, integer=False)
     """Trellis wire heights [m]."""
     branches_per_tree: int = bounded(6, ge=0, le=50)
+    branch_heights: tuple[float, float] | None = bounded(None, ge=0, le=10, integer=False)
+    """Range [m] of the heights branches leave the trunk at (the fruiting zone); None: 0.7 m to
+    ``tree_height - 0.3``."""
     apples_per_tree: int = bounded(5, ge=0, le=50)
     apple_radius: float = bounded(0.04, ge=0.01, le=0.2)
     """Mean apple radius [m]."""
@@ -65,11 +69,22 @@ class SceneConfig:
     (the right arm at the target apple from ``approach_distance``)."""
     approach_distance: float = bounded(0.55, ge=0.1, le=3)
     """Initial distance [m] of the right eye-in-hand camera from the target apple."""
+    # harvesting gear
+    end_effector: Literal["none", "suction_cup"] = "none"
+    """Tool on each flange: ``none`` (the paper's tracking experiments) or ``suction_cup`` (a cup along the flange z
+    that holds an apple only once it touches it: :mod:`harvestvs.sim.gripper`)."""
+    suction_force: float = bounded(45.0, gt=0, le=1e4)
+    """Pull [N] the cup's seal holds before it lets go (a 40 mm bellows cup at -60 kPa holds ~ 50 N)."""
+    bin: bool = False
+    """A fruit bin on the back of the mobile base."""
     # cameras
     eih_intrinsics: Intrinsics = field(default_factory=Intrinsics.d435i)
     fixed_intrinsics: Intrinsics = field(default_factory=Intrinsics.d435i)
     eih_offset: tuple[float, float, float] = bounded((0.0, -0.065, 0.025), ge=-1, le=1)
-    """Eye-in-hand optical centre in the flange frame [m]; optical axis along the flange z."""
+    """Eye-in-hand optical centre in the flange frame [m]; optical axis along the flange z (see ``eih_pitch_deg``)."""
+    eih_pitch_deg: float = bounded(0.0, ge=-45, le=45)
+    """Eye-in-hand camera pitched toward the tool axis [deg] (about its x axis; positive turns the optical axis
+    toward the flange's +y, where the tool axis is for the default ``eih_offset``). 0: parallel to the tool."""
     fixed_cam_height: float = bounded(1.7, gt=0, le=10)
     """[m]"""
     fixed_cam_offset_y: float = bounded(0.3, ge=-10, le=10)
@@ -87,6 +102,16 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.end_effector not in ("none", "suction_cup"):
+            raise FieldError("SceneConfig", "end_effector", f"must be none or suction_cup, got {self.end_effector!r}")
+        if self.branch_heights is not None and not (
+            self.branch_heights[0] < self.branch_heights[1] <= self.tree_height
+        ):
+            raise FieldError(
+                "SceneConfig",
+                "branch_heights",
+                f"must be (low, high) with low < high <= tree_height, got {self.branch_heights!r}",
+            )
         if self.arm_q0 is not None and len(self.arm_q0) != 6:
             raise FieldError("SceneConfig", "arm_q0", f"needs 6 joint angles, got {self.arm_q0!r}")
         for name in ("eih_intrinsics", "fixed_intrinsics"):

@@ -18,7 +18,7 @@ from harvestvs.perception import FeaturePipeline, PipelineResult, make_detector
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.sim.render import SensorRenderer
 from harvestvs.sim.scene import Orchard
-from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
+from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, Hint, SensorConfig
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import Array
 
@@ -43,11 +43,20 @@ class RenderedFeatureSensor(FeatureSensor):
         """The last perception result of each camera."""
         self._acquired = False
 
+    def retarget(self, apple: int, hints: tuple[Hint | None, Hint | None] | None = None) -> None:
+        super().retarget(apple, hints)
+        self.pipelines = {name: FeaturePipeline(make_detector(self.cfg.detector)) for name in self.cameras}
+        self.results.clear()
+        self._acquired = False
+
     def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
-        hints: list[tuple[float, float] | None] = [None, None]
+        hints: list[Hint | None] = [None, None]
         if not self._acquired:
-            for i, p in enumerate(self.true_projection(data)[:2]):
-                hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
+            if self._hints is not None:
+                hints = list(self._hints)
+            else:
+                for i, p in enumerate(self.true_projection(data)[:2]):
+                    hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
             self._acquired = True
         out: list[Array | None] = []
         m = self.model

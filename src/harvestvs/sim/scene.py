@@ -21,9 +21,10 @@ from harvestvs.camera import Intrinsics, RGBDCamera
 from harvestvs.perception.markers import MARKERS
 from harvestvs.robot.ik import solve_ik
 from harvestvs.robot.params import UR5
+from harvestvs.robot.tool import SUCTION_CUP
 from harvestvs.sim.apple_mesh import AppleShape, apple_mesh
 from harvestvs.sim.config import ARM_PREFIXES, SceneConfig
-from harvestvs.sim.ur5 import ArmNames, add_ur5
+from harvestvs.sim.ur5 import ARM_CONAFFINITY, ARM_CONTYPE, ArmNames, add_ur5
 from harvestvs.transforms import Array, inv_T, look_at, make_T, quat_from_R, rot_x, rot_z
 
 WORLD_BITS = (1, 0)
@@ -33,6 +34,8 @@ MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
 MARKER_RADIUS = MARKERS[0].radius_m
 FIXED_CAM = "fixed_cam"
 OVERVIEW_CAM = "overview"
+CHASE_CAM = "chase_cam"
+"""Rides on the mobile base behind the arms (harvest videos follow the base along the row)."""
 R_MJ_CV = rot_x(np.pi)
 """MuJoCo cameras look along -z with y up; the optical (CV) frame looks along +z with y down."""
 
@@ -48,6 +51,22 @@ class AppleInfo:
     features: tuple[str, str, str]
     shape: AppleShape
     rest_pos: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class BinInfo:
+    """The fruit bin across the front of the mobile base (toward the row, below the arms): inner box centre
+    ``centre`` and half extents ``half`` [m, base frame] (``centre[2]`` is the floor's top, ``2 half[2]`` the
+    wall height above it)."""
+
+    centre: tuple[float, float, float] = (0.0, 0.52, 0.40)
+    half: tuple[float, float, float] = (0.55, 0.09, 0.12)
+
+    def contains(self, p_base: Array, margin: float = 0.0) -> bool:
+        """Whether the point ``p_base`` [m, base frame] lies inside the bin (walls shrunk by ``margin``)."""
+        d = np.asarray(p_base, float) - np.asarray(self.centre)
+        h = np.asarray(self.half) - margin
+        return bool(abs(d[0]) <= h[0] and abs(d[1]) <= h[1] and -0.01 <= d[2] <= 2 * h[2])
 
 
 @dataclass(frozen=True)
@@ -74,6 +93,9 @@ class Orchard:
     apples: tuple[AppleInfo, ...]
     cameras: dict[str, CameraInfo]
     q0: tuple[Array, Array]
+    cups: tuple[str, str] | None = None
+    """Suction-cup geom of each arm (``end_effector = "suction_cup"``), else None."""
+    bin: BinInfo | None = None
     base_joints: tuple[str, str, str] = ("base_x", "base_y", "base_yaw")
     base_body: str = "mobile_base"
 
@@ -91,6 +113,10 @@ class Orchard:
                 data.qpos[self.model.joint(jn).qposadr[0]] = q[i]
         mujoco.mj_forward(self.model, data)
         return data
+
+    def cup_weld(self, arm: int, apple: int) -> str:
+        """Name of the (initially inactive) weld that holds ``apple`` on ``arm``'s suction cup."""
+        return f"{ARM_PREFIXES[arm]}cup_{self.apples[apple].body}"
 
     def T_world_base(self, data: mujoco.MjData, arm: int) -> Array:
         """Pose of an arm's base (DH frame 0) in the world."""
@@ -154,22 +180,24 @@ def _fruit_wall(
     xs = (np.arange(cfg.n_trees) - (cfg.n_trees - 1) / 2.0) * cfg.tree_spacing
     half = 0.5 * cfg.tree_spacing * cfg.n_trees
     obstacles: list[Segment] = []
-    for h in cfg.wire_heights:
-        _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-half, 0.02, h, half, 0.02, h],
-              size=[0.002, 0, 0], material="wire")  # fmt: skip
+    for k, h in enumerate(cfg.wire_heights):
+        _geom(wb, WORLD_BITS, name=f"wire{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+              fromto=[-half, 0.02, h, half, 0.02, h], size=[0.002, 0, 0], material="wire")  # fmt: skip
         obstacles.append((np.array([-half, 0.02, h]), np.array([half, 0.02, h]), 0.002))
-    for x in (-half, half):
-        _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_BOX, pos=[x, 0.02, 0.5 * cfg.tree_height],
+    for k, x in enumerate((-half, half)):
+        _geom(wb, WORLD_BITS, name=f"post{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[x, 0.02, 0.5 * cfg.tree_height],
               size=[0.03, 0.03, 0.5 * cfg.tree_height], material="steel")  # fmt: skip
     hangs: list[tuple[Array, Array]] = []
-    for x in xs:
+    z_lo, z_hi = cfg.branch_heights or (0.7, cfg.tree_height - 0.3)
+    n_branch = 0
+    for i_tree, x in enumerate(xs):
         x = float(x + rng.uniform(-0.05, 0.05))
-        _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[x, 0, 0, x, 0, cfg.tree_height],
-              size=[0.045, 0, 0], material="bark")  # fmt: skip
+        _geom(wb, WORLD_BITS, name=f"trunk{i_tree}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+              fromto=[x, 0, 0, x, 0, cfg.tree_height], size=[0.045, 0, 0], material="bark")  # fmt: skip
         obstacles.append((np.array([x, 0.0, 0.0]), np.array([x, 0.0, cfg.tree_height]), 0.045))
         for _ in range(cfg.branches_per_tree):
             for _try in range(20):  # keep the target apple's surroundings clear
-                z = rng.uniform(0.7, cfg.tree_height - 0.3)
+                z = rng.uniform(z_lo, z_hi)
                 side = rng.choice([-1.0, 1.0])
                 length = rng.uniform(0.25, 0.42)
                 tip = np.array([x + side * length, rng.uniform(-0.12, 0.02), z + rng.uniform(-0.1, 0.15)])
@@ -178,8 +206,9 @@ def _fruit_wall(
                     break
             else:
                 continue
-            _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=np.r_[root, tip],
-                  size=[0.012, 0, 0], material="bark")  # fmt: skip
+            _geom(wb, WORLD_BITS, name=f"branch{n_branch}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                  fromto=np.r_[root, tip], size=[0.012, 0, 0], material="bark")  # fmt: skip
+            n_branch += 1
             obstacles.append((root, tip, 0.012))
             for s in np.linspace(0.3, 0.95, 4):
                 leaf_c = root + s * (tip - root) + rng.normal(0, 0.03, 3)
@@ -272,6 +301,35 @@ def _mobile_base(spec: mujoco.MjSpec, cfg: SceneConfig) -> tuple[mujoco.MjsBody,
     return base, mounts
 
 
+def _bin(base: mujoco.MjsBody, info: BinInfo) -> None:
+    """Floor and four walls of the fruit bin (base collision bits: apples land in it, arms pass over it)."""
+    c, h, w = np.asarray(info.centre), np.asarray(info.half), 0.008
+    walls = (
+        ("floor", c + np.array([0, 0, -w]), [h[0] + w, h[1] + w, w]),
+        ("bracket", c + np.array([0, -h[1] - 0.05, -0.03]), [0.1, 0.05, 0.02]),
+        ("wall_xm", c + np.array([-h[0] - w, 0, h[2]]), [w, h[1] + w, h[2]]),
+        ("wall_xp", c + np.array([h[0] + w, 0, h[2]]), [w, h[1] + w, h[2]]),
+        ("wall_ym", c + np.array([0, -h[1] - w, h[2]]), [h[0] + w, w, h[2]]),
+        ("wall_yp", c + np.array([0, h[1] + w, h[2]]), [h[0] + w, w, h[2]]),
+    )
+    for name, pos, size in walls:
+        g = _geom(base, BASE_BITS, name=f"bin_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
+                  rgba=[0.2, 0.35, 0.6, 1.0], mass=0.0)  # fmt: skip
+        g.friction = [1.0, 0.01, 0.001]
+
+
+def _suction_cup(wrist3: mujoco.MjsBody, prefix: str, T_body_flange: Array) -> str:
+    """A cylinder along the flange z, colliding like the arm; returns its geom name."""
+    p0 = T_body_flange[:3, 3]
+    axis = T_body_flange[:3, 2]
+    name = f"{prefix}cup"
+    g = wrist3.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_CYLINDER, fromto=np.r_[p0, p0 + SUCTION_CUP.length * axis],
+                        size=[SUCTION_CUP.radius, 0, 0], rgba=[0.1, 0.1, 0.1, 1.0], mass=0.0)  # fmt: skip
+    g.contype, g.conaffinity = ARM_CONTYPE, ARM_CONAFFINITY
+    g.friction = [1.0, 0.01, 0.001]
+    return name
+
+
 def _aim_arm(T_world_armbase: Array, cam_T_e_c: Array, target: Array, distance: float, seed_q: Array) -> Array:
     """IK for an arm so its eye-in-hand optical axis looks at ``target`` [world] from ``distance``."""
     T_armbase_world = inv_T(T_world_armbase)
@@ -345,17 +403,32 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
         apples.append(_add_apple(spec, cfg, len(apples), centre, rng))
 
     base, mounts = _mobile_base(spec, cfg)
-    eih_T = make_T(np.eye(3), np.asarray(cfg.eih_offset))
+    # the optical axis along the flange z, pitched about the camera's x toward the tool axis by eih_pitch_deg
+    eih_T = make_T(rot_x(-np.deg2rad(cfg.eih_pitch_deg)), np.asarray(cfg.eih_offset))
     arms = []
+    cups: list[str] = []
     for prefix, T_mount in zip(ARM_PREFIXES, mounts, strict=True):
         names = add_ur5(base, spec, prefix=prefix, pos=T_mount[:3, 3], quat=quat_from_R(T_mount[:3, :3]))
         wrist3 = spec.body(names.body(5))
         T_body_flange = UR5.dh_fixed(5)
-        housing = T_body_flange @ make_T(np.eye(3), np.asarray(cfg.eih_offset) + np.array([0.0, 0.0, -0.012]))
-        wrist3.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=housing[:3, 3], size=[0.045, 0.0125, 0.0125],
+        housing = T_body_flange @ eih_T @ make_T(np.eye(3), np.array([0.0, 0.0, -0.012]))
+        wrist3.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=housing[:3, 3], quat=quat_from_R(housing[:3, :3]),
+                        size=[0.045, 0.0125, 0.0125],
                         rgba=[0.12, 0.12, 0.13, 1], contype=2, conaffinity=1 | 4, mass=0.0)  # fmt: skip
         _add_camera(wrist3, f"{prefix}eih_cam", T_body_flange @ eih_T, cfg.eih_intrinsics)
+        if cfg.end_effector == "suction_cup":
+            cups.append(_suction_cup(wrist3, prefix, T_body_flange))
+            for a in apples:  # one weld per (arm, apple), made only when the cup touches that apple
+                eq = spec.add_equality(name=f"{prefix}cup_{a.body}", type=mujoco.mjtEq.mjEQ_WELD,
+                                       objtype=mujoco.mjtObj.mjOBJ_BODY, name1=names.body(5), name2=a.body,
+                                       solref=[0.02, 1.0], active=False)  # fmt: skip
+                d = np.zeros(len(eq.data))
+                d[10] = 1.0
+                eq.data = d
         arms.append(names)
+    bin_info = BinInfo() if cfg.bin else None
+    if bin_info is not None:
+        _bin(base, bin_info)
     T_world_base = make_T(rot_z(cfg.base_yaw), np.array([cfg.base_xy[0], cfg.base_xy[1], 0.0]))
     eye_b = np.array([0.0, cfg.fixed_cam_offset_y, cfg.fixed_cam_height + 0.06])
     tgt_b = inv_T(T_world_base) @ np.r_[np.asarray(cfg.fixed_cam_target, float), 1.0]
@@ -368,6 +441,10 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     over = Intrinsics(fu=0.9 * ow, fv=0.9 * ow, u0=ow / 2, v0=oh / 2, width=ow, height=oh)
     T_world_over = make_T(look_at(ov_eye, ov_tgt), ov_eye)
     _add_camera(wb, OVERVIEW_CAM, T_world_over, over)
+    chase = Intrinsics(fu=0.75 * ow, fv=0.75 * ow, u0=ow / 2, v0=oh / 2, width=ow, height=oh)
+    ch_eye, ch_tgt = np.array([0.9, -1.5, 1.9]), np.array([0.0, 0.8, 0.95])  # behind the base, over its shoulder
+    T_base_chase = make_T(look_at(ch_eye, ch_tgt), ch_eye)
+    _add_camera(base, CHASE_CAM, T_base_chase, chase)
 
     model = spec.compile()
     # initial arm poses
@@ -386,7 +463,11 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     }
     cams[FIXED_CAM] = CameraInfo(FIXED_CAM, "mobile_base", RGBDCamera(cfg.fixed_intrinsics, 1.0, T_base_fixed))
     cams[OVERVIEW_CAM] = CameraInfo(OVERVIEW_CAM, "world", RGBDCamera(over, 1.0, T_world_over))
-    return Orchard(cfg, spec, model, (arms[0], arms[1]), tuple(apples), cams, (q0s[0], q0s[1]))
+    cams[CHASE_CAM] = CameraInfo(CHASE_CAM, "mobile_base", RGBDCamera(chase, 1.0, T_base_chase))
+    return Orchard(
+        cfg, spec, model, (arms[0], arms[1]), tuple(apples), cams, (q0s[0], q0s[1]),
+        (cups[0], cups[1]) if cups else None, bin_info,
+    )  # fmt: skip
 
 
 def camera_pose_world(orchard: Orchard, data: mujoco.MjData, name: str) -> Array:
@@ -401,4 +482,4 @@ def flange_world(orchard: Orchard, data: mujoco.MjData, arm: int) -> Array:
     return make_T(s.xmat.reshape(3, 3), s.xpos)
 
 
-__all__ = ["AppleInfo", "CameraInfo", "Orchard", "build_orchard", "camera_pose_world", "flange_world"]
+__all__ = ["AppleInfo", "BinInfo", "CameraInfo", "Orchard", "build_orchard", "camera_pose_world", "flange_world"]

@@ -31,6 +31,7 @@ import numpy as np
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
+from harvestvs.sim.config import ARM_PREFIXES
 from harvestvs.sim.scene import Orchard, camera_pose_world
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -91,6 +92,8 @@ RENDERED_DEPTH_COEFF = 1.0
 from the visible cap of a 3.5 mm sphere varies with the view by ~0.1-0.7 mm)."""
 
 FeatureSource = Literal["projected", "rendered"]
+Hint = tuple[float, float]
+"""An image point (u, v) [px]."""
 
 
 @dataclass(frozen=True)
@@ -180,7 +183,7 @@ class FeatureSensor:
         self.cfg = cfg
         self.model = cfg.model
         self.rng = rng
-        self.eih_name = f"{('left_', 'right_')[arm]}eih_cam"
+        self.eih_name = f"{ARM_PREFIXES[arm]}eih_cam"
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
         self.site_ids = [orchard.model.site(s).id for s in orchard.apples[apple].features]
@@ -189,6 +192,16 @@ class FeatureSensor:
         self._next = self._jittered(0.0)
         self._queue: deque[tuple[float, Array | None, Array | None]] = deque()
         self._losing = False
+        self._hints: tuple[Hint | None, Hint | None] | None = None
+
+    def retarget(self, apple: int, hints: tuple[Hint | None, Hint | None] | None = None) -> None:
+        """Follow ``apple`` from now on: frames in flight are dropped (they show the old target), the frame
+        schedule goes on. ``hints`` (the rendered source): where the planner expects the new target in the
+        eye-in-hand and fixed images [px] (None: the projection of its markers)."""
+        self.site_ids = [self.orchard.model.site(s).id for s in self.orchard.apples[apple].features]
+        self._queue.clear()
+        self._losing = False
+        self._hints = hints
 
     def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
         """Per camera (eye-in-hand, fixed): the true (9,) projection (None behind the camera) and whether
@@ -271,6 +284,8 @@ class FeatureSensor:
         """Advance to time ``t`` [s]: capture a frame when one is due; return the frame that arrives now, if any."""
         if t + 1e-9 < self._next:
             return None
+        if t - self._nominal > 2.0 * self.period:  # nobody asked for a while (an idle arm): the camera ran free,
+            self._nominal = t  # and those frames are gone; the schedule resumes from this capture
         self._nominal += self.period
         self._next = self._jittered(self._nominal)
         y, yf = (None, None) if self._lost() else self.capture(data)

@@ -1,0 +1,606 @@
+"""A harvest episode along the fruit wall with both arms: compose the scene, the sensors and one
+:class:`~harvestvs.harvest.agent.PickAgent` per arm, and step them.
+
+At each base stop: settle, look with the fixed camera (detect every apple in view: projected centres with
+the sensor's noise, or the detector on a rendered frame), register the fruit
+(:class:`~harvestvs.harvest.planner.Planner`), then give each idle arm its next fruit until neither has one;
+advance the base by ``stop_spacing`` and repeat. The physics may step finer than the control period
+(``substeps``). Truth is used for three things only, all outside the robot: which simulated apple a
+planned fruit is (to pick the marker sites of the projected sensor), the collision count and the final
+inventory (an apple counts as harvested when it lies in the bin at the end).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+
+from harvestvs.camera import Intrinsics
+from harvestvs.estimation.estimator import EstimatorConfig
+from harvestvs.experiments.closed_loop import estimator_for, true_cameras
+from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
+from harvestvs.harvest.config import PickConfig
+from harvestvs.harvest.planner import Planner
+from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
+from harvestvs.robot.tool import SUCTION_CUP
+from harvestvs.servo.controller import ControllerConfig, make_controller
+from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
+from harvestvs.sim.apples import StemBreaker
+from harvestvs.sim.collisions import CollisionMonitor
+from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.gripper import SuctionCup
+from harvestvs.sim.rendered_sensor import make_sensor
+from harvestvs.sim.scene import FIXED_CAM, build_orchard, camera_pose_world
+from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
+from harvestvs.transforms import Array, inv_T, make_T
+from harvestvs.validation import FieldError, bounded, check_fields
+
+HOME_Q = (-1.87, -0.688, 2.428, -3.311, -1.571, 0.75)
+"""Both arms start folded over the bin, cup down (and return there between stops)."""
+NOMINAL = Uncertainty(intrinsics=0.05, rotation_deg=3.0, translation_m=0.02, inertial=0.5)
+"""A harvest robot's calibration from datasheets and CAD: a D435's factory intrinsics are good to a few percent,
+a bolted mount to ~2 cm and ~3 deg; no hand-eye or camera-to-base calibration is run."""
+TRUTH_MATCH_PX = 25.0
+"""A detection within this of a true apple centre's projection [px] is that apple (sim-side bookkeeping)."""
+WIDE_FIXED = Intrinsics(fu=383.0, fv=383.0, u0=320.0, v0=240.0, width=640, height=480)
+"""The fixed camera of a harvest: a D435's depth-stream field of view (87 x 58 deg at 640x480, colour aligned
+to depth), so one look covers the part of the row both arms reach from a stop."""
+
+
+def harvest_scene() -> SceneConfig:
+    """The default row of a harvest: nine trees (8 m) with their fruiting zone at 0.85-1.3 m (the branches; the
+    apples hang below them), suction cups, a bin, the base 1 m from the row with the arms 0.9 m up, and the
+    fixed camera on a 2.4 m stand behind the arms (so the arms at rest do not hide the fruit from it)."""
+    return SceneConfig(
+        n_trees=9, branches_per_tree=10, apples_per_tree=10, branch_heights=(0.85, 1.3), end_effector="suction_cup",
+        bin=True, base_xy=(-3.0, -1.0), arm_mount_height=0.9, arm_q0=HOME_Q, fixed_cam_offset_y=-0.35,
+        fixed_cam_height=2.4, fixed_cam_target=(-3.0, 0.0, 0.9), fixed_intrinsics=WIDE_FIXED,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class HarvestConfig:
+    """One harvest episode (a pure value: the run directory stores it)."""
+
+    controller: Literal["hybrid", "reference"] = "hybrid"
+    seed: int = bounded(0, ge=0, le=2**31 - 1)
+    """Seed of the estimates and sensor noise; also of the row layout unless ``scene.seed`` is set."""
+    stops: int = bounded(6, ge=1, le=100)
+    """Base stops along the row."""
+    stop_spacing: float = bounded(1.2, gt=0, le=10)
+    """Base advance between stops [m]."""
+    base_move_s: float = bounded(3.0, gt=0, le=60)
+    """Duration of each advance [s]."""
+    settle_s: float = bounded(0.5, ge=0, le=10)
+    """Wait after an advance before the fixed camera looks [s]."""
+    window_m: float = bounded(0.7, gt=0, le=5)
+    """Fruit within this of the base centre along the row [m] are worked from a stop."""
+    search_depth_m: float = bounded(2.5, gt=0, le=10)
+    """Fixed-camera detections farther than this [m] are ignored (the next row)."""
+    max_duration: float = bounded(600.0, gt=0, le=36000)
+    """Simulated-time limit of the episode [s] (it ends earlier when the last stop is done)."""
+    substeps: int = bounded(1, ge=1, le=20)
+    """Physics steps per control period (contact-rich grasps may want a finer step)."""
+    log_every: int = bounded(20, ge=1, le=100_000)
+    """Log one sample every this many control steps."""
+    pick: PickConfig = field(default_factory=PickConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(fruit_accel=0.02))
+    """The camera estimator; its fruit filter expects a fruit that hangs still until touched (``fruit_accel``
+    0.02 m/s^2, not the 0.1 of the moving-fruit experiments), which averages the fixed camera's depth noise at
+    1.6-2 m."""
+    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
+    """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
+    ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""
+    uncertainty: Uncertainty = field(default_factory=lambda: NOMINAL)
+    """What the arms believe about their cameras: datasheet intrinsics and CAD mounting (``NOMINAL``), not the
+    paper's deliberately bad guesses (``Uncertainty()``: 25 % intrinsics, 8 deg, 3 cm), with which the fixed
+    camera places fruit 0.2-0.5 m off and the eye-in-hand camera's view misses them."""
+    scene: SceneConfig = field(default_factory=harvest_scene)
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("hybrid", "reference"):
+            raise FieldError("HarvestConfig", "controller", f"must be hybrid or reference, got {self.controller!r}")
+        check_fields(self)
+        if self.scene.end_effector != "suction_cup":
+            raise FieldError("HarvestConfig", "scene.end_effector", 'a harvest needs "suction_cup"')
+        if not self.scene.bin:
+            raise FieldError("HarvestConfig", "scene.bin", "a harvest needs the bin (true)")
+        if abs(self.scene.timestep * self.substeps - self.gains.dt) > 1e-12:
+            raise FieldError(
+                "HarvestConfig", "scene.timestep",
+                f"must be gains.dt / substeps = {self.gains.dt / self.substeps:g} s, got {self.scene.timestep:g}",
+            )  # fmt: skip
+        if self.sensor.rate_hz * self.gains.dt > 1.0 + 1e-9:
+            raise FieldError(
+                "HarvestConfig", "sensor.rate_hz", f"must be at most the control rate {1 / self.gains.dt:g} Hz"
+            )
+
+    @property
+    def scene_seed(self) -> int:
+        return self.seed if self.scene.seed is None else self.scene.seed
+
+
+@dataclass
+class ArmRig:
+    """One arm's pieces: its phase machine, camera sensor, cup and joint addresses."""
+
+    agent: PickAgent
+    sensor: FeatureSensor
+    cup: SuctionCup
+    calibration: Calibration
+    qadr: Array
+    vadr: Array
+    act: Array
+    apple: int | None = None
+    """The simulated apple its current fruit is (truth, for the projected sensor and the inventory)."""
+    pending_hint: bool = False
+    """A new target whose sensor must be pointed at it when the approach starts."""
+
+
+@dataclass
+class HarvestResult:
+    """What an episode produced: the config, logged series, per-fruit records, events and metrics."""
+
+    config: HarvestConfig
+    series: dict[str, Array]
+    records: list[dict[str, Any]]
+    events: list[tuple[float, int, int, str, str]]
+    """``(t [s], arm, fruit, event, detail)`` of both arms in time order."""
+    metrics: dict[str, Any]
+    collisions: list[tuple[float, int, str, str]] = field(default_factory=list)
+    """``(t [s], arm, kind, geom)`` of each new arm contact with the wall's structure (arm -1: arm-arm)."""
+
+
+SERIES = ("t", "base_x", "q", "tau", "phase", "image_error_px", "vacuum", "holding")
+
+
+class HarvestEpisode:
+    """Builds and steps one episode (module docstring); :meth:`run` returns a :class:`HarvestResult`."""
+
+    def __init__(self, cfg: HarvestConfig) -> None:
+        self.cfg = cfg
+        self.orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
+        o, m = self.orchard, self.orchard.model
+        self.data = o.make_data()
+        rng = np.random.default_rng(cfg.seed)
+        self.rng_sense = np.random.default_rng(cfg.seed + 20_000)
+        self.breaker = StemBreaker(o)
+        self.collisions = CollisionMonitor(o)
+        self.planner = Planner(cfg.pick.min_separation)
+        self.arms: list[ArmRig] = []
+        for k in range(2):
+            eih_true, fixed_true = true_cameras(o, self.data, k)
+            cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
+            ctrl = make_controller(cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
+            names = o.arms[k]
+            q_place = self._place_pose(k)
+            agent = PickAgent(k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP)
+            sensor = make_sensor(o, k, 0, cfg.sensor, np.random.default_rng(cfg.seed + 10_000 + k))
+            qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
+            vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
+            act = np.array([m.actuator(a).id for a in names.actuators])
+            self.arms.append(ArmRig(agent, sensor, SuctionCup(o, k), cal, qadr, vadr, act))
+            agent.home(0.0, self.data.qpos[qadr].copy())
+        self.base_adr = m.joint(o.base_joints[0]).qposadr[0]
+        self.base_act = m.actuator(f"{o.base_joints[0]}_servo").id
+        self.stop = 0
+        self.mode: Literal["settle", "work", "move", "done"] = "settle"
+        self._t_mode = 0.0
+        self._move_from = self._move_to = float(self.data.qpos[self.base_adr])
+        self._in_reach: list[int] = []
+        self.detections_per_stop: list[int] = []
+        self.truth: dict[int, int | None] = {}
+        """Planner fruit id -> simulated apple index (None: a false detection)."""
+
+    # -- building ---------------------------------------------------------------------------------
+    def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
+        cfg = self.cfg
+        return lambda: estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, cfg.controller)
+
+    def _place_pose(self, arm: int) -> Array:
+        """Cup-down pose over the arm's half of the bin (machine geometry, nominal kinematics)."""
+        o, b = self.orchard, self.orchard.bin
+        assert b is not None
+        T_w_mb = self._T_world_mobile()
+        T_b_mb = inv_T(o.T_world_base(self.data, arm)) @ T_w_mb
+        side = -1.0 if arm == 0 else 1.0
+        p_mb = np.array([side * 0.3, b.centre[1], b.centre[2] + self.cfg.pick.place_height])
+        p_b = T_b_mb[:3, :3] @ p_mb + T_b_mb[:3, 3]
+        q = cup_down(p_b, VIEW_POSTURE, SUCTION_CUP.T_flange_lip)
+        if q is None:
+            raise ValueError(f"arm {arm} cannot reach its drop pose over the bin (pick.place_height?)")
+        return q
+
+    def _T_world_mobile(self) -> Array:
+        b = self.data.body(self.orchard.base_body)
+        return make_T(b.xmat.reshape(3, 3), b.xpos)
+
+    # -- the fixed camera's look ----------------------------------------------------------------------
+    def _detect(self) -> list[tuple[float, float, float]]:
+        """Apple detections ``(u, v, depth [mm])`` in the fixed camera now."""
+        if self.cfg.sensor.source == "rendered":
+            return self._detect_rendered()
+        return self._detect_projected()
+
+    def _detect_projected(self) -> list[tuple[float, float, float]]:
+        o, d = self.orchard, self.data
+        cam = o.camera(FIXED_CAM).model
+        T_w_c = camera_pose_world(o, d, FIXED_CAM)
+        T_c_w = inv_T(T_w_c)
+        model = self.cfg.sensor.model
+        attached = self.breaker.attached(d)
+        base_body = o.model.body(o.base_body).id
+        out = []
+        geomid = np.zeros(1, np.int32)
+        for i, a in enumerate(o.apples):
+            if not attached[i]:
+                continue
+            p_w = d.body(a.body).xpos
+            x = T_c_w[:3, :3] @ p_w + T_c_w[:3, 3]
+            if x[2] <= 0.05 or x[2] > self.cfg.search_depth_m:
+                continue
+            u, v, _ = cam.project(x)
+            if not cam.in_image(np.array([[u, v, 1.0]]), 10.0)[0]:
+                continue
+            ray = p_w - T_w_c[:3, 3]
+            dist = float(np.linalg.norm(ray))
+            hit = mujoco.mj_ray(o.model, d, T_w_c[:3, 3], ray / dist, None, 1, base_body, geomid)
+            if hit < 0 or o.model.geom_bodyid[geomid[0]] != o.model.body(a.body).id:
+                continue  # occluded: the first thing on the line of sight is not this apple
+            z = x[2]
+            u += self.rng_sense.normal(0, model.pixel_noise) if model.pixel_noise > 0 else 0.0
+            v += self.rng_sense.normal(0, model.pixel_noise) if model.pixel_noise > 0 else 0.0
+            dz = self.rng_sense.normal(0, 1) * model.depth_noise * z**2 if model.depth_noise > 0 else 0.0
+            out.append((float(u), float(v), float(z * MM_PER_M + dz)))
+        return out
+
+    def _detect_rendered(self) -> list[tuple[float, float, float]]:
+        from harvestvs.perception import make_detector
+        from harvestvs.sim.render import SensorRenderer
+        from harvestvs.sim.stereo import stereo_frame
+
+        m = self.cfg.sensor.model
+        r = SensorRenderer(self.orchard.model, FIXED_CAM)
+        try:
+            frame = stereo_frame(r.render(self.data), m.depth_noise, m.depth_holes, m.image_noise, self.rng_sense)
+        finally:
+            r.close()
+        dets = make_detector(self.cfg.sensor.detector).detect(frame)
+        return [
+            (float(dd.centroid[0]), float(dd.centroid[1]), float(dd.depth * MM_PER_M))
+            for dd in dets
+            if np.isfinite(dd.depth) and dd.depth <= self.cfg.search_depth_m
+        ]
+
+    def _search(self, t: float) -> None:
+        """Look, register new fruit, and decide which known fruit are in reach from this stop."""
+        dets = self._detect()
+        self.detections_per_stop.append(len(dets))
+        o = self.orchard
+        ref = self.arms[1]  # the fruit's row position from one arm's estimated fixed camera
+        T_w_b = o.T_world_base(self.data, 1)
+        x0 = float(self._T_world_mobile()[0, 3])
+        pts = []
+        for u, v, dmm in dets:
+            x_c = ref.calibration.fixed.back_project(np.array([[u, v, dmm]]))[0]
+            T_b_f = np.asarray(ref.calibration.fixed.T_parent_cam)
+            p_b = T_b_f[:3, :3] @ x_c + T_b_f[:3, 3]
+            pts.append(T_w_b[:3, :3] @ p_b + T_w_b[:3, 3])
+        truth = self._truth_of(dets)
+        # only fruit in this stop's window are registered: the view's edges are where the uncalibrated fixed
+        # camera is least accurate, and those fruit are seen again nearer the middle from the next stop
+        keep = [i for i, p in enumerate(pts) if abs(p[0] - x0) <= self.cfg.window_m]
+        pts_kept = np.array([pts[i] for i in keep]).reshape(-1, 3)
+        for f, i in zip(self.planner.add_detections(pts_kept, self.stop), [truth[i] for i in keep], strict=True):
+            if f is not None:
+                self.truth[f.id] = i
+        self._in_reach = [
+            f.id for f in self.planner.fruits if f.status == "pending" and abs(f.p_row[0] - x0) <= self.cfg.window_m
+        ]
+
+    # -- assignment ---------------------------------------------------------------------------------
+    def _p_base(self, arm: int, p_row: Array) -> Array:
+        T = inv_T(self.orchard.T_world_base(self.data, arm))
+        return T[:3, :3] @ p_row + T[:3, 3]
+
+    def _truth_of(self, dets: list[tuple[float, float, float]]) -> list[int | None]:
+        """The simulated apple behind each detection: the attached apple whose centre projects nearest to it in
+        the true fixed camera (within ``TRUTH_MATCH_PX``), None for a false detection. Truth, sim side only."""
+        o, d = self.orchard, self.data
+        cam = o.camera(FIXED_CAM).model
+        T_c_w = inv_T(camera_pose_world(o, d, FIXED_CAM))
+        attached = self.breaker.attached(d)
+        uv = np.full((len(o.apples), 2), np.inf)
+        for i, a in enumerate(o.apples):
+            x = T_c_w[:3, :3] @ d.body(a.body).xpos + T_c_w[:3, 3]
+            if attached[i] and x[2] > 0.05:
+                uv[i] = cam.project(x)[:2]
+        out: list[int | None] = []
+        for u, v, _ in dets:
+            dist = np.hypot(uv[:, 0] - u, uv[:, 1] - v)
+            i = int(np.argmin(dist)) if len(dist) else -1
+            out.append(i if i >= 0 and dist[i] < TRUTH_MATCH_PX else None)
+        return out
+
+    def _assign(self, t: float) -> None:
+        x0 = float(self._T_world_mobile()[0, 3])
+        for k, rig in enumerate(self.arms):
+            if rig.agent.busy:
+                continue
+            other = self.arms[1 - k].agent
+            other_x = None
+            if other.target is not None:
+                other_x = float(self.planner.fruits[other.target.id].p_row[0])
+            while True:
+                f = self.planner.next_for(k, x0, other_x, self._in_reach)
+                if f is None:
+                    break
+                q = self.data.qpos[rig.qadr].copy()
+                reason = rig.agent.assign(Target(f.id, self._p_base(k, f.p_row)), t, q)
+                if reason is not None:  # not from here: maybe from the next stop; skipped if never
+                    f.reason = reason
+                    self._in_reach.remove(f.id)
+                    continue
+                f.status, f.arm = "active", k
+                rig.apple = self.truth.get(f.id)
+                rig.sensor.retarget(rig.apple if rig.apple is not None else 0)
+                rig.pending_hint = True
+                break
+
+    def _hints(self, rig: ArmRig) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+        """Where the arm expects its fruit in both images (estimated cameras, nominal kinematics)."""
+        from harvestvs.robot.kinematics import flange_pose
+
+        agent = rig.agent
+        assert agent.target is not None
+        p_b = agent.target.p_b
+        q = self.data.qpos[rig.qadr]
+        T_b_c = flange_pose(q) @ np.asarray(rig.calibration.eih.T_parent_cam)
+        x_c = inv_T(T_b_c)[:3, :3] @ p_b + inv_T(T_b_c)[:3, 3]
+        T_f_b = inv_T(np.asarray(rig.calibration.fixed.T_parent_cam))
+        x_f = T_f_b[:3, :3] @ p_b + T_f_b[:3, 3]
+        out: list[tuple[float, float] | None] = []
+        for cam, x in ((rig.calibration.eih, x_c), (rig.calibration.fixed, x_f)):
+            uv = cam.project(x) if x[2] > 0.05 else None
+            out.append(None if uv is None else (float(uv[0]), float(uv[1])))
+        return out[0], out[1]
+
+    # -- the base ---------------------------------------------------------------------------------
+    def _base(self, t: float) -> None:
+        cfg = self.cfg
+        if self.mode == "move":
+            tau = min(1.0, (t - self._t_mode) / cfg.base_move_s)
+            s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+            self.data.ctrl[self.base_act] = self._move_from + s * (self._move_to - self._move_from)
+            if tau >= 1.0:
+                self.mode, self._t_mode = "settle", t
+        else:
+            self.data.ctrl[self.base_act] = self._move_to
+
+    def _episode(self, t: float) -> None:
+        if self.mode == "settle" and t - self._t_mode >= self.cfg.settle_s and not any(r.agent.busy for r in self.arms):
+            self._search(t)
+            self.mode, self._t_mode = "work", t
+        if self.mode != "work":
+            return
+        self._assign(t)
+        if any(r.agent.busy for r in self.arms):
+            return
+        x0 = float(self._T_world_mobile()[0, 3])
+        if any(self.planner.waiting_for(k, x0, self._in_reach) for k in range(2)):
+            return
+        if self.stop + 1 >= self.cfg.stops:
+            for f in self.planner.fruits:  # never reached from any stop
+                if f.status == "pending":
+                    f.status, f.reason = "skipped", f.reason or "not_assigned"
+            self.mode = "done"
+            return
+        self.stop += 1
+        self._move_from = float(self.data.qpos[self.base_adr])
+        self._move_to = self._move_from + self.cfg.stop_spacing
+        self.mode, self._t_mode = "move", t
+
+    # -- stepping ---------------------------------------------------------------------------------
+    def run(
+        self, progress: Callable[[float], None] | None = None, recorder: Any = None, video_every: int = 100
+    ) -> HarvestResult:
+        cfg, d, m = self.cfg, self.data, self.orchard.model
+        dt = cfg.gains.dt
+        n_max = round(cfg.max_duration / dt)
+        log: dict[str, list[Any]] = {k: [] for k in SERIES}
+        phase_index = {p: i for i, p in enumerate(PHASES)}
+        wall0 = time.perf_counter()
+        k = 0
+        for k in range(n_max + 1):
+            t = k * dt
+            self._episode(t)
+            if self.mode == "done":
+                break
+            self._base(t)
+            errs, taus = [], []
+            for rig in self.arms:
+                agent = rig.agent
+                frame = None
+                if agent.sensing:
+                    if rig.pending_hint:
+                        hints = self._hints(rig) if cfg.sensor.source == "rendered" else None
+                        rig.sensor.retarget(rig.apple if rig.apple is not None else 0, hints)
+                        rig.pending_hint = False
+                    frame = rig.sensor.update(d, t)
+                    if rig.apple is None and frame is not None and cfg.sensor.source == "projected":
+                        frame = replace(frame, y=None, y_f=None)  # a false detection: nothing there to see
+                inp = ArmInput(t, d.qpos[rig.qadr].copy(), d.qvel[rig.vadr].copy(), frame, rig.cup.holding is not None)
+                out = agent.step(inp)
+                d.ctrl[rig.act] = out.tau
+                rig.cup.set_vacuum(d, out.vacuum)
+                errs.append(out.image_error_px)
+                taus.append(out.tau)
+                if agent.record is None and agent.target is None and rig.apple is not None:
+                    rig.apple = None
+            self._sync_planner()
+            if k % cfg.log_every == 0:
+                log["t"].append(t)
+                log["base_x"].append(float(d.qpos[self.base_adr]))
+                log["q"].append([d.qpos[r.qadr] for r in self.arms])
+                log["tau"].append(taus)
+                log["phase"].append([phase_index[r.agent.phase] for r in self.arms])
+                log["image_error_px"].append(errs)
+                log["vacuum"].append([r.cup.vacuum for r in self.arms])
+                log["holding"].append([r.cup.holding is not None for r in self.arms])
+                if progress is not None:
+                    progress(self._progress(t))
+            if recorder is not None and k % video_every == 0:
+                recorder.frame(d, self)
+            for _ in range(cfg.substeps):
+                mujoco.mj_step(m, d)
+                self.breaker.update(d)
+                for rig in self.arms:
+                    rig.cup.update(d)
+            if k % 10 == 0:
+                self.collisions.update(d, t)
+            if not np.all(np.isfinite(d.qpos)):
+                break
+        wall = time.perf_counter() - wall0
+        series = {key: np.asarray(v, dtype=float) for key, v in log.items()}
+        records = self._records()
+        metrics = self._metrics(records, k * dt, wall)
+        events = sorted(e for r in self.arms for e in r.agent.events)
+        return HarvestResult(cfg, series, records, events, metrics, list(self.collisions.log))
+
+    def _progress(self, t: float) -> float:
+        done = self.stop + (1.0 if self.mode == "done" else 0.5 if self.mode == "work" else 0.0)
+        return min(1.0, max(done / self.cfg.stops, t / self.cfg.max_duration))
+
+    def _sync_planner(self) -> None:
+        """Planner fruit status from the agents' finished records."""
+        for rig in self.arms:
+            for rec in rig.agent.records:
+                f = self.planner.fruits[rec.fruit]
+                if f.status == "active":
+                    f.status = "harvested" if rec.outcome == "harvested" else "skipped"
+                    f.reason, f.attempts = rec.reason, rec.attempts
+
+    def close(self) -> None:
+        for rig in self.arms:
+            rig.sensor.close()
+
+    # -- results ------------------------------------------------------------------------------------
+    def _in_bin(self) -> list[int]:
+        """Apples lying in the bin now (truth)."""
+        o, d = self.orchard, self.data
+        assert o.bin is not None
+        T_mb_w = inv_T(self._T_world_mobile())
+        attached = self.breaker.attached(d)
+        out = []
+        for i, a in enumerate(o.apples):
+            p = T_mb_w[:3, :3] @ d.body(a.body).xpos + T_mb_w[:3, 3]
+            if not attached[i] and o.bin.contains(p):
+                out.append(i)
+        return out
+
+    def _records(self) -> list[dict[str, Any]]:
+        rows = []
+        recs: list[PickRecord] = sorted((r for a in self.arms for r in a.agent.records), key=lambda r: r.t_start)
+        for rec in recs:
+            f = self.planner.fruits[rec.fruit]
+            row: dict[str, Any] = {
+                "fruit": rec.fruit, "arm": rec.arm, "outcome": rec.outcome, "reason": rec.reason,
+                "attempts": rec.attempts, "t_start_s": rec.t_start, "t_end_s": rec.t_end,
+                "cycle_s": rec.t_end - rec.t_start, "approach_rms_px": rec.approach_rms_px,
+                "x_m": f.p_row[0], "y_m": f.p_row[1], "z_m": f.p_row[2], "stop": f.seen_at_stop,
+            }  # fmt: skip
+            for p in PHASES[1:]:
+                row[f"{p.value}_s"] = rec.phase_s.get(p.value, 0.0)
+            rows.append(row)
+        for f in self.planner.fruits:
+            if f.status == "skipped" and not any(r.fruit == f.id for r in recs):
+                rows.append({"fruit": f.id, "arm": -1 if f.arm is None else f.arm, "outcome": "skipped",
+                             "reason": f.reason, "attempts": 0, "x_m": f.p_row[0], "y_m": f.p_row[1],
+                             "z_m": f.p_row[2], "stop": f.seen_at_stop})  # fmt: skip
+        return rows
+
+    def _metrics(self, records: list[dict[str, Any]], sim_t: float, wall: float) -> dict[str, Any]:
+        in_bin = self._in_bin()
+        attached = self.breaker.attached(self.data)
+        held = {r.cup.holding for r in self.arms if r.cup.holding is not None}
+        off_stem = [i for i in range(len(attached)) if not attached[i]]
+        dropped = [i for i in off_stem if i not in in_bin and i not in held]
+        tried = [r for r in records if r["attempts"] > 0]
+        harvested_rows = [r for r in records if r["outcome"] == "harvested"]
+        failures: Counter[str] = Counter()
+        for rig in self.arms:
+            for _, _, _, what, detail in rig.agent.events:
+                if what == "failed":
+                    failures[detail] += 1
+        skipped: Counter[str] = Counter(r["reason"] for r in records if r["outcome"] == "skipped")
+        reachable = len(tried)
+        cycle = [r["cycle_s"] for r in harvested_rows]
+        per_arm = {
+            f"arm{k}": {
+                "harvested": sum(r["arm"] == k for r in harvested_rows),
+                "cycle_time_s_mean": float(np.mean([r["cycle_s"] for r in harvested_rows if r["arm"] == k]))
+                if any(r["arm"] == k for r in harvested_rows) else None,
+            }
+            for k in range(2)
+        }  # fmt: skip
+        col = self.collisions.summary()
+        return {
+            "apples_in_row": len(self.orchard.apples),
+            "apples_detected": len(self.planner.fruits),
+            "apples_reachable": reachable,
+            "apples_unreachable": sum(r["attempts"] == 0 and r["reason"] == "unreachable" for r in records),
+            "apples_harvested": len(in_bin),
+            "apples_reported_harvested": len(harvested_rows),
+            "success_rate": len(in_bin) / reachable if reachable else 0.0,
+            "cycle_time_s_mean": float(np.mean(cycle)) if cycle else None,
+            "cycle_time_s_median": float(np.median(cycle)) if cycle else None,
+            "throughput_s_per_apple": sim_t / len(in_bin) if in_bin else None,
+            "approach_rms_px_mean": float(np.nanmean([r["approach_rms_px"] for r in harvested_rows]))
+            if harvested_rows else None,
+            "failures": dict(failures),
+            "skipped": dict(skipped),
+            "dropped_outside_bin": len(dropped),
+            "collisions": {k: v for k, v in col.items() if k != "min_arm_arm_distance_m"},
+            "collisions_total": int(sum(v for k, v in col.items() if k != "min_arm_arm_distance_m")),
+            "min_arm_arm_distance_m": col["min_arm_arm_distance_m"],
+            "seal_losses": sum(r.cup.seal_losses for r in self.arms),
+            "per_arm": per_arm,
+            "stops": self.stop + 1,
+            "detections_per_stop": self.detections_per_stop,
+            "episode_sim_s": sim_t,
+            "finished": self.mode == "done",
+            "wall_time_s": wall,
+            "realtime_factor": sim_t / wall if wall > 0 else None,
+        }  # fmt: skip
+
+
+def run_harvest(
+    cfg: HarvestConfig,
+    progress: Callable[[float], None] | None = None,
+    video: Path | None = None,
+    video_fps: float = 10.0,
+) -> HarvestResult:
+    """Build and run one episode; ``video`` writes an mp4 of the chase camera and the arms' cameras."""
+    ep = HarvestEpisode(cfg)
+    recorder = None
+    if video is not None:
+        from harvestvs.experiments.video import HarvestVideo
+
+        recorder = HarvestVideo(ep.orchard, Path(video), fps=video_fps)
+    try:
+        return ep.run(progress, recorder, max(1, round(1.0 / (video_fps * cfg.gains.dt))))
+    finally:
+        ep.close()
+        if recorder is not None:
+            recorder.close()
+
+
+__all__ = ["HarvestConfig", "HarvestEpisode", "HarvestResult", "harvest_scene", "run_harvest"]

@@ -1,0 +1,396 @@
+"""One arm's pick cycle as a phase machine (no MuJoCo: it sees joints, frames and the cup's vacuum sensor).
+
+    idle -> view -> approach -> grasp -> pull -> place -> release -> idle
+             ^________ retry (missed grasp, lost seal, lost target, no convergence) ____|
+
+- **view**: a joint move that puts the eye-in-hand camera ``view_distance`` in front of the fruit's
+  estimated position (from the fixed camera, through the estimated calibration);
+- **approach**: the visual servo (hybrid or reference controller, its estimator fed by the camera frames)
+  along an :class:`~harvestvs.servo.trajectories.ApproachSpiral` from where the fruit is first seen to the
+  *grasp image* (the markers' centroid on the tool axis at ``approach_depth_mm``, through the estimated
+  camera); converged when the RMS image error stays below ``approach_tol_px``;
+- **grasp**: vacuum on, a blind move along the tool axis by the distance the last image says, plus
+  ``grasp_overshoot``; it stops when the vacuum sensor reports a seal, and misses when the move ends without;
+- **pull**: back along the tool axis by ``pull_distance``; the stem let go when the flange follows the pull
+  to ``pull_tol`` with the seal held; a lost seal means the stem held harder than the cup;
+- **place**: a joint move to the arm's drop pose above the bin (cup down), **release**: vacuum off.
+
+Adaptation of the visual servo runs in the approach only (frozen elsewhere, the controller kept: its
+estimates carry over from fruit to fruit). Every fruit has a time budget; every failure is an event with
+a reason, and the machine always returns to idle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from harvestvs.estimation.estimator import Estimator
+from harvestvs.estimation.frames import Frame
+from harvestvs.harvest.config import PickConfig
+from harvestvs.harvest.motion import JointPath, JointTracker, hold_at
+from harvestvs.harvest.reach import VIEW_POSTURE, aim_camera, along_tool, flange_pose
+from harvestvs.robot.tool import SUCTION_CUP, SuctionCupTool
+from harvestvs.servo.controller import HybridController, ReferenceController
+from harvestvs.servo.estimates import Calibration
+from harvestvs.servo.trajectories import ApproachSpiral, TabulatedTrajectory
+from harvestvs.transforms import Array
+
+
+class Phase(StrEnum):
+    """The phases of a pick cycle (module docstring)."""
+
+    IDLE = "idle"
+    VIEW = "view"
+    APPROACH = "approach"
+    GRASP = "grasp"
+    PULL = "pull"
+    PLACE = "place"
+    RELEASE = "release"
+
+
+PHASES = tuple(Phase)
+
+
+@dataclass(frozen=True)
+class Target:
+    """A fruit handed to an arm: planner id and estimated centre ``p_b`` (3,) [m] in that arm's base frame."""
+
+    id: int
+    p_b: Array
+
+
+@dataclass(frozen=True)
+class ArmInput:
+    """What the arm's machine sees at time ``t`` [s]: joints (6,), the camera frame that arrived now (or None),
+    and the cup's vacuum sensor."""
+
+    t: float
+    q: Array
+    dq: Array
+    frame: Frame | None
+    holding: bool
+
+
+@dataclass(frozen=True)
+class ArmOutput:
+    """Joint torques (6,) [N m], the vacuum command, and the image error of the approach [px] (NaN elsewhere)."""
+
+    tau: Array
+    vacuum: bool
+    image_error_px: float = float("nan")
+
+
+@dataclass
+class PickRecord:
+    """How one fruit went for this arm: outcome ``harvested`` / ``skipped``, the reason, attempts and timing [s]."""
+
+    fruit: int
+    arm: int
+    t_start: float
+    outcome: str = ""
+    reason: str = ""
+    attempts: int = 0
+    t_end: float = float("nan")
+    phase_s: dict[str, float] = field(default_factory=dict)
+    approach_rms_px: float = float("nan")
+
+
+EstimatorFactory = Callable[[], Estimator]
+
+
+class PickAgent:
+    """The phase machine of arm ``arm`` (module docstring).
+
+    ``controller``: the arm's visual servo (kept across fruit); ``calibration``: what the arm believes about
+    its cameras; ``new_estimator``: a fresh camera estimator per approach; ``q_place``: the drop pose
+    above the bin; ``dt``: control period [s].
+    """
+
+    def __init__(
+        self,
+        arm: int,
+        controller: HybridController | ReferenceController,
+        calibration: Calibration,
+        new_estimator: EstimatorFactory,
+        cfg: PickConfig,
+        q_place: Array,
+        dt: float,
+        tool: SuctionCupTool = SUCTION_CUP,
+    ) -> None:
+        self.arm = arm
+        self.ctrl = controller
+        self.cal = calibration
+        self.new_estimator = new_estimator
+        self.cfg = cfg
+        self.q_place = np.asarray(q_place, float)
+        self.dt = dt
+        self.tool = tool
+        self.tracker = JointTracker(controller.dynamic.theta)
+        self.phase = Phase.IDLE
+        self.target: Target | None = None
+        self.record: PickRecord | None = None
+        self.records: list[PickRecord] = []
+        self.events: list[tuple[float, int, int, str, str]] = []
+        """``(t, arm, fruit, event, detail)`` in order."""
+        self._path: JointPath | None = None
+        self._t_phase = 0.0
+        self._estimator: Estimator | None = None
+        self._traj: TabulatedTrajectory | None = None
+        self._t_traj = 0.0
+        self._dy_hat: Array | None = None
+        self._last_valid = 0.0
+        self._err_sq: list[float] = []
+        self._vacuum = False
+        self._pull_end: Array | None = None
+        self._q_hold: Array | None = None
+        self.ctrl.adapt = False
+
+    # -- bookkeeping -------------------------------------------------------------------------------
+    @property
+    def busy(self) -> bool:
+        return self.phase is not Phase.IDLE
+
+    @property
+    def sensing(self) -> bool:
+        """Whether the machine wants camera frames of its target now (the approach)."""
+        return self.phase is Phase.APPROACH
+
+    def _event(self, t: float, what: str, detail: str = "") -> None:
+        fid = -1 if self.target is None else self.target.id
+        self.events.append((t, self.arm, fid, what, detail))
+
+    def _enter(self, phase: Phase, t: float, path: JointPath | None = None) -> None:
+        if self.record is not None and self.phase is not Phase.IDLE:
+            key = self.phase.value
+            self.record.phase_s[key] = self.record.phase_s.get(key, 0.0) + (t - self._t_phase)
+        self.phase, self._t_phase, self._path = phase, t, path
+        self.ctrl.adapt = phase is Phase.APPROACH and self.ctrl.cfg.adapt
+
+    def assign(self, target: Target, t: float, q: Array) -> str | None:
+        """Start on ``target`` from joint state ``q``; returns None, or the reason it cannot (then nothing starts)."""
+        if self.busy:
+            raise RuntimeError(f"arm {self.arm} is busy ({self.phase.value}); wait until it is idle")
+        q_view = aim_camera(target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
+        if q_view is None:
+            return "unreachable"
+        # the lip must reach the fruit's front too (the blind move's end), along the view direction
+        lip = target.p_b - np.array([0.0, self.cfg.fruit_radius, 0.0])
+        if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view) is None:
+            return "unreachable"
+        self.target = target
+        self.record = PickRecord(target.id, self.arm, t)
+        self._event(t, "assigned")
+        return self._start_attempt(t, q)
+
+    def _start_attempt(self, t: float, q: Array) -> str | None:
+        assert self.target is not None and self.record is not None
+        q_view = aim_camera(self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
+        if q_view is None:
+            self._finish(t, "skipped", "unreachable")
+            return "unreachable"
+        self.record.attempts += 1
+        self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_view]), t, self.cfg.joint_speed))
+        return None
+
+    def _fail(self, t: float, q: Array, reason: str) -> None:
+        """A failed attempt: retry from the view pose while attempts remain, else skip the fruit."""
+        assert self.record is not None
+        self._event(t, "failed", reason)
+        self._vacuum = False
+        if self.record.attempts <= self.cfg.retries and t - self.record.t_start < self.cfg.apple_budget_s:
+            if self._start_attempt(t, q) is not None:  # could not even plan the view again: skipped
+                self._go_home(t, q)
+            return
+        self._finish(t, "skipped", reason)
+        self._go_home(t, q)
+
+    def _finish(self, t: float, outcome: str, reason: str = "") -> None:
+        assert self.record is not None
+        if self.phase is not Phase.IDLE:
+            self._enter(self.phase, t, self._path)  # close the phase's time
+        self.record.outcome, self.record.reason, self.record.t_end = outcome, reason, t
+        self._event(t, outcome, reason)
+        self.records.append(self.record)
+        self.record = None
+
+    def home(self, t: float, q: Array) -> None:
+        """Move (idle) from joint state ``q`` to the drop pose, which is also where the arm waits."""
+        self._go_home(t, q)
+
+    def _go_home(self, t: float, q: Array) -> None:
+        self._vacuum = False
+        self._enter(Phase.IDLE, t, JointPath.plan(np.vstack([q, self.q_place]), t, self.cfg.joint_speed))
+        self.target = None
+
+    # -- control ---------------------------------------------------------------------------------
+    def _track(self, inp: ArmInput) -> Array:
+        if self._path is None:
+            self._path = hold_at(inp.q, inp.t)
+        return self.tracker(self._path, inp.t, inp.q, inp.dq)
+
+    def step(self, inp: ArmInput) -> ArmOutput:
+        """One control step: the phase's controller, and the phase transitions."""
+        t, q = inp.t, inp.q
+        rec = self.record
+        if (
+            rec is not None
+            and self.phase in (Phase.VIEW, Phase.APPROACH, Phase.GRASP)
+            and (t - rec.t_start > self.cfg.apple_budget_s)
+        ):
+            self._event(t, "failed", "time_budget")
+            self._finish(t, "skipped", "time_budget")
+            self._go_home(t, q)
+        handler = {
+            Phase.IDLE: self._idle,
+            Phase.VIEW: self._view,
+            Phase.APPROACH: self._approach,
+            Phase.GRASP: self._grasp,
+            Phase.PULL: self._pull,
+            Phase.PLACE: self._place,
+            Phase.RELEASE: self._release,
+        }[self.phase]
+        return handler(inp)
+
+    def _idle(self, inp: ArmInput) -> ArmOutput:
+        return ArmOutput(self._track(inp), False)
+
+    def _view(self, inp: ArmInput) -> ArmOutput:
+        tau = self._track(inp)
+        assert self._path is not None
+        if self._path.done(inp.t) and inp.t - self._path.t_end > 0.15:
+            self._estimator = self.new_estimator()
+            self.ctrl.reset()
+            self._traj, self._dy_hat, self._err_sq = None, None, []
+            self._last_valid = inp.t
+            self._q_hold = inp.q.copy()
+            self._enter(Phase.APPROACH, inp.t, hold_at(inp.q, inp.t))
+            self._event(inp.t, "approach")
+        return ArmOutput(tau, False)
+
+    def _goal_cam(self) -> Array:
+        """The grasp image's 3-D point in the *estimated* camera frame: on the tool axis at the approach depth."""
+        T_e_c = np.asarray(self.cal.eih.T_parent_cam)
+        R, p = T_e_c[:3, :3], T_e_c[:3, 3]
+        z_c = self.cfg.approach_depth_mm / self.cal.eih.depth_scale  # [m]
+        # a point (0, 0, s) of the flange in the camera: R^T ((0,0,s) - p); pick s so its z is z_c
+        s = (z_c + (R.T @ p)[2]) / R.T[2, 2]
+        return R.T @ (np.array([0.0, 0.0, s]) - p)
+
+    def _approach(self, inp: ArmInput) -> ArmOutput:
+        assert self._estimator is not None
+        t, cfg = inp.t, self.cfg
+        obs = self._estimator.update(t, inp.q, inp.dq, inp.frame, self._dy_hat)
+        if obs.valid:
+            self._last_valid = t
+        if self._traj is None:
+            if obs.valid:
+                traj = ApproachSpiral.from_image(
+                    self.cal.eih, obs.y, self._goal_cam(), cfg.approach_s, cfg.spiral_radius_px, cfg.spiral_period_s
+                )
+                span = cfg.approach_s + cfg.approach_settle_s + 1.0
+                self._traj = TabulatedTrajectory.sample(traj, self.dt, span)
+                self._t_traj = t
+            elif t - self._t_phase > cfg.lost_s:
+                self._fail(t, inp.q, "not_in_view")
+                return ArmOutput(self._track(inp), False)
+            else:
+                return ArmOutput(self._track(inp), False)
+        ref = self._traj(t - self._t_traj)
+        cmd = self.ctrl.step(obs, ref)
+        self._dy_hat = cmd.diag.dy_hat
+        err = float("nan")
+        if obs.valid:
+            e = np.asarray(obs.y) - ref.y
+            err = float(np.sqrt(np.mean(np.r_[e[0::3], e[1::3]] ** 2)))
+        t_rel = t - self._t_traj
+        if t - self._last_valid > cfg.lost_s:
+            self._fail(t, inp.q, "lost_from_view")
+        elif t_rel >= cfg.approach_s and np.isfinite(err) and err < cfg.approach_tol_px:
+            self._err_sq.append(err**2)
+            self._begin_grasp(t, inp.q, obs.y)
+        elif t_rel >= cfg.approach_s + cfg.approach_settle_s:
+            self._fail(t, inp.q, "approach_not_converged")
+        if np.isfinite(err) and t_rel <= cfg.approach_s:
+            self._err_sq.append(err**2)
+        return ArmOutput(cmd.tau, False, err)
+
+    def _begin_grasp(self, t: float, q: Array, y: Array) -> None:
+        assert self.record is not None
+        self.record.approach_rms_px = float(np.sqrt(np.mean(self._err_sq))) if self._err_sq else float("nan")
+        # how far the lip must go: the markers' centroid along the flange z (the markers sit 45 deg off the
+        # fruit's axis, so their centroid is 0.71 r in front of its centre and 0.29 r behind its front), minus
+        # the lip; the move may go on by the overshoot
+        x_c = self.cal.eih.back_project(np.asarray(y, float).reshape(3, 3)).mean(axis=0)
+        T_e_c = np.asarray(self.cal.eih.T_parent_cam)
+        z_e = float((T_e_c[:3, :3] @ x_c + T_e_c[:3, 3])[2])
+        expected = z_e - (1.0 - np.cos(np.pi / 4)) * self.cfg.fruit_radius - self.tool.length
+        travel = expected + self.cfg.grasp_overshoot
+        path = along_tool(q, travel, self.tool.T_flange_lip, min_length=expected) if expected > 0 else None
+        if path is None:
+            self._fail(t, q, "grasp_unreachable")
+            return
+        self._vacuum = True
+        self._event(t, "grasp", f"travel {travel:.3f} m")
+        length = travel * (len(path) - 1) / max(1, int(np.ceil(abs(travel) / 0.01)))  # the reachable part
+        self._enter(Phase.GRASP, t, JointPath(path, t, max(0.3, length / self.cfg.grasp_speed)))
+
+    def _grasp(self, inp: ArmInput) -> ArmOutput:
+        t, q = inp.t, inp.q
+        if inp.holding:
+            self._event(t, "sealed")
+            path = along_tool(q, -self.cfg.pull_distance, self.tool.T_flange_lip)
+            if path is None:
+                self._fail(t, q, "pull_unreachable")
+                return ArmOutput(self._track(inp), self._vacuum)
+            self._pull_end = path[-1]
+            self._enter(Phase.PULL, t, JointPath(path, t, self.cfg.pull_s))
+        else:
+            assert self._path is not None
+            if self._path.done(t) and t - self._path.t_end > 0.2:
+                self._fail(t, q, "missed_grasp")
+        return ArmOutput(self._track(inp), self._vacuum)
+
+    def _pull(self, inp: ArmInput) -> ArmOutput:
+        t, q = inp.t, inp.q
+        tau = self._track(inp)
+        assert self._path is not None and self._pull_end is not None
+        if not inp.holding:
+            self._fail(t, q, "seal_lost")
+            return ArmOutput(tau, self._vacuum)
+        if self._path.done(t):
+            gap = float(np.linalg.norm(flange_pose(q)[:3, 3] - flange_pose(self._pull_end)[:3, 3]))
+            if gap < self.cfg.pull_tol:
+                self._event(t, "detached")
+                self._enter(Phase.PLACE, t, JointPath.plan(np.vstack([q, self.q_place]), t, self.cfg.joint_speed))
+            elif t - self._path.t_end > 1.0:
+                self._vacuum = False
+                self._event(t, "failed", "stem_will_not_release")
+                assert self.record is not None
+                self._finish(t, "skipped", "stem_will_not_release")
+                self._go_home(t, q)
+        return ArmOutput(tau, self._vacuum)
+
+    def _place(self, inp: ArmInput) -> ArmOutput:
+        tau = self._track(inp)
+        assert self._path is not None
+        if not inp.holding:
+            self._event(inp.t, "dropped")
+            self._finish(inp.t, "skipped", "dropped")
+            self._go_home(inp.t, inp.q)
+            return ArmOutput(tau, False)
+        if self._path.done(inp.t) and inp.t - self._path.t_end > 0.1:
+            self._vacuum = False
+            self._enter(Phase.RELEASE, inp.t, self._path)
+        return ArmOutput(tau, self._vacuum)
+
+    def _release(self, inp: ArmInput) -> ArmOutput:
+        tau = self._track(inp)
+        if inp.t - self._t_phase >= self.cfg.release_s:
+            self._finish(inp.t, "harvested")
+            self.phase = Phase.IDLE
+            self.target = None
+        return ArmOutput(tau, False)

@@ -1,0 +1,62 @@
+"""What a pick cycle does and how long it may take: one frozen dataclass (SI units, seconds, pixels)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from harvestvs.validation import FieldError, bounded, check_fields
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    """One arm's phase machine (:mod:`harvestvs.harvest.agent`): search -> view -> approach -> grasp -> detach ->
+    place -> release, with its limits and retries."""
+
+    view_distance: float = bounded(0.42, ge=0.15, le=1.5)
+    """Eye-in-hand camera to the fruit at the start of the approach [m]."""
+    joint_speed: float = bounded(2.2, gt=0, le=3.0)
+    """Peak joint speed of point-to-point moves [rad/s] (the UR5 allows pi)."""
+    approach_s: float = bounded(3.0, gt=0, le=60)
+    """Duration of the visual approach [s] (the desired image converges to the grasp image)."""
+    spiral_radius_px: float = bounded(12.0, ge=0, le=200)
+    """Radius of the approach spiral at its start [px] (shrinks to 0)."""
+    spiral_period_s: float = bounded(1.5, gt=0, le=60)
+    """Time per turn of the approach spiral [s]."""
+    approach_depth_mm: float = bounded(320.0, ge=100, le=1000)
+    """Depth of the markers' centroid in the eye-in-hand camera at the end of the approach [mm]."""
+    approach_tol_px: float = bounded(8.0, gt=0, le=200)
+    """RMS image error [px] below which the approach has converged."""
+    approach_settle_s: float = bounded(1.5, ge=0, le=60)
+    """Extra time after ``approach_s`` for the error to fall below ``approach_tol_px`` [s]."""
+    lost_s: float = bounded(0.5, gt=0, le=10)
+    """A target out of view for this long [s] during the approach is lost."""
+    grasp_speed: float = bounded(0.28, gt=0, le=1.0)
+    """Mean speed of the blind final move along the tool axis [m/s]."""
+    grasp_overshoot: float = bounded(0.07, ge=0, le=0.2)
+    """How far past the expected fruit surface [m] the final move may go before the grasp counts as missed."""
+    pull_distance: float = bounded(0.12, gt=0, le=0.5)
+    """Pull-back along the tool axis after the seal [m]."""
+    pull_s: float = bounded(0.7, gt=0, le=10)
+    """Duration of the pull [s]."""
+    pull_tol: float = bounded(0.02, gt=0, le=0.2)
+    """At the end of the pull, the flange within this of its target [m] means the stem let go."""
+    release_s: float = bounded(0.25, gt=0, le=5)
+    """Time with the vacuum off over the bin before the next move [s]."""
+    retries: int = bounded(1, ge=0, le=5)
+    """Attempts per fruit after the first (a missed grasp, a lost seal, a lost target)."""
+    apple_budget_s: float = bounded(25.0, gt=0, le=600)
+    """Time limit per fruit [s] from the start of its view move; past it the fruit is skipped."""
+    min_separation: float = bounded(0.45, ge=0, le=2)
+    """Targets of the two arms at the same time stay this far apart along the row [m] (no arm-arm collisions)."""
+    fruit_radius: float = bounded(0.04, gt=0, le=0.2)
+    """Expected fruit radius [m]: where the fruit's front is relative to its markers (the grasp's expected contact)
+    and to its centre (the reach check)."""
+    place_height: float = bounded(0.33, gt=0, le=1.0)
+    """Flange height above the bin floor when releasing [m] (the cup points down)."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.approach_depth_mm / 1000.0 >= self.view_distance:
+            raise FieldError(
+                "PickConfig", "approach_depth_mm", f"must end nearer than view_distance ({self.view_distance} m)"
+            )

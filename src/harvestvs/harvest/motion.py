@@ -1,0 +1,97 @@
+"""Joint-space moves between the visual phases, and the torque law that follows them (no MuJoCo).
+
+A :class:`JointPath` runs through joint waypoints (piecewise linear in the path parameter ``s``) with the
+quintic time scaling ``s(t / T)``; ``T`` keeps every joint's peak speed at most ``joint_speed``.
+:class:`JointTracker` follows it with the Slotine-Li law on the arm's *estimated* dynamics (the same
+``Y_d theta_d_hat`` the visual servo uses, spec section 4)::
+
+    q_dot_r = q_dot_d - Lam (q - q_d),   q_ddot_r = q_ddot_d - Lam (q_dot - q_dot_d)
+    s = q_dot - q_dot_r,                 tau = Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d_hat - K s
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvestvs.robot.dynamics import DynamicsRegressor
+from harvestvs.robot.params import UR5
+from harvestvs.transforms import Array
+
+QUINTIC_PEAK = 1.875
+"""Peak of ``ds/dtau`` for the quintic smooth step."""
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """Waypoints ``q`` (n, 6) [rad] from ``t0`` [s] over ``duration`` [s] (see the module docstring)."""
+
+    waypoints: Array
+    t0: float
+    duration: float
+
+    @classmethod
+    def plan(cls, waypoints: Array, t0: float, joint_speed: float, min_duration: float = 0.3) -> JointPath:
+        """A path through ``waypoints`` (n, 6) timed so no joint exceeds ``joint_speed`` [rad/s]."""
+        w = np.atleast_2d(np.asarray(waypoints, float))
+        if w.shape[1] != 6 or not np.all(np.isfinite(w)):
+            raise ValueError(f"waypoints must be finite (n, 6) joint angles, got shape {w.shape}")
+        if len(w) == 1:
+            w = np.vstack([w, w])
+        n_seg = len(w) - 1
+        slope = np.max(np.abs(np.diff(w, axis=0))) * n_seg  # max |dq/ds|
+        return cls(w, t0, max(min_duration, QUINTIC_PEAK * slope / joint_speed))
+
+    @property
+    def end(self) -> Array:
+        return self.waypoints[-1]
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + self.duration
+
+    def done(self, t: float) -> bool:
+        return t >= self.t_end - 1e-9
+
+    def __call__(self, t: float) -> tuple[Array, Array, Array]:
+        """``q_d, q_dot_d, q_ddot_d`` (6,) at time ``t`` [s]."""
+        T = self.duration
+        tau = float(np.clip((t - self.t0) / T, 0.0, 1.0))
+        inside = 0.0 < tau < 1.0
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T if inside else 0.0
+        dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2 if inside else 0.0
+        n_seg = len(self.waypoints) - 1
+        x = s * n_seg
+        i = min(int(x), n_seg - 1)
+        slope = (self.waypoints[i + 1] - self.waypoints[i]) * n_seg
+        q = self.waypoints[i] + (s - i / n_seg) * slope
+        return q, slope * ds, slope * dds
+
+
+def hold_at(q: Array, t: float) -> JointPath:
+    """A path that stays at ``q``."""
+    return JointPath(np.vstack([q, q]), t, 1e-3)
+
+
+class JointTracker:
+    """Torques that follow a :class:`JointPath` on the estimated dynamics ``theta_d`` (module docstring).
+
+    ``theta_d`` is read at every call (the visual servo's dynamic estimate, shared); ``Lam`` [1/s] and
+    ``K`` [N m s/rad] the gains; torques saturate at the UR5 ratings.
+    """
+
+    def __init__(self, theta_d: Array, lam: float = 10.0, K: tuple[float, ...] = (80, 80, 60, 10, 10, 6)) -> None:
+        self.Yd = DynamicsRegressor(UR5)
+        self.theta_d = theta_d
+        self.lam = lam
+        self.K = np.asarray(K, float)
+        self.lim = np.asarray(UR5.torque_limit, float)
+
+    def __call__(self, path: JointPath, t: float, q: Array, dq: Array) -> Array:
+        q_d, dq_d, ddq_d = path(t)
+        dq_r = dq_d - self.lam * (q - q_d)
+        ddq_r = ddq_d - self.lam * (dq - dq_d)
+        tau = self.Yd(q, dq, dq_r, ddq_r) @ self.theta_d - self.K * (dq - dq_r)
+        return np.clip(tau, -self.lim, self.lim)

@@ -1,0 +1,148 @@
+"""The harvesting gear in the twin: suction cup (seal on touch only, leaks under sustained overload), the bin,
+stem breaking with extra welds, and the collision monitor."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from harvestvs.experiments.harvest import harvest_scene
+from harvestvs.sim.apples import StemBreaker
+from harvestvs.sim.collisions import CollisionMonitor
+from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.gripper import SEAL_LEAK_S, SuctionCup
+from harvestvs.sim.scene import BinInfo, build_orchard
+from harvestvs.validation import FieldError
+
+
+@pytest.fixture(scope="module")
+def orchard():
+    return build_orchard(replace(harvest_scene(), n_trees=2, base_xy=(0.0, -1.0), fixed_cam_target=(0.0, 0.0, 0.9)))
+
+
+def _seal_rows(data, cup):
+    eq = cup.welds[cup.holding]
+    return np.flatnonzero(
+        (data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (data.efc_id[: data.nefc] == eq)
+    )
+
+
+def _touch(orchard, data, cup, apple=0):
+    """Put the apple 1 mm into the cup's lip, on its axis (teleport the free apple, nothing else)."""
+    m = orchard.model
+    flange = data.site(orchard.arms[cup.arm].flange)
+    axis = flange.xmat.reshape(3, 3)[:, 2]
+    body = orchard.apples[apple].body
+    adr = m.joint(f"{body}_free").qposadr[0]
+    data.qpos[adr : adr + 3] = flange.xpos + (0.06 + orchard.apples[apple].shape.radius) * axis
+    geom = next(g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body(body).id and m.geom_contype[g])
+    for _ in range(3):
+        mujoco.mj_forward(m, data)
+        gap = mujoco.mj_geomDistance(m, data, cup.cup_geom, geom, 0.5, np.zeros(6))
+        data.qpos[adr : adr + 3] -= (gap + 0.001) * axis
+    mujoco.mj_forward(m, data)
+
+
+def test_default_scene_has_no_harvest_gear():
+    o = build_orchard(SceneConfig(n_trees=1, apples_per_tree=2))
+    assert o.cups is None and o.bin is None and o.model.neq == len(o.apples)
+    with pytest.raises(ValueError, match="suction_cup"):
+        SuctionCup(o, 1)
+    with pytest.raises(FieldError, match="end_effector"):
+        SceneConfig(end_effector="gripper")  # type: ignore[arg-type]
+
+
+def test_the_cup_seals_only_on_touch_without_a_jump_and_releases(orchard):
+    data = orchard.make_data()
+    cup = SuctionCup(orchard, 1)
+    cup.set_vacuum(data, True)
+    mujoco.mj_forward(orchard.model, data)
+    assert cup.update(data) is None and cup.holding is None  # vacuum on, nothing touching: no seal
+    _touch(orchard, data, cup)
+    assert cup.update(data) == "sealed" and cup.holding == 0
+    mujoco.mj_forward(orchard.model, data)
+    rows = _seal_rows(data, cup)
+    assert len(rows) == 6
+    np.testing.assert_allclose(data.efc_pos[rows], 0.0, atol=1e-9)  # made where the apple is: no teleporting
+    bits = (orchard.model.geom_contype[cup.cup_geom], orchard.model.geom_conaffinity[cup.cup_geom])
+    cup.set_vacuum(data, False)
+    assert cup.holding is None and not data.eq_active[cup.welds[0]]
+    assert (orchard.model.geom_contype[cup.cup_geom], orchard.model.geom_conaffinity[cup.cup_geom]) != bits
+    assert (
+        tuple(int(b) for b in (orchard.model.geom_contype[cup.cup_geom], orchard.model.geom_conaffinity[cup.cup_geom]))
+        == cup._bits
+    )
+
+
+def test_the_seal_leaks_under_sustained_overload_not_under_an_impulse(orchard):
+    data = orchard.make_data()
+    cup = SuctionCup(orchard, 1)
+    cup.set_vacuum(data, True)
+    _touch(orchard, data, cup)
+    cup.update(data)
+    cup.threshold = -1.0  # every force overloads it
+    data.time = 1.0
+    assert cup.update(data) is None and cup.holding == 0  # the first overloaded step: still sealed
+    data.time = 1.0 + 0.5 * SEAL_LEAK_S
+    assert cup.update(data) is None and cup.holding == 0
+    data.time = 1.0 + SEAL_LEAK_S
+    assert cup.update(data) == "seal_lost" and cup.holding is None and cup.seal_losses == 1
+
+
+def test_stem_breaker_fast_path_with_suction_welds(orchard):
+    data = orchard.make_data()
+    br = StemBreaker(orchard)
+    for _ in range(50):
+        mujoco.mj_step(orchard.model, data)
+    cup = SuctionCup(orchard, 0)
+    cup.set_vacuum(data, True)
+    _touch(orchard, data, cup, apple=1)
+    cup.update(data)
+    mujoco.mj_step(orchard.model, data)
+    fast = br._fast_forces(data)
+    assert fast is not None
+    np.testing.assert_allclose(fast, br._general_forces(data), atol=1e-9)
+    assert fast[1] > 0  # the touched apple's stem carries its weight
+
+
+def test_bin_contains():
+    b = BinInfo()
+    assert b.contains(np.array(b.centre) + np.array([0.1, 0.0, 0.05]))
+    assert not b.contains(np.array(b.centre) + np.array([0.0, 0.2, 0.05]))
+    assert not b.contains(np.array(b.centre) + np.array([0.0, 0.0, -0.05]))
+
+
+def test_collision_monitor_counts_wall_contacts_and_arm_arm(orchard):
+    m = orchard.model
+    data = orchard.make_data()
+    mon = CollisionMonitor(orchard)
+    mon.update(data, 0.0)
+    assert sum(mon.counts.values()) == 0 and mon.min_arm_arm > 0
+    # the base driven into the row: the arms hit the wall's structure
+    data.qpos[m.joint("base_y").qposadr[0]] = 0.75
+    mujoco.mj_forward(m, data)
+    mon.update(data, 0.1)
+    assert sum(v for k, v in mon.counts.items() if k != "arm_arm") > 0
+    # both arms stretched toward each other: they overlap
+    data = orchard.make_data()
+    for k, q1 in ((0, np.pi), (1, 0.0)):
+        names = orchard.arms[k]
+        for i, q in enumerate([q1, 0.0, 0.0, 0.0, 0.0, 0.0]):
+            data.qpos[m.joint(names.joint(i)).qposadr[0]] = q
+    mujoco.mj_forward(m, data)
+    mon2 = CollisionMonitor(orchard)
+    mon2.update(data, 0.0)
+    mon2.update(data, 0.01)
+    assert mon2.counts["arm_arm"] == 1 and mon2.min_arm_arm < 0  # one contact episode, counted once
+
+
+def test_eih_pitch_turns_the_optical_axis_toward_the_tool_axis():
+    d = 0.3
+    pitch = float(np.degrees(np.arctan(0.065 / d)))
+    o = build_orchard(SceneConfig(n_trees=1, apples_per_tree=1, eih_pitch_deg=pitch))
+    cam = o.camera("right_eih_cam").model
+    p = np.linalg.inv(cam.T_parent_cam) @ np.array([0.0, 0.0, 0.025 + d, 1.0])  # on the tool axis
+    np.testing.assert_allclose(cam.project(p[:3])[:2], [cam.intrinsics.u0, cam.intrinsics.v0], atol=1e-6)

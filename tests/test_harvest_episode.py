@@ -1,0 +1,178 @@
+"""Harvest episodes in the twin: a pick cycle that really ends in the bin, failures that are handled and
+logged, the run directory of ``harvestvs harvest``, and every harvest config key reaching the episode."""
+
+from __future__ import annotations
+
+import csv
+import json
+from functools import cache
+from typing import Any
+
+import numpy as np
+import pytest
+
+from config_leaves import leaves
+from harvestvs.cli import main
+from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
+from harvestvs.experiments.harvest import HarvestConfig, HarvestEpisode, HarvestResult, run_harvest
+from harvestvs.servo.estimates import Uncertainty
+
+pytestmark = pytest.mark.slow
+
+SHORT = {"stops": 1, "max_duration": 8.0}
+"""One stop, long enough for each arm's first pick cycle (~7 s)."""
+
+
+def _cfg(overrides: dict[str, Any]) -> HarvestConfig:
+    return from_dict(HarvestConfig, apply_overrides({}, [f"{k}={json.dumps(v)}" for k, v in overrides.items()]))
+
+
+@cache
+def _run(key: str) -> HarvestResult:
+    return run_harvest(_cfg(json.loads(key)))
+
+
+def run(overrides: dict[str, Any]) -> HarvestResult:
+    return _run(json.dumps(overrides, sort_keys=True))
+
+
+def test_a_pick_cycle_ends_with_the_apple_in_the_bin():
+    res = run(SHORT)
+    m = res.metrics
+    assert m["apples_harvested"] >= 2 and m["apples_reported_harvested"] == m["apples_harvested"]
+    assert m["collisions"]["arm_arm"] == 0 and m["collisions"]["arm_wire"] == 0 and m["dropped_outside_bin"] == 0
+    done = [r for r in res.records if r["outcome"] == "harvested"]
+    assert {r["arm"] for r in done} == {0, 1}  # both arms picked
+    for arm in (0, 1):
+        seq = [e[3] for e in res.events if e[1] == arm]
+        i = seq.index("assigned")
+        assert seq[i : i + 6] == ["assigned", "approach", "grasp", "sealed", "detached", "harvested"]
+    assert all(0 < r["cycle_s"] < 10 and r["approach_rms_px"] < 5 for r in done)
+
+
+def test_stems_that_never_release_are_skipped_and_the_episode_ends():
+    res = run(SHORT | {"max_duration": 30.0, "scene.detach_force": 5000.0, "scene.suction_force": 5000.0})
+    m = res.metrics
+    assert m["apples_harvested"] == 0 and m["failures"].get("stem_will_not_release", 0) >= 2
+    assert m["finished"] and m["episode_sim_s"] < 30.0  # it did not hang on them
+
+
+def test_a_seal_weaker_than_the_stem_is_a_logged_failure():
+    res = run(SHORT | {"max_duration": 12.0, "scene.detach_force": 5000.0, "scene.suction_force": 15.0})
+    assert res.metrics["apples_harvested"] == 0 and res.metrics["failures"].get("seal_lost", 0) >= 2
+    assert res.metrics["seal_losses"] >= 2
+
+
+def test_bad_harvest_configs_are_one_line_errors():
+    with pytest.raises(ConfigError, match=r"unknown key 'pick\.retrys'"):
+        _cfg({"pick.retrys": 2})
+    with pytest.raises(ConfigError, match="suction_cup"):
+        _cfg({"scene.end_effector": "none"})
+    with pytest.raises(ConfigError, match=r"gains\.dt / substeps"):
+        _cfg({"substeps": 2})
+
+
+def test_harvest_cli_run_directory_and_resume(tmp_path, capsys):
+    out = tmp_path / "h"
+    args = ["harvest", "--out", str(out), "--quiet", "--set", "stops=1", "--set", "max_duration=3.0"]
+    assert main(args) == 0
+    for name in ("config.json", "config.toml", "trajectory.npz", "events.csv", "timeline.csv", "collisions.csv",
+                 "metrics.json", "figures/harvest_timeline.png"):  # fmt: skip
+        assert (out / name).is_file(), name
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["episode_sim_s"] == pytest.approx(3.0, abs=0.01)
+    rows = list(csv.DictReader((out / "timeline.csv").open()))
+    assert rows and rows[0]["event"] == "assigned"
+    mtime = (out / "metrics.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 0  # the same finished episode: skipped
+    assert "already holds" in capsys.readouterr().out and (out / "metrics.json").stat().st_mtime_ns == mtime
+    replay = ["harvest", str(out / "config.toml"), "--out", str(tmp_path / "r"), "--quiet"]
+    assert main(replay) == 0
+    a = np.load(out / "trajectory.npz")
+    b = np.load(tmp_path / "r" / "trajectory.npz")
+    assert all(np.array_equal(a[k], b[k]) for k in a.files)  # config.toml replays it exactly
+    assert main(["harvest", "--out", str(tmp_path / "x"), "--set", "pick.view_distanse=0.4"]) == 2
+    assert "did you mean 'pick.view_distance'" in capsys.readouterr().err
+
+
+# -- every harvest key reaches the episode ---------------------------------------------------------------
+EMPTY_STOP = {"window_m": 0.01, "max_duration": 7.0}
+"""No fruit in reach at the first stop: the base moves on at once (stops, spacing and timing show)."""
+NO_CONVERGENCE = {"pick.approach_tol_px": 0.01}
+CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "controller": ({"controller": "reference"}, {}),
+    "seed": ({"seed": 1}, {}),
+    "stops": ({"stops": 2}, EMPTY_STOP),
+    "stop_spacing": ({"stop_spacing": 0.8}, EMPTY_STOP | {"stops": 2}),
+    "base_move_s": ({"base_move_s": 2.0}, EMPTY_STOP | {"stops": 2}),
+    "settle_s": ({"settle_s": 0.2}, {}),
+    "window_m": ({"window_m": 0.3}, {}),
+    "search_depth_m": ({"search_depth_m": 1.0}, {}),
+    "max_duration": ({"max_duration": 6.0}, {}),
+    "substeps": ({"substeps": 2, "scene.timestep": 5e-4}, {}),
+    "log_every": ({"log_every": 7}, {}),
+    "pick.view_distance": ({"pick.view_distance": 0.45}, {}),
+    "pick.joint_speed": ({"pick.joint_speed": 1.5}, {}),
+    "pick.approach_s": ({"pick.approach_s": 2.5}, {}),
+    "pick.spiral_radius_px": ({"pick.spiral_radius_px": 5.0}, {}),
+    "pick.spiral_period_s": ({"pick.spiral_period_s": 1.0}, {}),
+    "pick.approach_depth_mm": ({"pick.approach_depth_mm": 340.0}, {}),
+    "pick.approach_tol_px": ({"pick.approach_tol_px": 0.01}, {}),
+    "pick.approach_settle_s": ({"pick.approach_settle_s": 0.5}, NO_CONVERGENCE),
+    "pick.lost_s": ({"pick.lost_s": 0.1}, {"sensor.dropout": 0.9}),
+    "pick.grasp_speed": ({"pick.grasp_speed": 0.2}, {}),
+    "pick.grasp_overshoot": ({"pick.grasp_overshoot": 0.0}, {}),
+    "pick.pull_distance": ({"pick.pull_distance": 0.08}, {}),
+    "pick.pull_s": ({"pick.pull_s": 0.5}, {}),
+    "pick.pull_tol": ({"pick.pull_tol": 1e-4}, {}),
+    "pick.release_s": ({"pick.release_s": 0.6}, {"max_duration": 9.0}),
+    "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
+    "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),
+    "pick.min_separation": ({"pick.min_separation": 2.0}, {}),
+    "pick.fruit_radius": ({"pick.fruit_radius": 0.06}, {}),
+    "pick.place_height": ({"pick.place_height": 0.4}, {}),
+}
+SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
+"""The run's own dataclasses, reaching the same constructors (checked leaf by leaf in test_config_knobs.py); here
+their wiring into the episode is checked."""
+
+
+def _differs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return a.keys() != b.keys() or any(not np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+
+
+def test_every_harvest_leaf_is_listed():
+    keys = {leaf.key for leaf in leaves(HarvestConfig) if not leaf.key.startswith(SHARED_TABLES)}
+    assert keys == set(CHANGES), "say in CHANGES what a new harvest key changes"
+
+
+@pytest.mark.parametrize("key", sorted(CHANGES))
+def test_changing_a_harvest_leaf_changes_the_episode(key):
+    change, shared = CHANGES[key]
+    base = SHORT | shared
+    assert _differs(run(base).series, run(base | change).series), f"{key} does not change the episode"
+
+
+def test_shared_tables_are_wired_into_the_episode():
+    cfg = _cfg(SHORT | {"sensor.pixel_noise": 0.3, "gains.lam": 2.5, "estimator.fruit_accel": 0.05,
+                        "scene.detach_force": 25.0})  # fmt: skip
+    ep = HarvestEpisode(cfg)
+    try:
+        assert ep.orchard.config.detach_force == 25.0
+        for rig in ep.arms:
+            assert rig.agent.ctrl.cfg is cfg.gains and rig.sensor.cfg is cfg.sensor
+            assert rig.agent.new_estimator().cfg is cfg.estimator  # type: ignore[attr-defined]
+    finally:
+        ep.close()
+    a = HarvestEpisode(_cfg(SHORT))
+    b = HarvestEpisode(_cfg(SHORT | {f"uncertainty.{k}": 0.0 for k in ("intrinsics", "rotation_deg", "translation_m")}))
+    try:
+        assert not np.allclose(a.arms[0].calibration.fixed.K, b.arms[0].calibration.fixed.K)
+        true = b.orchard.camera("fixed_cam").model.intrinsics.K
+        np.testing.assert_allclose(b.arms[0].calibration.fixed.K, true)
+    finally:
+        a.close()
+        b.close()
+    assert Uncertainty().rotation_deg > HarvestConfig().uncertainty.rotation_deg  # the harvest default is CAD-grade
+    assert _differs(run(SHORT).series, run(SHORT | {"sensor.pixel_noise": 0.5}).series)

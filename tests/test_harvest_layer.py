@@ -1,0 +1,243 @@
+"""The harvest layer without MuJoCo: approach trajectory, joint paths and their torque law, IK for the phases,
+the planner, and the phase machine's failure handling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harvestvs.camera import Intrinsics, RGBDCamera
+from harvestvs.estimation.estimator import EstimatorConfig, ZohEstimator
+from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target
+from harvestvs.harvest.config import PickConfig
+from harvestvs.harvest.motion import JointPath, JointTracker
+from harvestvs.harvest.planner import Planner
+from harvestvs.harvest.reach import VIEW_POSTURE, aim_camera, along_tool, cup_down, flange_pose
+from harvestvs.robot.dynamics import theta_d_from
+from harvestvs.robot.params import UR5
+from harvestvs.robot.pinocchio_model import build_model, inverse_dynamics
+from harvestvs.robot.tool import SUCTION_CUP
+from harvestvs.servo.controller import make_controller
+from harvestvs.servo.estimates import Calibration, pack_estimates
+from harvestvs.servo.trajectories import ApproachSpiral
+from harvestvs.transforms import make_T
+from harvestvs.validation import FieldError
+
+CAM = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), np.array([0.0, -0.065, 0.025])))
+
+
+def _spiral() -> tuple[ApproachSpiral, np.ndarray]:
+    x = np.array([[0.01, 0.02, 0.40], [-0.02, 0.0, 0.41], [0.015, -0.02, 0.405]])
+    y0 = CAM.project(x).ravel()
+    return ApproachSpiral.from_image(CAM, y0, np.array([0.0, 0.06, 0.3]), 2.0, 12.0, 1.5), y0
+
+
+def test_approach_spiral_starts_on_the_first_image_and_ends_on_the_goal():
+    traj, y0 = _spiral()
+    np.testing.assert_allclose(traj(0.0).y, y0, atol=1e-9)
+    end = traj(2.0)
+    c = CAM.back_project(end.y.reshape(3, 3)).mean(axis=0)
+    np.testing.assert_allclose(c, [0.0, 0.06, 0.3], atol=1e-9)  # centroid exactly at the goal
+    np.testing.assert_allclose(traj(2.5).y, end.y, atol=1e-12)  # at rest afterwards
+    assert np.allclose(traj(2.5).dy, 0.0) and np.allclose(traj(2.5).ddy, 0.0)
+    # the spiral really circles: mid-way the centroid is off the straight line between start and goal
+    mid = CAM.project(CAM.back_project(traj(0.7).y.reshape(3, 3)).mean(axis=0))[:2]
+    a, b = np.asarray(traj.start_px), np.asarray(traj.goal_px)
+    ab = (b - a) / np.linalg.norm(b - a)
+    d = mid - a
+    assert abs(ab[0] * d[1] - ab[1] * d[0]) > 2.0
+
+
+@pytest.mark.parametrize("t", [0.3, 0.9, 1.6])
+def test_approach_spiral_derivatives_match_finite_differences(t):
+    traj, _ = _spiral()
+    h = 1e-5
+    fd = (traj(t + h).y - traj(t - h).y) / (2 * h)
+    fdd = (traj(t + h).dy - traj(t - h).dy) / (2 * h)
+    np.testing.assert_allclose(traj(t).dy, fd, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(traj(t).ddy, fdd, rtol=1e-4, atol=1e-3)
+
+
+def test_approach_spiral_rejects_bad_timing():
+    traj, _ = _spiral()
+    with pytest.raises(ValueError, match="positive"):
+        ApproachSpiral(CAM, traj.offsets, traj.start_px, traj.goal_px, 400.0, 300.0, 0.0)
+
+
+def test_joint_path_respects_the_speed_limit_and_its_derivatives():
+    q0, q1 = np.zeros(6), np.array([1.0, -0.5, 0.3, 0.0, 2.0, -1.0])
+    path = JointPath.plan(np.vstack([q0, q1]), 1.0, joint_speed=2.0)
+    ts = np.linspace(1.0, path.t_end, 400)
+    dq = np.array([path(t)[1] for t in ts])
+    assert np.max(np.abs(dq)) <= 2.0 + 1e-9
+    assert np.max(np.abs(dq)) > 1.9  # and uses it
+    np.testing.assert_allclose(path(1.0)[0], q0)
+    np.testing.assert_allclose(path(path.t_end + 1)[0], q1)
+    t, h = 1.0 + 0.37 * path.duration, 1e-6
+    np.testing.assert_allclose(path(t)[1], (path(t + h)[0] - path(t - h)[0]) / (2 * h), atol=1e-6)
+    np.testing.assert_allclose(path(t)[2], (path(t + h)[1] - path(t - h)[1]) / (2 * h), atol=1e-4)
+    with pytest.raises(ValueError, match="finite"):
+        JointPath.plan(np.array([[np.nan] * 6]), 0.0, 1.0)
+
+
+def test_joint_tracker_on_the_path_is_inverse_dynamics():
+    """On track (q = q_d, dq = dq_d) the law reduces to Y_d(q, dq, dq_d, ddq_d) theta_d = M ddq_d + C dq_d + g."""
+    path = JointPath.plan(np.vstack([VIEW_POSTURE, VIEW_POSTURE + 0.4]), 0.0, 1.5)
+    tracker = JointTracker(theta_d_from(UR5))
+    tracker.lim = np.full(6, np.inf)
+    model = build_model(UR5)
+    data = model.createData()
+    for t in (0.1, 0.3, 0.5):
+        q, dq, ddq = path(t)
+        np.testing.assert_allclose(tracker(path, t, q, dq), inverse_dynamics(model, data, q, dq, ddq), atol=1e-8)
+    q, dq, _ = path(0.3)
+    pushed = tracker(path, 0.3, q + 0.01, dq)
+    assert np.all(np.sign(pushed - tracker(path, 0.3, q, dq))[:3] < 0)  # pulled back toward the path
+
+
+def test_aim_camera_puts_the_camera_in_front_of_the_point():
+    p = np.array([0.1, 0.78, 0.15])
+    q = aim_camera(p, 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE)
+    assert q is not None
+    T = flange_pose(q) @ np.asarray(CAM.T_parent_cam)
+    np.testing.assert_allclose(T[:3, 3], p - [0, 0.42, 0], atol=1e-5)
+    np.testing.assert_allclose(T[:3, 2], [0, 1, 0], atol=1e-5)  # optical axis at the wall
+    assert T[2, 1] < -0.99  # image down is world down
+    assert aim_camera(np.array([0.0, 2.5, 0.0]), 0.4, np.asarray(CAM.T_parent_cam), VIEW_POSTURE) is None
+
+
+def test_along_tool_moves_the_lip_on_a_straight_line():
+    q = aim_camera(np.array([0.0, 0.78, 0.1]), 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE)
+    assert q is not None
+    path = along_tool(q, 0.2, SUCTION_CUP.T_flange_lip)
+    assert path is not None
+    T0 = flange_pose(path[0])
+    for qi in path:
+        T = flange_pose(qi)
+        d = T[:3, 3] - T0[:3, 3]
+        np.testing.assert_allclose(np.cross(d, T0[:3, 2]), 0.0, atol=1e-5)  # along the tool axis
+        np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-5)
+    assert np.linalg.norm(flange_pose(path[-1])[:3, 3] - T0[:3, 3]) == pytest.approx(0.2, abs=1e-5)
+
+
+def test_cup_down_points_the_cup_at_the_ground():
+    q = cup_down(np.array([0.05, 0.37, 0.2]), VIEW_POSTURE, SUCTION_CUP.T_flange_lip)
+    assert q is not None
+    T = flange_pose(q) @ SUCTION_CUP.T_flange_lip
+    np.testing.assert_allclose(T[:3, 3], [0.05, 0.37, 0.2], atol=1e-5)
+    np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-5)
+
+
+def test_planner_dedupes_updates_and_keeps_the_arms_apart():
+    pl = Planner(min_separation=0.3)
+    new = pl.add_detections(np.array([[-0.2, 0, 1.0], [0.1, 0, 1.0], [0.5, 0, 1.1], [np.nan, 0, 1]]), stop=0)
+    assert [f is not None for f in new] == [True, True, True, False]
+    again = pl.add_detections(np.array([[-0.17, 0.01, 1.0]]), stop=1)
+    assert again == [None] and pl.fruits[0].p_row[0] == pytest.approx(-0.17)  # the latest look wins
+    ids = [f.id for f in pl.fruits]
+    assert pl.next_for(0, 0.0, None, ids).id == 0  # left arm: x < 0
+    assert pl.next_for(1, 0.0, None, ids).id == 1  # right arm: lowest x first (the way the base travels)
+    assert pl.next_for(1, 0.0, 0.0, ids).id == 2  # fruit 1 is too near the other arm's target
+    assert pl.next_for(1, 0.0, 0.3, ids) is None
+    assert pl.waiting_for(1, 0.0, ids) and not pl.waiting_for(0, 0.0, [1, 2])
+
+
+# -- the phase machine --------------------------------------------------------------------------------
+def _agent(**pick: float) -> PickAgent:
+    fixed = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), np.array([0.0, -0.5, 1.0])))
+    cal = Calibration(CAM, fixed)
+    ctrl = make_controller("hybrid", pack_estimates(CAM, fixed))
+    cfg = PickConfig(**pick)  # type: ignore[arg-type]
+    return PickAgent(1, ctrl, cal, lambda: ZohEstimator(0.05, 0.0, 1e-3), cfg, VIEW_POSTURE, 1e-3)
+
+
+def _follow(agent: PickAgent, t0: float, t1: float, holding: bool = False) -> float:
+    """Step the machine with the arm exactly on its path and no camera frames."""
+    t = t0
+    while t < t1:
+        path = agent._path
+        q, dq, _ = path(t) if path is not None else (VIEW_POSTURE, np.zeros(6), None)
+        agent.step(ArmInput(t, q, dq, None, holding))
+        t += 1e-3
+    return t
+
+
+def test_agent_reports_unreachable_without_starting():
+    agent = _agent()
+    assert agent.assign(Target(0, np.array([0.0, 3.0, 0.0])), 0.0, VIEW_POSTURE) == "unreachable"
+    assert agent.phase is Phase.IDLE and agent.target is None
+
+
+def test_agent_gives_up_on_a_fruit_it_never_sees():
+    agent = _agent(lost_s=0.2, retries=1)
+    assert agent.assign(Target(3, np.array([0.05, 0.78, 0.1])), 0.0, VIEW_POSTURE) is None
+    assert agent.phase is Phase.VIEW
+    _follow(agent, 0.0, 12.0)
+    assert agent.phase is Phase.IDLE
+    (rec,) = agent.records
+    assert (rec.outcome, rec.reason, rec.attempts) == ("skipped", "not_in_view", 2)
+    assert [e[3] for e in agent.events].count("failed") == 2
+
+
+def test_agent_retries_a_missed_grasp_then_skips_it():
+    agent = _agent(retries=1)
+    agent.target = Target(5, np.array([0.05, 0.78, 0.1]))
+    agent.record = PickRecord(5, 1, 0.0, attempts=1)
+    q = aim_camera(agent.target.p_b, 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE)
+    y = CAM.project(np.array([[0.0, 0.06, 0.3], [0.01, 0.05, 0.3], [-0.01, 0.05, 0.3]])).ravel()
+    agent._begin_grasp(0.0, q, y)
+    assert agent.phase is Phase.GRASP and agent._vacuum
+    _follow(agent, 0.0, 4.0)  # never a seal: the move ends, the grasp is missed, a second attempt starts
+    fails = [(e[3], e[4]) for e in agent.events if e[3] == "failed"]
+    assert fails[0] == ("failed", "missed_grasp")
+    assert "approach" in [e[3] for e in agent.events]  # the retry went back to the view and approach
+    (rec,) = agent.records  # ... and with no camera frames there the fruit is skipped, the arm idle
+    assert rec.attempts == 2 and rec.outcome == "skipped" and agent.phase is Phase.IDLE
+
+
+def test_agent_time_budget_bounds_a_fruit():
+    agent = _agent(apple_budget_s=1.0)
+    agent.assign(Target(1, np.array([0.05, 0.78, 0.1])), 0.0, VIEW_POSTURE)
+    _follow(agent, 0.0, 4.0)
+    assert agent.records[0].reason == "time_budget" and agent.phase is Phase.IDLE
+
+
+def test_agent_freezes_adaptation_outside_the_approach():
+    agent = _agent()
+    assert agent.ctrl.adapt is False
+    agent._enter(Phase.APPROACH, 0.0)
+    assert agent.ctrl.adapt is True
+    agent._enter(Phase.GRASP, 0.1)
+    assert agent.ctrl.adapt is False
+
+
+def test_pick_config_checks_its_geometry():
+    with pytest.raises(FieldError, match="view_distance"):
+        PickConfig(view_distance=0.3, approach_depth_mm=320.0)
+    assert EstimatorConfig().kind == "predict"
+
+
+def test_a_sensor_asked_again_after_a_pause_resumes_its_frame_rate():
+    """An idle arm's camera is not read for seconds; when the next approach asks again, frames come at the camera
+    rate (not a burst catching up on the missed ones)."""
+    from harvestvs.sim.config import SceneConfig
+    from harvestvs.sim.scene import build_orchard
+    from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+
+    orchard = build_orchard(SceneConfig(n_trees=1, apples_per_tree=1))
+    data = orchard.make_data()
+    sensor = FeatureSensor(orchard, 1, 0, SensorConfig(rate_hz=30.0), np.random.default_rng(0))
+    assert sensor.update(data, 0.0) is not None
+    times = [t for t in np.arange(5.0, 6.0, 1e-3) if sensor.update(data, float(t)) is not None]
+    assert 29 <= len(times) <= 31
+    assert np.min(np.diff(times)) > 0.03
+
+
+def test_along_tool_stops_where_the_arm_cannot_follow():
+    q = aim_camera(np.array([0.0, 0.78, 0.1]), 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE)
+    assert q is not None
+    assert along_tool(q, 2.0, SUCTION_CUP.T_flange_lip) is None  # 2 m is out of reach, and all of it was asked
+    part = along_tool(q, 2.0, SUCTION_CUP.T_flange_lip, min_length=0.2)
+    assert part is not None
+    reached = np.linalg.norm(flange_pose(part[-1])[:3, 3] - flange_pose(q)[:3, 3])
+    assert 0.2 <= reached < 1.5
