@@ -127,6 +127,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "pick.pull_s": ({"pick.pull_s": 0.5}, {}),
     "pick.pull_tol": ({"pick.pull_tol": 1e-4}, {}),
     "pick.release_s": ({"pick.release_s": 0.6}, {"max_duration": 9.0}),
+    "pick.retreat_distance": ({"pick.retreat_distance": 0.0}, {}),
     "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
     "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),
     "pick.min_separation": ({"pick.min_separation": 2.0}, {}),

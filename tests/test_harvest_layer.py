@@ -241,3 +241,14 @@ def test_along_tool_stops_where_the_arm_cannot_follow():
     assert part is not None
     reached = np.linalg.norm(flange_pose(part[-1])[:3, 3] - flange_pose(q)[:3, 3])
     assert 0.2 <= reached < 1.5
+
+
+def test_joint_path_through_waypoints_spends_time_by_length():
+    a, b, c = np.zeros(6), np.full(6, 0.1), np.full(6, 1.1)
+    direct = JointPath.plan(np.vstack([a, c]), 0.0, 2.0)
+    via = JointPath.plan(np.vstack([a, b, c]), 0.0, 2.0)
+    assert via.duration == pytest.approx(direct.duration)  # b lies on the way: no extra time
+    np.testing.assert_allclose(via.knots, [0.0, 0.1 / 1.1, 1.0])
+    ts = np.linspace(0.0, via.duration, 300)
+    assert np.max(np.abs([via(t)[1] for t in ts])) <= 2.0 + 1e-9
+    np.testing.assert_allclose(via(via.duration)[0], c)

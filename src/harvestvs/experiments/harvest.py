@@ -49,9 +49,10 @@ NOMINAL = Uncertainty(intrinsics=0.05, rotation_deg=3.0, translation_m=0.02, ine
 a bolted mount to ~2 cm and ~3 deg; no hand-eye or camera-to-base calibration is run."""
 TRUTH_MATCH_PX = 25.0
 """A detection within this of a true apple centre's projection [px] is that apple (sim-side bookkeeping)."""
-WIDE_FIXED = Intrinsics(fu=383.0, fv=383.0, u0=320.0, v0=240.0, width=640, height=480)
-"""The fixed camera of a harvest: a D435's depth-stream field of view (87 x 58 deg at 640x480, colour aligned
-to depth), so one look covers the part of the row both arms reach from a stop."""
+FIXED_COLOR_720 = Intrinsics(fu=920.0, fv=920.0, u0=640.0, v0=360.0, width=1280, height=720)
+"""The fixed camera of a harvest: a D435's colour stream at 1280x720 (69 x 42 deg). From the stand the fruit is
+1.6-2.1 m away, where the 3.5 mm markers are ~1.8 px in radius (at 640x480 they would be under a pixel and
+the rendered source could not find them)."""
 
 
 def harvest_scene() -> SceneConfig:
@@ -61,7 +62,7 @@ def harvest_scene() -> SceneConfig:
     return SceneConfig(
         n_trees=9, branches_per_tree=10, apples_per_tree=10, branch_heights=(0.85, 1.3), end_effector="suction_cup",
         bin=True, base_xy=(-3.0, -1.0), arm_mount_height=0.9, arm_q0=HOME_Q, fixed_cam_offset_y=-0.35,
-        fixed_cam_height=2.4, fixed_cam_target=(-3.0, 0.0, 0.9), fixed_intrinsics=WIDE_FIXED,
+        fixed_cam_height=2.4, fixed_cam_target=(-3.0, 0.0, 0.9), fixed_intrinsics=FIXED_COLOR_720,
     )  # fmt: skip
 
 

@@ -13,7 +13,8 @@
   ``grasp_overshoot``; it stops when the vacuum sensor reports a seal, and misses when the move ends without;
 - **pull**: back along the tool axis by ``pull_distance``; the stem let go when the flange follows the pull
   to ``pull_tol`` with the seal held; a lost seal means the stem held harder than the cup;
-- **place**: a joint move to the arm's drop pose above the bin (cup down), **release**: vacuum off.
+- **place**: back off ``retreat_distance`` further along the tool axis, then a joint move to the arm's drop
+  pose above the bin (cup down); **release**: vacuum off.
 
 Adaptation of the visual servo runs in the approach only (frozen elsewhere, the controller kept: its
 estimates carry over from fruit to fruit). Every fruit has a time budget; every failure is an event with
@@ -365,7 +366,11 @@ class PickAgent:
             gap = float(np.linalg.norm(flange_pose(q)[:3, 3] - flange_pose(self._pull_end)[:3, 3]))
             if gap < self.cfg.pull_tol:
                 self._event(t, "detached")
-                self._enter(Phase.PLACE, t, JointPath.plan(np.vstack([q, self.q_place]), t, self.cfg.joint_speed))
+                # back off further along the tool axis before turning to the bin: a joint-space swing from the
+                # wall would drag the fruit through the branches below it
+                back = along_tool(q, -self.cfg.retreat_distance, self.tool.T_flange_lip, min_length=0.0)
+                way = [q] if back is None else [q, back[-1]]
+                self._enter(Phase.PLACE, t, JointPath.plan(np.vstack([*way, self.q_place]), t, self.cfg.joint_speed))
             elif t - self._path.t_end > 1.0:
                 self._vacuum = False
                 self._event(t, "failed", "stem_will_not_release")

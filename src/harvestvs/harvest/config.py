@@ -40,6 +40,9 @@ class PickConfig:
     """Duration of the pull [s]."""
     pull_tol: float = bounded(0.02, gt=0, le=0.2)
     """At the end of the pull, the flange within this of its target [m] means the stem let go."""
+    retreat_distance: float = bounded(0.15, ge=0, le=0.5)
+    """After the stem lets go, the arm backs off this much further along the tool axis [m] before it turns to
+    the bin (clear of the branches)."""
     release_s: float = bounded(0.25, gt=0, le=5)
     """Time with the vacuum off over the bin before the next move [s]."""
     retries: int = bounded(1, ge=0, le=5)

@@ -1,7 +1,8 @@
 """Joint-space moves between the visual phases, and the torque law that follows them (no MuJoCo).
 
-A :class:`JointPath` runs through joint waypoints (piecewise linear in the path parameter ``s``) with the
-quintic time scaling ``s(t / T)``; ``T`` keeps every joint's peak speed at most ``joint_speed``.
+A :class:`JointPath` runs through joint waypoints (piecewise linear in the path parameter ``s``, segments in
+proportion to their largest joint change) with the quintic time scaling ``s(t / T)``; ``T`` keeps every
+joint's peak speed at most ``joint_speed``.
 :class:`JointTracker` follows it with the Slotine-Li law on the arm's *estimated* dynamics (the same
 ``Y_d theta_d_hat`` the visual servo uses, spec section 4)::
 
@@ -25,7 +26,11 @@ QUINTIC_PEAK = 1.875
 
 @dataclass(frozen=True)
 class JointPath:
-    """Waypoints ``q`` (n, 6) [rad] from ``t0`` [s] over ``duration`` [s] (see the module docstring)."""
+    """Waypoints ``q`` (n, 6) [rad] from ``t0`` [s] over ``duration`` [s] (see the module docstring).
+
+    The path parameter ``s`` runs through the waypoints in proportion to the largest joint change of each
+    segment (``knots``), so a short first leg does not take as long as a long second one.
+    """
 
     waypoints: Array
     t0: float
@@ -39,9 +44,17 @@ class JointPath:
             raise ValueError(f"waypoints must be finite (n, 6) joint angles, got shape {w.shape}")
         if len(w) == 1:
             w = np.vstack([w, w])
-        n_seg = len(w) - 1
-        slope = np.max(np.abs(np.diff(w, axis=0))) * n_seg  # max |dq/ds|
-        return cls(w, t0, max(min_duration, QUINTIC_PEAK * slope / joint_speed))
+        total = float(np.sum(np.max(np.abs(np.diff(w, axis=0)), axis=1)))  # max |dq/ds| is this
+        return cls(w, t0, max(min_duration, QUINTIC_PEAK * total / joint_speed))
+
+    @property
+    def knots(self) -> Array:
+        """Path parameter at each waypoint (0 ... 1)."""
+        seg = np.max(np.abs(np.diff(self.waypoints, axis=0)), axis=1)
+        total = float(np.sum(seg))
+        if total <= 0:
+            return np.linspace(0.0, 1.0, len(self.waypoints))
+        return np.r_[0.0, np.cumsum(seg) / total]
 
     @property
     def end(self) -> Array:
@@ -62,11 +75,13 @@ class JointPath:
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
         ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T if inside else 0.0
         dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2 if inside else 0.0
-        n_seg = len(self.waypoints) - 1
-        x = s * n_seg
-        i = min(int(x), n_seg - 1)
-        slope = (self.waypoints[i + 1] - self.waypoints[i]) * n_seg
-        q = self.waypoints[i] + (s - i / n_seg) * slope
+        k = self.knots
+        i = int(np.clip(np.searchsorted(k, s, side="right") - 1, 0, len(k) - 2))
+        span = k[i + 1] - k[i]
+        if span <= 0:
+            return self.waypoints[i + 1].copy(), np.zeros(6), np.zeros(6)
+        slope = (self.waypoints[i + 1] - self.waypoints[i]) / span
+        q = self.waypoints[i] + (s - k[i]) * slope
         return q, slope * ds, slope * dds
 
 

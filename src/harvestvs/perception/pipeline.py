@@ -40,11 +40,14 @@ class FeaturePipeline:
         self.extractor = extractor or MarkerExtractor()
         self.tracker = tracker or TargetTracker()
 
-    def process(self, frame: RGBDFrame, hint_uv: tuple[float, float] | None = None) -> PipelineResult:
-        """Detect and extract; ``hint_uv`` [px] (re)acquires the target near that image point."""
+    def process(
+        self, frame: RGBDFrame, hint_uv: tuple[float, float] | None = None, hint_radius_px: float | None = None
+    ) -> PipelineResult:
+        """Detect and extract; ``hint_uv`` [px] (re)acquires the target near that image point (within
+        ``hint_radius_px`` when given, else the tracker's gate)."""
         detections = self.detector.detect(frame)
         if hint_uv is not None:
-            target = self.tracker.acquire(detections, hint_uv, frame.t)
+            target = self.tracker.acquire(detections, hint_uv, frame.t, hint_radius_px)
         else:
             target = self.tracker.update(detections, frame.t)
         n = len(self.extractor.markers)

@@ -41,9 +41,13 @@ class TargetTracker:
         self.vel = np.zeros(2)
         self.missed = 0
 
-    def acquire(self, detections: list[Detection], hint_uv: tuple[float, float], t: float = 0.0) -> Detection | None:
-        """Take the detection nearest to ``hint_uv`` [px] whose box contains it or lies within ``gate_px``."""
-        best = _nearest(detections, np.asarray(hint_uv, float), lambda d: self.gate_px + 0.5 * d.size)
+    def acquire(
+        self, detections: list[Detection], hint_uv: tuple[float, float], t: float = 0.0, radius_px: float | None = None
+    ) -> Detection | None:
+        """Take the detection nearest to ``hint_uv`` [px] whose box contains it or lies within ``gate_px``, or within
+        ``radius_px`` [px] when given (a hint with a known uncertainty, e.g. a planner's prediction)."""
+        gate = self.gate_px if radius_px is None else radius_px
+        best = _nearest(detections, np.asarray(hint_uv, float), lambda d: gate + 0.5 * d.size)
         if best is not None:
             self._accept(best, t, None)
         return best

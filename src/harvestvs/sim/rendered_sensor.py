@@ -5,8 +5,9 @@ Per frame and camera: :class:`~harvestvs.sim.render.SensorRenderer` (colour + z-
 :class:`~harvestvs.perception.FeaturePipeline` (detect, track, extract) -> ``(u, v, d [mm])`` per marker.
 Frame timing, latency and dropout are :class:`~harvestvs.sim.sensors.FeatureSensor`'s. The only
 ground truth used is the target's choice: the first frame acquires the apple nearest to the projection of
-its markers' centroid (what an operator's click or the harvest planner gives); from then on the tracker
-keeps it or reports it lost.
+its markers' centroid (what an operator's click gives); from then on the tracker keeps it or reports it lost.
+A harvest's planner instead hands each camera a hint (``retarget(apple, hints)``, no truth): the nearest
+detection within ``HINT_RADIUS_PX`` is acquired, tried at every frame until one is.
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ from harvestvs.sim.scene import Orchard
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, Hint, SensorConfig
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import Array
+
+
+HINT_RADIUS_PX = 150.0
+"""How far [px] from a planner's hint (``retarget(apple, hints)``) the target may be found: the hint comes from
+the fixed camera's estimate through uncalibrated cameras, ~100 px off in the eye-in-hand view."""
 
 
 class RenderedFeatureSensor(FeatureSensor):
@@ -51,12 +57,16 @@ class RenderedFeatureSensor(FeatureSensor):
 
     def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         hints: list[Hint | None] = [None, None]
-        if not self._acquired:
-            if self._hints is not None:
-                hints = list(self._hints)
-            else:
-                for i, p in enumerate(self.true_projection(data)[:2]):
-                    hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
+        radius = None
+        if self._hints is not None:  # a planner's prediction: offered to each camera until it acquires
+            hints = [
+                h if not self.pipelines[name].tracker.acquired else None
+                for h, name in zip(self._hints, self.cameras, strict=True)
+            ]
+            radius = HINT_RADIUS_PX
+        elif not self._acquired:
+            for i, p in enumerate(self.true_projection(data)[:2]):
+                hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
             self._acquired = True
         out: list[Array | None] = []
         m = self.model
@@ -64,7 +74,7 @@ class RenderedFeatureSensor(FeatureSensor):
             frame = stereo_frame(
                 self.renderers[name].render(data), m.depth_noise, m.depth_holes, m.image_noise, self.rng
             )
-            res = self.pipelines[name].process(frame, hint)
+            res = self.pipelines[name].process(frame, hint, radius)
             self.frames[name], self.results[name] = frame, res
             y: Array | None = None if res.features is None else res.features.copy()
             if y is not None:
