@@ -23,7 +23,6 @@ from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, Hint, SensorConfig
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import Array
 
-
 HINT_RADIUS_PX = 150.0
 """How far [px] from a planner's hint (``retarget(apple, hints)``) the target may be found: the hint comes from
 the fixed camera's estimate through uncalibrated cameras, ~100 px off in the eye-in-hand view."""
