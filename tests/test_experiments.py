@@ -229,3 +229,15 @@ def test_one_at_a_time_sweep_trials_and_the_robustness_figure(tmp_path, capsys):
     assert (out / "figures" / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ConfigError, match="both in the grid and one-at-a-time"):
         SweepSpec(grid={"seed": [0]}, oat={"seed": [1]})
+
+
+def test_a_nested_table_keeps_its_parents_defaults():
+    """``--set scene.seed=5`` changes the seed of the run's scene (2 apples per tree), not of SceneConfig()'s
+    (5); a harvest's ``[scene]`` with one key is still the harvest's row."""
+    from harvestvs.experiments.harvest import HarvestConfig, harvest_scene
+
+    run = from_dict(RunConfig, apply_overrides({}, ["scene.seed=5"]))
+    assert run.scene.seed == 5 and run.scene.apples_per_tree == RunConfig().scene.apples_per_tree == 2
+    h = from_dict(HarvestConfig, apply_overrides({}, ["scene.detach_force=30", "gains.lam=2.5"]))
+    assert h.scene.detach_force == 30.0 and h.scene.n_trees == harvest_scene().n_trees
+    assert h.gains.lam == 2.5 and h.gains.K1 == HarvestConfig().gains.K1

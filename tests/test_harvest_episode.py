@@ -19,8 +19,8 @@ from harvestvs.servo.estimates import Uncertainty
 
 pytestmark = pytest.mark.slow
 
-SHORT = {"stops": 1, "max_duration": 8.0}
-"""One stop, long enough for each arm's first pick cycle (~7 s)."""
+SHORT = {"stops": 1, "max_duration": 9.5}
+"""One stop, long enough for each arm's first pick cycle (~8 s with the 0.5 s settle)."""
 
 
 def _cfg(overrides: dict[str, Any]) -> HarvestConfig:
@@ -91,7 +91,7 @@ def test_harvest_cli_run_directory_and_resume(tmp_path, capsys):
     assert main(replay) == 0
     a = np.load(out / "trajectory.npz")
     b = np.load(tmp_path / "r" / "trajectory.npz")
-    assert all(np.array_equal(a[k], b[k]) for k in a.files)  # config.toml replays it exactly
+    assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in a.files)  # config.toml replays it exactly
     assert main(["harvest", "--out", str(tmp_path / "x"), "--set", "pick.view_distanse=0.4"]) == 2
     assert "did you mean 'pick.view_distance'" in capsys.readouterr().err
 
@@ -126,7 +126,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "pick.pull_distance": ({"pick.pull_distance": 0.08}, {}),
     "pick.pull_s": ({"pick.pull_s": 0.5}, {}),
     "pick.pull_tol": ({"pick.pull_tol": 1e-4}, {}),
-    "pick.release_s": ({"pick.release_s": 0.6}, {"max_duration": 9.0}),
+    "pick.release_s": ({"pick.release_s": 0.6}, {"max_duration": 11.0}),
     "pick.retreat_distance": ({"pick.retreat_distance": 0.0}, {}),
     "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
     "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),

@@ -61,13 +61,14 @@ def _describe(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
-def _coerce(value: Any, tp: Any, key: str, where: str) -> Any:
-    """Check/convert one value against a type annotation (dataclass, tuple, Literal, Optional, scalars)."""
+def _coerce(value: Any, tp: Any, key: str, where: str, default: Any = None) -> Any:
+    """Check/convert one value against a type annotation (dataclass, tuple, Literal, Optional, scalars).
+    A table fills in ``default`` (the containing config's default for it) where it has no key."""
     origin = get_origin(tp)
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: '{key}' must be a table, got {value!r}")
-        return from_dict(tp, value, where, prefix=f"{key}.")
+        return from_dict(tp, value, where, prefix=f"{key}.", base=default if isinstance(default, tp) else None)
     if origin is typing.Literal:
         if value not in get_args(tp):
             choices = ", ".join(repr(a) for a in get_args(tp))
@@ -114,18 +115,34 @@ def _coerce(value: Any, tp: Any, key: str, where: str) -> Any:
     raise ConfigError(f"{where}: '{key}' has a type ({_describe(tp)}) that config files cannot set")
 
 
-def from_dict(cls: type[T], data: dict[str, Any], where: str = "<config>", prefix: str = "") -> T:
-    """Build dataclass ``cls`` from ``data``, every key checked; missing keys keep their defaults."""
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def from_dict(
+    cls: type[T], data: dict[str, Any], where: str = "<config>", prefix: str = "", base: T | None = None
+) -> T:
+    """Build dataclass ``cls`` from ``data``, every key checked; missing keys keep their defaults: those of
+    ``base`` when given (a nested table keeps its parent's default for it, e.g. a harvest's scene), else the
+    class defaults."""
     hints = get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    fields_ = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    names = list(fields_)
     kwargs = {}
     for key, value in data.items():
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f" (did you mean '{prefix}{close[0]}'?)" if close else f" (valid: {', '.join(names)})"
             raise ConfigError(f"{where}: unknown key '{prefix}{key}'{hint}")
-        kwargs[key] = _coerce(value, hints[key], prefix + key, where)
+        default = getattr(base, key) if base is not None else _field_default(fields_[key])
+        kwargs[key] = _coerce(value, hints[key], prefix + key, where, default)
     try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
         return cls(**kwargs)
     except FieldError as err:
         raise ConfigError(f"{where}: '{prefix}{err.key}' {err.reason}") from err
