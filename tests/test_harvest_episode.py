@@ -177,3 +177,17 @@ def test_shared_tables_are_wired_into_the_episode():
         b.close()
     assert Uncertainty().rotation_deg > HarvestConfig().uncertainty.rotation_deg  # the harvest default is CAD-grade
     assert _differs(run(SHORT).series, run(SHORT | {"sensor.pixel_noise": 0.5}).series)
+
+
+def test_harvest_video(tmp_path):
+    import imageio.v2 as imageio
+
+    res = run_harvest(_cfg({"stops": 1, "max_duration": 0.6}), video=tmp_path / "h.mp4", video_fps=5.0)
+    assert res.metrics["episode_sim_s"] == pytest.approx(0.6, abs=0.01)
+    reader = imageio.get_reader(str(tmp_path / "h.mp4"))
+    try:
+        assert reader.count_frames() == 4  # t = 0, 0.2, 0.4, 0.6 s
+        frame = reader.get_data(0)
+    finally:
+        reader.close()
+    assert frame.shape[0] >= 480 and frame.shape[1] > 960  # the chase camera beside the arms' views

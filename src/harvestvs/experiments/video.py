@@ -14,8 +14,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from harvestvs.sim.config import ARM_PREFIXES
 from harvestvs.sim.render import Renderer
-from harvestvs.sim.scene import Orchard
+from harvestvs.sim.scene import CHASE_CAM, FIXED_CAM, Orchard
 from harvestvs.transforms import Array
 
 RGB = NDArray[np.uint8]
@@ -144,11 +145,10 @@ class HarvestVideo:
         self.frames = 0
 
     def frame(self, data: mujoco.MjData, episode: Any) -> None:
-        chase = self.renderer.render(data, "chase_cam", depth=False).rgb
-        side = [
-            _shrink(self.renderer.render(data, name, depth=False).rgb, 2)
-            for name in ("left_eih_cam", "right_eih_cam", "fixed_cam")
-        ]
+        chase = self.renderer.render(data, CHASE_CAM, depth=False).rgb
+        names = [f"{p}eih_cam" for p in ARM_PREFIXES] + [FIXED_CAM]
+        side = [_shrink(self.renderer.render(data, name, depth=False).rgb, 2) for name in names]
+        side[-1] = _shrink(side[-1], max(1, side[-1].shape[1] // side[0].shape[1]))  # the fixed camera may be larger
         for img, rig in zip(side[:2], episode.arms, strict=True):
             img[:8, :] = self.PHASE_RGB.get(rig.agent.phase.value, (0, 0, 0))
         right = np.vstack(side)
