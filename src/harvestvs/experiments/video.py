@@ -56,10 +56,10 @@ def _shrink(img: RGB, factor: int) -> RGB:
     return img[::factor, ::factor]
 
 
-class VideoRecorder:
-    """Collects frames during a run; call :meth:`frame` at the video rate and :meth:`close` at the end."""
+class _Mp4:
+    """An mp4 written to a hidden partial file and renamed into place by :meth:`close` (kept only if complete)."""
 
-    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0, eih_camera: str = "right_eih_cam") -> None:
+    def __init__(self, orchard: Orchard, path: Path, fps: float) -> None:
         import imageio.v2 as imageio
 
         self.orchard = orchard
@@ -67,12 +67,33 @@ class VideoRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.renderer = Renderer(orchard.model)
-        self.eih = eih_camera
         self.fps = fps
         self.writer: Any = imageio.get_writer(
             str(self.tmp), fps=fps, codec="libx264", quality=7, macro_block_size=16, ffmpeg_log_level="error"
         )
         self.frames = 0
+
+    def _append(self, canvas: RGB) -> None:
+        hh, ww = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
+        self.writer.append_data(canvas[:hh, :ww])
+        self.frames += 1
+
+    def close(self, keep: bool = True) -> Path | None:
+        self.writer.close()
+        self.renderer.close()
+        if keep and self.frames:
+            os.replace(self.tmp, self.path)
+            return self.path
+        self.tmp.unlink(missing_ok=True)
+        return None
+
+
+class VideoRecorder(_Mp4):
+    """Collects frames during a run; call :meth:`frame` at the video rate and :meth:`close` at the end."""
+
+    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0, eih_camera: str = "right_eih_cam") -> None:
+        super().__init__(orchard, path, fps)
+        self.eih = eih_camera
 
     def frame(
         self, data: mujoco.MjData, y: Array | None, y_d: Array, y_f: Array | None, seen: Mapping[str, Any] | None = None
@@ -108,21 +129,10 @@ class VideoRecorder:
         canvas = np.zeros((hh, over.shape[1] + right.shape[1], 3), np.uint8)
         canvas[:, : over.shape[1]] = over[:hh]
         canvas[:, over.shape[1] :] = right[:hh]
-        hh2, ww2 = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
-        self.writer.append_data(canvas[:hh2, :ww2])
-        self.frames += 1
-
-    def close(self, keep: bool = True) -> Path | None:
-        self.writer.close()
-        self.renderer.close()
-        if keep and self.frames:
-            os.replace(self.tmp, self.path)
-            return self.path
-        self.tmp.unlink(missing_ok=True)
-        return None
+        self._append(canvas)
 
 
-class HarvestVideo:
+class HarvestVideo(_Mp4):
     """Harvest episodes: the chase camera on the base beside both eye-in-hand views and the fixed camera,
     with each arm's phase written as a coloured bar (grey idle, blue view, orange approach, green grasp/pull,
     violet place/release)."""
@@ -132,19 +142,8 @@ class HarvestVideo:
         "pull": (0, 150, 60), "place": (170, 60, 200), "release": (120, 40, 160),
     }  # fmt: skip
 
-    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0) -> None:
-        import imageio.v2 as imageio
-
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
-        self.renderer = Renderer(orchard.model)
-        self.writer: Any = imageio.get_writer(
-            str(self.tmp), fps=fps, codec="libx264", quality=7, macro_block_size=16, ffmpeg_log_level="error"
-        )
-        self.frames = 0
-
     def frame(self, data: mujoco.MjData, episode: Any) -> None:
+        """Add one frame of the episode's state (``episode``: the running HarvestEpisode, for the arms' phases)."""
         chase = self.renderer.render(data, CHASE_CAM, depth=False).rgb
         names = [f"{p}eih_cam" for p in ARM_PREFIXES] + [FIXED_CAM]
         side = [_shrink(self.renderer.render(data, name, depth=False).rgb, 2) for name in names]
@@ -158,15 +157,4 @@ class HarvestVideo:
         canvas = np.zeros((h, chase.shape[1] + right.shape[1], 3), np.uint8)
         canvas[:, : chase.shape[1]] = chase
         canvas[: right.shape[0], chase.shape[1] :] = right
-        hh, ww = canvas.shape[0] // 16 * 16, canvas.shape[1] // 16 * 16
-        self.writer.append_data(canvas[:hh, :ww])
-        self.frames += 1
-
-    def close(self, keep: bool = True) -> Path | None:
-        self.writer.close()
-        self.renderer.close()
-        if keep and self.frames:
-            os.replace(self.tmp, self.path)
-            return self.path
-        self.tmp.unlink(missing_ok=True)
-        return None
+        self._append(canvas)
