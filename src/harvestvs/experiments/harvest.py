@@ -142,8 +142,8 @@ class ArmRig:
     act: Array
     apple: int | None = None
     """The simulated apple its current fruit is (truth, for the projected sensor and the inventory)."""
-    pending_hint: bool = False
-    """A new target whose sensor must be pointed at it when the approach starts."""
+    sensing: tuple[int, int] | None = None
+    """(fruit, attempt) the sensor was last pointed at: a new approach (new fruit or retry) re-points it."""
 
 
 @dataclass
@@ -352,8 +352,6 @@ class HarvestEpisode:
                     continue
                 f.status, f.arm = "active", k
                 rig.apple = self.truth.get(f.id)
-                rig.sensor.retarget(rig.apple if rig.apple is not None else 0)
-                rig.pending_hint = True
                 break
 
     def _hints(self, rig: ArmRig) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
@@ -431,10 +429,12 @@ class HarvestEpisode:
                 agent = rig.agent
                 frame = None
                 if agent.sensing:
-                    if rig.pending_hint:
+                    assert agent.target is not None and agent.record is not None
+                    now = (agent.target.id, agent.record.attempts)
+                    if rig.sensing != now:  # a new approach: point the camera pipeline at this fruit, afresh
                         hints = self._hints(rig) if cfg.sensor.source == "rendered" else None
                         rig.sensor.retarget(rig.apple if rig.apple is not None else 0, hints)
-                        rig.pending_hint = False
+                        rig.sensing = now
                     frame = rig.sensor.update(d, t)
                     if rig.apple is None and frame is not None and cfg.sensor.source == "projected":
                         frame = replace(frame, y=None, y_f=None)  # a false detection: nothing there to see

@@ -4,7 +4,8 @@
              ^________ retry (missed grasp, lost seal, lost target, no convergence) ____|
 
 - **view**: a joint move that puts the eye-in-hand camera ``view_distance`` in front of the fruit's
-  estimated position (from the fixed camera, through the estimated calibration);
+  estimated position (from the fixed camera, through the estimated calibration); a retry looks from another
+  side (``RETRY_VIEWS``: a leaf that hid the markers from the front may not from above);
 - **approach**: the visual servo (hybrid or reference controller, its estimator fed by the camera frames)
   along an :class:`~harvestvs.servo.trajectories.ApproachSpiral` from where the fruit is first seen to the
   *grasp image* (the markers' centroid on the tool axis at ``approach_depth_mm``, through the estimated
@@ -39,6 +40,14 @@ from harvestvs.servo.controller import HybridController, ReferenceController
 from harvestvs.servo.estimates import Calibration
 from harvestvs.servo.trajectories import ApproachSpiral, TabulatedTrajectory
 from harvestvs.transforms import Array
+
+RETRY_VIEWS = (
+    np.array([0.0, np.cos(np.deg2rad(20.0)), -np.sin(np.deg2rad(20.0))]),
+    np.array([np.sin(np.deg2rad(20.0)), np.cos(np.deg2rad(20.0)), 0.0]),
+    np.array([-np.sin(np.deg2rad(20.0)), np.cos(np.deg2rad(20.0)), 0.0]),
+)
+"""View directions (base frame) of the retries: from 20 deg above, then from either side (the first look is
+straight at the wall, +y). Where a retry's view cannot be reached, the straight one is used."""
 
 
 class Phase(StrEnum):
@@ -189,7 +198,14 @@ class PickAgent:
 
     def _start_attempt(self, t: float, q: Array) -> str | None:
         assert self.target is not None and self.record is not None
-        q_view = aim_camera(self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
+        q_view = None
+        if self.record.attempts >= 1:  # a retry looks from another side (past the leaf that hid the fruit)
+            view_dir = RETRY_VIEWS[(self.record.attempts - 1) % len(RETRY_VIEWS)]
+            q_view = aim_camera(
+                self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, view_dir
+            )
+        if q_view is None:
+            q_view = aim_camera(self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
         if q_view is None:
             self._finish(t, "skipped", "unreachable")
             return "unreachable"

@@ -45,8 +45,9 @@ class PickConfig:
     the bin (clear of the branches)."""
     release_s: float = bounded(0.25, gt=0, le=5)
     """Time with the vacuum off over the bin before the next move [s]."""
-    retries: int = bounded(1, ge=0, le=5)
-    """Attempts per fruit after the first (a missed grasp, a lost seal, a lost target)."""
+    retries: int = bounded(2, ge=0, le=5)
+    """Attempts per fruit after the first (a missed grasp, a lost seal, a lost target); a retry looks from
+    another side (from above, then from the side)."""
     apple_budget_s: float = bounded(25.0, gt=0, le=600)
     """Time limit per fruit [s] from the start of its view move; past it the fruit is skipped."""
     min_separation: float = bounded(0.45, ge=0, le=2)
