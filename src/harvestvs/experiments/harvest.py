@@ -198,6 +198,7 @@ class HarvestEpisode:
         self._move_from = self._move_to = float(self.data.qpos[self.base_adr])
         self._in_reach: list[int] = []
         self.detections_per_stop: list[int] = []
+        self._synced = [0, 0]
         self.truth: dict[int, int | None] = {}
         """Planner fruit id -> simulated apple index (None: a false detection)."""
 
@@ -481,9 +482,11 @@ class HarvestEpisode:
         return min(1.0, max(done / self.cfg.stops, t / self.cfg.max_duration))
 
     def _sync_planner(self) -> None:
-        """Planner fruit status from the agents' finished records."""
-        for rig in self.arms:
-            for rec in rig.agent.records:
+        """Planner fruit status from the agents' newly finished records (each record is read once)."""
+        for k, rig in enumerate(self.arms):
+            new = rig.agent.records[self._synced[k] :]
+            self._synced[k] = len(rig.agent.records)
+            for rec in new:
                 f = self.planner.fruits[rec.fruit]
                 if f.status == "active":
                     f.status = "harvested" if rec.outcome == "harvested" else "skipped"
