@@ -156,7 +156,6 @@ class PickAgent:
         self._err_sq: list[float] = []
         self._vacuum = False
         self._pull_end: Array | None = None
-        self._q_hold: Array | None = None
         self.ctrl.adapt = False
 
     # -- bookkeeping -------------------------------------------------------------------------------
@@ -283,7 +282,6 @@ class PickAgent:
             self.ctrl.reset()
             self._traj, self._dy_hat, self._err_sq = None, None, []
             self._last_valid = inp.t
-            self._q_hold = inp.q.copy()
             self._enter(Phase.APPROACH, inp.t, hold_at(inp.q, inp.t))
             self._event(inp.t, "approach")
         return ArmOutput(tau, False)

@@ -91,9 +91,3 @@ class Planner:
             f.status == "pending" and f.id in in_reach and self.side(f.p_row[0] - row_to_base_x) == arm
             for f in self.fruits
         )
-
-    def counts(self) -> dict[str, int]:
-        out = {"known": len(self.fruits)}
-        for s in ("pending", "active", "harvested", "skipped"):
-            out[s] = sum(f.status == s for f in self.fruits)
-        return out
