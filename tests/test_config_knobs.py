@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from config_leaves import leaves
-from harvestvs.experiments.closed_loop import RunConfig, RunResult, run_closed_loop
+from harvestvs.estimation.frames import Frame
+from harvestvs.experiments.closed_loop import RunConfig, RunResult, build, run_closed_loop
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
 from harvestvs.experiments.rundir import write_config
 from harvestvs.sim.apples import StemBreaker
@@ -85,6 +86,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     ),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
+    "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
     "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
@@ -222,10 +224,21 @@ def test_changing_a_leaf_changes_config_json_and_the_run(key, tmp_path):
         assert (
             SuctionCup(build_orchard(before.scene), 1).threshold != SuctionCup(build_orchard(after.scene), 1).threshold
         )
+    elif what == "estimator":  # a frame whose fixed camera lost one marker (only rendered frames do)
+        assert _partial_frame_valid(before) != _partial_frame_valid(after), f"{key} does not reach the estimator"
     elif what == "breaker":
         assert StemBreaker(build_orchard(before.scene)).threshold != StemBreaker(build_orchard(after.scene)).threshold
     else:
         raise AssertionError(what)
+
+
+def _partial_frame_valid(cfg: RunConfig) -> bool:
+    rig = build(cfg)
+    y, y_f, _ = rig.sensor.true_projection(rig.data)
+    y_f = y_f.copy()
+    y_f[:3] = np.nan
+    q, dq = rig.data.qpos[rig.qadr].copy(), rig.data.qvel[rig.vadr].copy()
+    return bool(rig.estimator.update(0.0, q, dq, Frame(0.0, 0.0, y, None, None, y_f), None).valid)
 
 
 @pytest.mark.parametrize("key", sorted(FIXED))

@@ -164,6 +164,7 @@ def test_shared_tables_are_wired_into_the_episode():
         for rig in ep.arms:
             assert rig.agent.ctrl.cfg is cfg.gains and rig.sensor.cfg is cfg.sensor
             assert rig.agent.new_estimator().cfg is cfg.estimator  # type: ignore[attr-defined]
+            assert rig.agent.new_estimator().completion is not None  # type: ignore[attr-defined]  # harvest default
     finally:
         ep.close()
     a = HarvestEpisode(_cfg(SHORT))

@@ -8,7 +8,7 @@ import pytest
 
 from harvestvs.camera import Intrinsics, RGBDCamera
 from harvestvs.estimation.estimator import EstimatorConfig, ZohEstimator
-from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target
+from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target, retry_views
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.motion import JointPath, JointTracker
 from harvestvs.harvest.planner import Planner
@@ -177,6 +177,28 @@ def test_agent_gives_up_on_a_fruit_it_never_sees():
     (rec,) = agent.records
     assert (rec.outcome, rec.reason, rec.attempts) == ("skipped", "not_in_view", 2)
     assert [e[3] for e in agent.events].count("failed") == 2
+
+
+@pytest.mark.parametrize("outward", [-1.0, 1.0])
+def test_retries_look_from_above_then_from_the_side_away_from_the_other_arm(outward):
+    above, away, toward = retry_views(outward)
+    p = np.array([0.05, 0.78, 0.1])
+    eye = [p - 0.42 * d / np.linalg.norm(d) for d in (above, away, toward)]
+    assert eye[0][2] > p[2] + 0.1  # from above
+    assert np.sign(eye[1][0] - p[0]) == outward and np.sign(eye[2][0] - p[0]) == -outward
+    agent = _agent(lost_s=0.2, retries=2)
+    agent.retry_views = retry_views(outward)
+    agent.assign(Target(3, p), 0.0, VIEW_POSTURE)
+    cams = []
+    t = 0.0
+    while len(cams) < 3 and t < 20.0:
+        t = _follow(agent, t, t + 0.05)
+        if agent.phase is Phase.APPROACH and (not cams or cams[-1][0] != agent.record.attempts):
+            q = agent._path(t)[0]
+            cams.append((agent.record.attempts, (flange_pose(q) @ np.asarray(CAM.T_parent_cam))[:3, 3]))
+    assert [a for a, _ in cams] == [1, 2, 3]
+    assert cams[1][1][2] > cams[0][1][2] + 0.1  # the first retry from above
+    assert np.sign(cams[2][1][0] - p[0]) == outward  # the second from the outer side
 
 
 def test_agent_retries_a_missed_grasp_then_skips_it():

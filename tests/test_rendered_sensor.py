@@ -82,6 +82,18 @@ def test_a_hidden_marker_loses_that_cameras_features(scene):
         assert y is None and yf is None
         assert sensor.results["right_eih_cam"].lost == (False, True, False)
         assert sensor.results["right_eih_cam"].target is not None  # the apple is still tracked
+        # what was seen is measured with the lost marker as a NaN row, and a frame carries it as partial
+        for got, true in zip(sensor.measure(data), sensor.true_projection(data)[:2], strict=True):
+            rows, true_rows = got.reshape(3, 3), true.reshape(3, 3)
+            assert np.isnan(rows[1]).all() and np.isfinite(rows[[0, 2]]).all()
+            assert np.abs(rows[[0, 2], :2] - true_rows[[0, 2], :2]).max() < 2.0
+        t, frame = 0.0, None
+        while frame is None:
+            frame = sensor.update(data, t)
+            t += 1e-3
+        assert frame.y is None and frame.y_f is None
+        assert frame.y_partial is not None and np.isnan(frame.y_partial[3:6]).all()
+        assert frame.y_f_partial is not None and np.isfinite(frame.y_f_partial[[0, 1, 2, 6, 7, 8]]).all()
     finally:
         m.geom_rgba[geom] = rgba
         sensor.close()

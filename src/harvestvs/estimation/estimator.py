@@ -33,6 +33,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from harvestvs.camera import features_valid
+from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.frames import Frame
 from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter, ImmFruitFilter
 from harvestvs.servo.controller import Measurement, Observation
@@ -74,6 +75,10 @@ class EstimatorConfig:
     settle_s: float = bounded(1.0, ge=0, le=60)
     """After the observation becomes valid (start, re-acquisition) it is not ``settled`` for this long [s]: the
     controller does not adapt its image laws while the fruit filter's velocity converges."""
+    complete_markers: bool = False
+    """Fill a marker one camera lost but the other saw, through the estimated calibration
+    (:class:`~harvestvs.estimation.completion.MarkerCompletion`; only rendered frames lose single markers).
+    Off by default (the tracking results are without it); a harvest turns it on."""
 
     def __post_init__(self) -> None:
         if self.kind not in ("predict", "zoh"):
@@ -135,8 +140,16 @@ class _JointHistory:
 class ZohEstimator:
     """Hold the last frame; ``y_f_dot`` from low-passed frame differences (time constant ``dyf_tau`` [s])."""
 
-    def __init__(self, dyf_tau: float, settle_s: float = 0.0, dt: float = 1e-3, history_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        dyf_tau: float,
+        settle_s: float = 0.0,
+        dt: float = 1e-3,
+        history_s: float = 0.5,
+        completion: MarkerCompletion | None = None,
+    ) -> None:
         self.dyf_tau = dyf_tau
+        self.completion = completion
         nan = np.full(9, np.nan)
         self._y, self._yf, self._valid = nan, nan, False
         self._dyf = np.zeros(9)
@@ -147,6 +160,8 @@ class ZohEstimator:
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
         self._joints.push(t, q, dq)
         measurement = None
+        if frame is not None and self.completion is not None:
+            frame = self.completion.complete(frame, self._joints.at(frame.t_capture)[0])
         if frame is not None:
             if frame.y is None or frame.y_f is None:
                 nan = np.full(9, np.nan)
@@ -175,9 +190,15 @@ class PredictingEstimator:
     """
 
     def __init__(
-        self, cfg: EstimatorConfig, fruit: FruitFilter | ImmFruitFilter, dt: float, needs_fixed: bool = True
+        self,
+        cfg: EstimatorConfig,
+        fruit: FruitFilter | ImmFruitFilter,
+        dt: float,
+        needs_fixed: bool = True,
+        completion: MarkerCompletion | None = None,
     ) -> None:
         self.cfg = cfg
+        self.completion = completion
         self.fruit = fruit
         self.dt = dt
         self.needs_fixed = needs_fixed
@@ -210,6 +231,8 @@ class PredictingEstimator:
         self._joints.push(t, q, dq)
         self._k += 1
         measurement = None
+        if frame is not None and self.completion is not None:
+            frame = self.completion.complete(frame, self._joints.at(frame.t_capture)[0])
         if frame is not None:
             if features_valid(frame.y_f):
                 assert frame.y_f is not None

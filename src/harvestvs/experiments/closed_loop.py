@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
+from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
 from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
 from harvestvs.experiments.metrics import compute_metrics
@@ -175,8 +176,9 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
 
 def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Calibration, kind: str) -> Estimator:
     """:func:`make_estimator` from its parts: estimator and sensor configs, control period ``dt`` [s]."""
+    completion = MarkerCompletion(cal.eih, cal.fixed, cal.params) if est.complete_markers else None
     if est.kind == "zoh":
-        return ZohEstimator(sensor.dyf_tau, est.settle_s, dt, est.history_s)
+        return ZohEstimator(sensor.dyf_tau, est.settle_s, dt, est.history_s, completion)
     pixel_noise, depth_noise = sensor.noise
     intr = cal.fixed.intrinsics
     focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / sensor.rate_hz
@@ -187,7 +189,7 @@ def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Ca
         fruit = ImmFruitFilter(focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate)
     else:
         fruit = FruitFilter(focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s)
-    return PredictingEstimator(est, fruit, dt, needs_fixed=kind == "hybrid")
+    return PredictingEstimator(est, fruit, dt, needs_fixed=kind == "hybrid", completion=completion)
 
 
 def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[TabulatedTrajectory, float | None]:

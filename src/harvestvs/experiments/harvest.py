@@ -93,10 +93,11 @@ class HarvestConfig:
     """Log one sample every this many control steps."""
     pick: PickConfig = field(default_factory=PickConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(fruit_accel=0.02))
+    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(fruit_accel=0.02, complete_markers=True))
     """The camera estimator; its fruit filter expects a fruit that hangs still until touched (``fruit_accel``
     0.02 m/s^2, not the 0.1 of the moving-fruit experiments), which averages the fixed camera's depth noise at
-    1.6-2 m."""
+    1.6-2 m; a marker one camera lost is filled from the other (``complete_markers``: from the 2.4 m stand the
+    fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
     gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
     """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
     ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""
@@ -183,7 +184,12 @@ class HarvestEpisode:
             ctrl = make_controller(cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
             names = o.arms[k]
             q_place = self._place_pose(k)
-            agent = PickAgent(k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP)
+            # the side of this arm's base frame away from the other arm (where its retries look from first)
+            T_k, T_o = o.T_world_base(self.data, k), o.T_world_base(self.data, 1 - k)
+            outward = float(np.sign((T_k[:3, :3].T @ (T_k[:3, 3] - T_o[:3, 3]))[0]))
+            agent = PickAgent(
+                k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward
+            )
             sensor = make_sensor(o, k, 0, cfg.sensor, np.random.default_rng(cfg.seed + 10_000 + k))
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
             vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])

@@ -5,7 +5,7 @@
 
 - **view**: a joint move that puts the eye-in-hand camera ``view_distance`` in front of the fruit's
   estimated position (from the fixed camera, through the estimated calibration); a retry looks from another
-  side (``RETRY_VIEWS``: a leaf that hid the markers from the front may not from above);
+  side (:func:`retry_views`: a leaf that hid the markers from the front may not from above);
 - **approach**: the visual servo (hybrid or reference controller, its estimator fed by the camera frames)
   along an :class:`~harvestvs.servo.trajectories.ApproachSpiral` from where the fruit is first seen to the
   *grasp image* (the markers' centroid on the tool axis at ``approach_depth_mm``, through the estimated
@@ -41,13 +41,21 @@ from harvestvs.servo.estimates import Calibration
 from harvestvs.servo.trajectories import ApproachSpiral, TabulatedTrajectory
 from harvestvs.transforms import Array
 
-RETRY_VIEWS = (
-    np.array([0.0, np.cos(np.deg2rad(20.0)), -np.sin(np.deg2rad(20.0))]),
-    np.array([np.sin(np.deg2rad(20.0)), np.cos(np.deg2rad(20.0)), 0.0]),
-    np.array([-np.sin(np.deg2rad(20.0)), np.cos(np.deg2rad(20.0)), 0.0]),
-)
-"""View directions (base frame) of the retries: from 20 deg above, then from either side (the first look is
-straight at the wall, +y). Where a retry's view cannot be reached, the straight one is used."""
+RETRY_ANGLE_DEG = 20.0
+
+
+def retry_views(outward: float) -> tuple[Array, Array, Array]:
+    """View directions (base frame) of the retries: from ``RETRY_ANGLE_DEG`` above, then from the side away
+    from the other arm (``outward``: the sign of base x pointing away from it), then from the side toward it
+    (the first look is straight at the wall, +y). Where a retry's view cannot be reached, the straight one is
+    used. (Looking from the inner side first put one arm's wrist 8 mm from the other arm's parked cup.)"""
+    a = np.deg2rad(RETRY_ANGLE_DEG)
+    side = np.sign(outward) or 1.0
+    return (
+        np.array([0.0, np.cos(a), -np.sin(a)]),
+        np.array([-side * np.sin(a), np.cos(a), 0.0]),  # the camera stands outward of the fruit, looking in
+        np.array([side * np.sin(a), np.cos(a), 0.0]),
+    )
 
 
 class Phase(StrEnum):
@@ -117,7 +125,8 @@ class PickAgent:
 
     ``controller``: the arm's visual servo (kept across fruit); ``calibration``: what the arm believes about
     its cameras; ``new_estimator``: a fresh camera estimator per approach; ``q_place``: the drop pose
-    above the bin; ``dt``: control period [s].
+    above the bin; ``dt``: control period [s]; ``outward``: the sign of base x that points away from the
+    other arm (where a retry looks from first).
     """
 
     def __init__(
@@ -130,8 +139,10 @@ class PickAgent:
         q_place: Array,
         dt: float,
         tool: SuctionCupTool = SUCTION_CUP,
+        outward: float = 1.0,
     ) -> None:
         self.arm = arm
+        self.retry_views = retry_views(outward)
         self.ctrl = controller
         self.cal = calibration
         self.new_estimator = new_estimator
@@ -199,7 +210,7 @@ class PickAgent:
         assert self.target is not None and self.record is not None
         q_view = None
         if self.record.attempts >= 1:  # a retry looks from another side (past the leaf that hid the fruit)
-            view_dir = RETRY_VIEWS[(self.record.attempts - 1) % len(RETRY_VIEWS)]
+            view_dir = self.retry_views[(self.record.attempts - 1) % len(self.retry_views)]
             q_view = aim_camera(
                 self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, view_dir
             )

@@ -2,7 +2,8 @@
 
 Per frame and camera: :class:`~harvestvs.sim.render.SensorRenderer` (colour + z-depth in one pass) ->
 :func:`~harvestvs.sim.stereo.stereo_frame` (depth noise and holes on the image, colour noise) ->
-:class:`~harvestvs.perception.FeaturePipeline` (detect, track, extract) -> ``(u, v, d [mm])`` per marker.
+:class:`~harvestvs.perception.FeaturePipeline` (detect, track, extract) -> ``(u, v, d [mm])`` per marker
+(a marker it lost is a NaN row: the frame then carries what was seen as ``Frame.y_partial``).
 Frame timing, latency and dropout are :class:`~harvestvs.sim.sensors.FeatureSensor`'s. The only
 ground truth used is the target's choice: the first frame acquires the apple nearest to the projection of
 its markers' centroid (what an operator's click gives); from then on the tracker keeps it or reports it lost.
@@ -54,7 +55,7 @@ class RenderedFeatureSensor(FeatureSensor):
         self.results.clear()
         self._acquired = False
 
-    def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+    def measure(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         hints: list[Hint | None] = [None, None]
         radius = None
         if self._hints is not None:  # a planner's prediction: offered to each camera until it acquires
@@ -75,11 +76,13 @@ class RenderedFeatureSensor(FeatureSensor):
             )
             res = self.pipelines[name].process(frame, hint, radius)
             self.frames[name], self.results[name] = frame, res
-            y: Array | None = None if res.features is None else res.features.copy()
-            if y is not None:
-                y[2::3] *= MM_PER_M
-                if not np.all(cam.in_image(y.reshape(3, 3), self.cfg.margin_px)):
-                    y = None
+            y: Array | None = None
+            if res.target is not None:  # the markers it found (NaN rows: lost, or too near the border)
+                rows = res.markers.copy()
+                rows[:, 2] *= MM_PER_M
+                with np.errstate(invalid="ignore"):
+                    rows[~cam.in_image(rows, self.cfg.margin_px)] = np.nan
+                y = rows.ravel() if np.any(np.isfinite(rows[:, 0])) else None
             out.append(y)
         return out[0], out[1]
 

@@ -28,7 +28,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from harvestvs.camera import RGBDCamera
+from harvestvs.camera import RGBDCamera, features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
 from harvestvs.sim.config import ARM_PREFIXES
@@ -175,6 +175,24 @@ def _mm(cam: RGBDCamera) -> RGBDCamera:
     return RGBDCamera(cam.intrinsics, MM_PER_M, np.asarray(cam.T_parent_cam), cam.min_depth)
 
 
+def _whole(y: Array | None) -> Array | None:
+    """``y`` where every marker was measured, else None."""
+    return y if features_valid(y) else None
+
+
+def _part(y: Array | None) -> Array | None:
+    """``y`` where some but not all markers were measured (NaN rows for the others), else None."""
+    if y is None or features_valid(y):
+        return None
+    rows = np.asarray(y, float).reshape(3, 3)
+    seen = np.all(np.isfinite(rows), axis=1) & (rows[:, 2] > 0)
+    if not np.any(seen):
+        return None
+    out = rows.copy()
+    out[~seen] = np.nan
+    return out.ravel()
+
+
 class FeatureSensor:
     """Samples the target apple's three markers in the eye-in-hand camera of ``arm`` and in the fixed camera."""
 
@@ -263,10 +281,16 @@ class FeatureSensor:
         self._losing = bool(self.rng.random() < (1.0 - leave if self._losing else enter))
         return self._losing
 
-    def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
-        """What both cameras measure now: noisy ``(y, y_f)``, None where a camera lost a feature."""
+    def measure(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """What both cameras measure now: noisy ``(y, y_f)`` (9,) each, NaN rows where a camera lost one of the
+        target's markers but saw others, None where it saw none (the projected source: all or None)."""
         y, yf = self.true_features(data)
         return (None if y is None else self._noisy(y)), (None if yf is None else self._noisy(yf))
+
+    def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """What both cameras measure now: noisy ``(y, y_f)``, None where a camera lost a feature."""
+        y, yf = self.measure(data)
+        return _whole(y), _whole(yf)
 
     def snapshot(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         """One noisy look now, outside the frame schedule (the first image a run starts from)."""
@@ -288,9 +312,9 @@ class FeatureSensor:
             self._nominal = t  # and those frames are gone; the schedule resumes from this capture
         self._nominal += self.period
         self._next = self._jittered(self._nominal)
-        y, yf = (None, None) if self._lost() else self.capture(data)
+        y, yf = (None, None) if self._lost() else self.measure(data)
         self._queue.append((t, y, yf))
         if len(self._queue) <= self.model.latency_frames:
             return None
         tc, y, yf = self._queue.popleft()
-        return Frame(tc, t, y, yf)
+        return Frame(tc, t, _whole(y), _whole(yf), _part(y), _part(yf))
