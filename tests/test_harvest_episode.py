@@ -48,6 +48,12 @@ def test_a_pick_cycle_ends_with_the_apple_in_the_bin():
         i = seq.index("assigned")
         assert seq[i : i + 6] == ["assigned", "approach", "grasp", "sealed", "detached", "harvested"]
     assert all(0 < r["cycle_s"] < 10 and r["approach_rms_px"] < 5 for r in done)
+    # where the eye-in-hand camera saw each fruit (what the planner learns from) is nearer the truth than the
+    # fixed camera's estimate from 2 m
+    for r in done:
+        seen, true = (np.array([r[f"{p}{c}_m"] for c in "xyz"]) for p in ("seen_", "true_"))
+        assert np.linalg.norm(seen - true) < 0.05 and r["apple"] >= 0
+    assert m["eye_in_hand_error_m_median"] < m["fixed_camera_error_m_median"]
 
 
 def test_stems_that_never_release_are_skipped_and_the_episode_ends():
@@ -131,6 +137,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
     "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),
     "pick.min_separation": ({"pick.min_separation": 2.0}, {}),
+    "learn_offsets": ({"learn_offsets": False}, {}),
     "pick.fruit_radius": ({"pick.fruit_radius": 0.06}, {}),
     "pick.place_height": ({"pick.place_height": 0.4}, {}),
 }

@@ -142,6 +142,23 @@ def test_planner_dedupes_updates_and_keeps_the_arms_apart():
     assert pl.waiting_for(1, 0.0, ids) and not pl.waiting_for(0, 0.0, [1, 2])
 
 
+def test_planner_learns_the_fixed_cameras_error_from_harvested_fruit():
+    pl = Planner(min_separation=0.3, learn_window=3)
+    bias = np.array([-0.10, 0.07, -0.03])  # what a 3 deg / 2 cm fixed camera does at 2 m, alike for neighbours
+    truth = np.array([[-0.3, 0.0, 1.0], [-0.1, 0.05, 0.9], [0.2, 0.0, 1.2], [0.4, 0.02, 1.0]])
+    fruits = pl.add_detections(truth - bias, stop=0)
+    np.testing.assert_array_equal(pl.correction, 0.0)
+    np.testing.assert_allclose(pl.estimate(fruits[1]), truth[1] - bias)  # nothing learnt yet
+    pl.learn(fruits[0], truth[0] + np.array([0.005, -0.004, 0.002]))  # the eye-in-hand camera's own error
+    np.testing.assert_allclose(pl.estimate(fruits[2]), truth[2], atol=0.01)
+    pl.learn(fruits[1], truth[2])  # the wrong apple was picked (a neighbour 0.36 m away): ignored, too far
+    pl.learn(fruits[1], truth[1] + np.array([0.0, 0.03, 0.0]))
+    pl.learn(fruits[2], truth[2])
+    np.testing.assert_allclose(pl.estimate(fruits[3]), truth[3], atol=0.01)  # the median of the last three
+    pl.learn(fruits[3], np.array([np.nan, 0.0, 1.0]))
+    assert len(pl.offsets) == 3
+
+
 # -- the phase machine --------------------------------------------------------------------------------
 def _agent(**pick: float) -> PickAgent:
     fixed = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), np.array([0.0, -0.5, 1.0])))

@@ -85,6 +85,9 @@ class HarvestConfig:
     """Fruit within this of the base centre along the row [m] are worked from a stop."""
     search_depth_m: float = bounded(2.5, gt=0, le=10)
     """Fixed-camera detections farther than this [m] are ignored (the next row)."""
+    learn_offsets: bool = True
+    """The planner corrects the fixed camera's fruit estimates by where the eye-in-hand camera saw the harvested
+    ones (:attr:`~harvestvs.harvest.planner.Planner.correction`)."""
     max_duration: float = bounded(600.0, gt=0, le=36000)
     """Simulated-time limit of the episode [s] (it ends earlier when the last stop is done)."""
     substeps: int = bounded(1, ge=1, le=20)
@@ -207,6 +210,10 @@ class HarvestEpisode:
         self._synced = [0, 0]
         self.truth: dict[int, int | None] = {}
         """Planner fruit id -> simulated apple index (None: a false detection)."""
+        self._seen: dict[tuple[int, int, float], Array] = {}
+        """Where the eye-in-hand camera saw each attempted fruit [m, row frame], by (arm, fruit, start)."""
+        self._apple_p0 = np.array([self.data.body(a.body).xpos.copy() for a in o.apples]).reshape(-1, 3)
+        """Where each apple hung at the start [m, world] (truth, for events.csv)."""
 
     # -- building ---------------------------------------------------------------------------------
     def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
@@ -352,7 +359,7 @@ class HarvestEpisode:
                 if f is None:
                     break
                 q = self.data.qpos[rig.qadr].copy()
-                reason = rig.agent.assign(Target(f.id, self._p_base(k, f.p_row)), t, q)
+                reason = rig.agent.assign(Target(f.id, self._p_base(k, self.planner.estimate(f))), t, q)
                 if reason is not None:  # not from here: maybe from the next stop; skipped if never
                     f.reason = reason
                     self._in_reach.remove(f.id)
@@ -497,6 +504,12 @@ class HarvestEpisode:
                 if f.status == "active":
                     f.status = "harvested" if rec.outcome == "harvested" else "skipped"
                     f.reason, f.attempts = rec.reason, rec.attempts
+                if rec.p_b_seen is not None:
+                    T_w_b = self.orchard.T_world_base(self.data, k)  # the base has not moved since the pick
+                    seen = T_w_b[:3, :3] @ rec.p_b_seen + T_w_b[:3, 3]
+                    self._seen[(rec.arm, rec.fruit, rec.t_start)] = seen
+                    if rec.outcome == "harvested" and self.cfg.learn_offsets:
+                        self.planner.learn(f, seen)
 
     def close(self) -> None:
         for rig in self.arms:
@@ -529,13 +542,21 @@ class HarvestEpisode:
             }  # fmt: skip
             for p in PHASES[1:]:
                 row[f"{p.value}_s"] = rec.phase_s.get(p.value, 0.0)
+            seen = self._seen.get((rec.arm, rec.fruit, rec.t_start), np.full(3, np.nan))
+            row |= {"seen_x_m": seen[0], "seen_y_m": seen[1], "seen_z_m": seen[2]} | self._truth_row(f.id)
             rows.append(row)
         for f in self.planner.fruits:
             if f.status == "skipped" and not any(r.fruit == f.id for r in recs):
                 rows.append({"fruit": f.id, "arm": -1 if f.arm is None else f.arm, "outcome": "skipped",
                              "reason": f.reason, "attempts": 0, "x_m": f.p_row[0], "y_m": f.p_row[1],
-                             "z_m": f.p_row[2], "stop": f.seen_at_stop})  # fmt: skip
+                             "z_m": f.p_row[2], "stop": f.seen_at_stop} | self._truth_row(f.id))  # fmt: skip
         return rows
+
+    def _truth_row(self, fruit: int) -> dict[str, Any]:
+        """The simulated apple behind a planner fruit and where it hung at the start (truth; -1 / NaN: none)."""
+        i = self.truth.get(fruit)
+        p = np.full(3, np.nan) if i is None else self._apple_p0[i]
+        return {"apple": -1 if i is None else i, "true_x_m": p[0], "true_y_m": p[1], "true_z_m": p[2]}
 
     def _metrics(self, records: list[dict[str, Any]], sim_t: float, wall: float) -> dict[str, Any]:
         in_bin = self._in_bin()
@@ -562,6 +583,12 @@ class HarvestEpisode:
             for k in range(2)
         }  # fmt: skip
         col = self.collisions.summary()
+
+        def err(prefix: str) -> float | None:  # median distance of an estimate to the apple behind it [m]
+            e = [np.linalg.norm([r[f"{prefix}{c}_m"] - r[f"true_{c}_m"] for c in "xyz"]) for r in tried]
+            e = [x for x in e if np.isfinite(x)]
+            return float(np.median(e)) if e else None
+
         return {
             "apples_in_row": len(self.orchard.apples),
             "apples_detected": len(self.planner.fruits),
@@ -575,6 +602,8 @@ class HarvestEpisode:
             "throughput_s_per_apple": sim_t / len(in_bin) if in_bin else None,
             "approach_rms_px_mean": float(np.nanmean([r["approach_rms_px"] for r in harvested_rows]))
             if harvested_rows else None,
+            "fixed_camera_error_m_median": err(""),
+            "eye_in_hand_error_m_median": err("seen_"),
             "failures": dict(failures),
             "skipped": dict(skipped),
             "dropped_outside_bin": len(dropped),

@@ -4,7 +4,8 @@ DIR/config.json      resolved HarvestConfig + seed, version, git revision (befor
 DIR/config.toml      replayable: ``harvestvs harvest DIR/config.toml --out DIR2``
 DIR/trajectory.npz   logged series: ``t``, ``base_x``, ``q`` (n, 2, 6), ``tau`` (n, 2, 6), ``phase`` (n, 2),
                      ``image_error_px`` (n, 2), ``vacuum`` (n, 2), ``holding`` (n, 2)
-DIR/events.csv       one row per fruit: arm, outcome, reason, attempts, times, time per phase, approach error
+DIR/events.csv       one row per fruit: arm, outcome, reason, attempts, times, time per phase, approach error,
+                     estimated and eye-in-hand-seen centre, the simulated apple behind it and where it hung (truth)
 DIR/timeline.csv     every event of every arm in time order (assigned, approach, grasp, sealed, ...)
 DIR/collisions.csv   every new contact of an arm with the fruit wall's structure (and arm-arm contacts)
 DIR/figures/         harvest_timeline.png

@@ -115,6 +115,9 @@ class PickRecord:
     t_end: float = float("nan")
     phase_s: dict[str, float] = field(default_factory=dict)
     approach_rms_px: float = float("nan")
+    p_b_seen: Array | None = None
+    """Where the eye-in-hand camera put the fruit's centre at the end of the approach [m, base frame] (estimated
+    camera and kinematics: what the planner learns the fixed camera's error from)."""
 
 
 EstimatorFactory = Callable[[], Estimator]
@@ -353,6 +356,10 @@ class PickAgent:
         x_c = self.cal.eih.back_project(np.asarray(y, float).reshape(3, 3)).mean(axis=0)
         T_e_c = np.asarray(self.cal.eih.T_parent_cam)
         z_e = float((T_e_c[:3, :3] @ x_c + T_e_c[:3, 3])[2])
+        # the fruit's centre: the markers' centroid pushed 0.71 r further along the optical axis
+        T_b_c = flange_pose(q) @ T_e_c
+        centre_c = x_c + np.array([0.0, 0.0, np.cos(np.pi / 4) * self.cfg.fruit_radius])
+        self.record.p_b_seen = T_b_c[:3, :3] @ centre_c + T_b_c[:3, 3]
         expected = z_e - (1.0 - np.cos(np.pi / 4)) * self.cfg.fruit_radius - self.tool.length
         travel = expected + self.cfg.grasp_overshoot
         path = along_tool(q, travel, self.tool.T_flange_lip, min_length=expected) if expected > 0 else None

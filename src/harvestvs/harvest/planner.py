@@ -2,12 +2,14 @@
 
 Detections are back-projected through each arm's *estimated* fixed camera (``T_b_f``, intrinsics and depth
 scale of the calibration it believes in) and put into the row frame with the base odometry; a fruit seen
-again at a later stop (within ``same_fruit_m``) is the same fruit, its position updated to the latest look. The row in front of the base is split at
-the base centre: the left arm works ``x < 0``, the right ``x >= 0`` (base frame). Both arms sweep their half in the
-direction the base travels (+x): the left arm starts at its outer end while the right starts at the
-centre, so the two work about half a window apart; and neither takes a fruit nearer than
-``min_separation`` [m] along the row to the other arm's current target (two forearms reaching for the
-centre would cross). No MuJoCo here.
+again at a later stop (within ``same_fruit_m``) is the same fruit, its position updated to the latest look.
+The row in front of the base is split at the base centre: the left arm works ``x < 0``, the right ``x >= 0``
+(base frame). Both arms sweep their half in the direction the base travels (+x): the left arm starts at its
+outer end while the right starts at the centre, so the two work about half a window apart; and neither takes
+a fruit nearer than ``min_separation`` [m] along the row to the other arm's current target (two forearms
+reaching for the centre would cross). Each harvested fruit also says where the eye-in-hand camera saw it: the
+median of the recent ``seen - estimated`` offsets corrects the next targets (:attr:`Planner.correction`).
+No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -39,10 +41,36 @@ class Fruit:
 class Planner:
     """Fruit bookkeeping and assignment (module docstring)."""
 
-    def __init__(self, min_separation: float, same_fruit_m: float = 0.08) -> None:
+    def __init__(
+        self, min_separation: float, same_fruit_m: float = 0.08, learn_window: int = 5, learn_max_m: float = 0.25
+    ) -> None:
         self.fruits: list[Fruit] = []
         self.min_separation = min_separation
         self.same_fruit_m = same_fruit_m
+        self.learn_window, self.learn_max_m = learn_window, learn_max_m
+        self.offsets: list[Array] = []
+        """``seen - estimated`` [m, row frame] of each harvested fruit (newest last)."""
+
+    @property
+    def correction(self) -> Array:
+        """What to add to a fixed-camera estimate [m, row frame]: the per-axis median of the last ``learn_window``
+        offsets (zero before the first). The fixed camera's calibration error moves neighbouring fruit alike
+        (rendered seed 1, stop 0: two apples 12 cm apart were both off by (-0.10, 0.07, -0.03) m), so what the
+        eye-in-hand camera saw of one fruit corrects the next; the median ignores a pick of the wrong apple."""
+        if not self.offsets:
+            return np.zeros(3)
+        return np.asarray(np.median(np.array(self.offsets[-self.learn_window :]), axis=0))
+
+    def estimate(self, f: Fruit) -> Array:
+        """The fruit's corrected centre [m, row frame]: its fixed-camera estimate plus :attr:`correction`."""
+        return f.p_row + self.correction
+
+    def learn(self, f: Fruit, p_row_seen: Array) -> None:
+        """The eye-in-hand camera saw fruit ``f`` (harvested) at ``p_row_seen`` [m, row frame]: remember the fixed
+        camera's error there (offsets over ``learn_max_m``, or not finite, are ignored)."""
+        offset = np.asarray(p_row_seen, float) - f.p_row
+        if np.all(np.isfinite(offset)) and float(np.linalg.norm(offset)) <= self.learn_max_m:
+            self.offsets.append(offset)
 
     def add_detections(self, p_row: Array, stop: int) -> list[Fruit | None]:
         """Register detections (n, 3) [m, row frame]; returns, per detection, the fruit it created (None when it
