@@ -125,6 +125,24 @@ def test_short_closed_loop_run_converges_and_reports_metrics():
     assert res.series["y"].shape == (len(res.series["t"]), 9)
 
 
+@pytest.mark.slow
+def test_the_left_arm_servos_a_mirrored_scene_as_well_as_the_right_one():
+    left = dataclasses.replace(
+        SMALL, target_arm=0, target_apple_pos=(-0.35, -0.06, 1.25), fixed_cam_target=(-0.2, 0.0, 1.1)
+    )
+    runs = [run_closed_loop(RunConfig(duration=4.0, steady_from=1.5, seed=2, scene=sc)) for sc in (SMALL, left)]
+    r, lt = (x.metrics for x in runs)
+    assert lt["stable"] and lt["features_lost_fraction"] == 0.0
+    assert lt["steady_rms_px"] < max(4.0, 2.0 * r["steady_rms_px"])
+    q_left = runs[1].series["q"]
+    assert np.ptp(q_left, axis=0).max() > 0.01  # the left arm moved (it is the one servoing)
+    # the left arm's camera without the fixed camera aimed at its apple: a clear error, not a silent hold
+    with pytest.raises(ValueError, match="fixed camera does not see"):
+        run_closed_loop(
+            RunConfig(duration=1.0, steady_from=0.5, scene=dataclasses.replace(left, fixed_cam_target=(0.2, 0.0, 1.1)))
+        )
+
+
 def test_run_config_errors_are_clear():
     with pytest.raises(ValueError, match="controller must be hybrid, reference or oracle"):
         RunConfig(controller="pid")  # type: ignore[arg-type]

@@ -33,6 +33,7 @@ BASE = {
 }
 RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
 SATURATED = {"gains.torque_limit": [2.0] * 6}
+LEFT_SCENE = {"scene.target_apple_pos": [-0.35, -0.06, 1.25], "scene.fixed_cam_target": [-0.2, 0.0, 1.1]}
 Q0 = [2.54, -2.6, 1.85, 0.75, -0.6, 3.14]  # near the right arm's default aim (must see the apple)
 
 # leaf -> (overrides that change it, overrides shared with the baseline it is compared to, what must change)
@@ -167,6 +168,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scene.bin": ({"scene.bin": True}, {}, "orchard"),
     "scene.suction_force": ({"scene.suction_force": 30.0}, {"scene.end_effector": "suction_cup"}, "cup"),
     "scene.eih_pitch_deg": ({"scene.eih_pitch_deg": 3.0}, {}, "series"),
+    "scene.target_arm": ({"scene.target_arm": 0}, LEFT_SCENE, "series"),
     "log_every": ({"log_every": 5}, {}, "series"),
     "steady_from": ({"steady_from": 0.2}, {}, "metrics"),
     "converge_px": ({"converge_px": 0.01}, {}, "metrics"),

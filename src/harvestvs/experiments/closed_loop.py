@@ -40,17 +40,14 @@ from harvestvs.servo.trajectories import (
     spiral_from_image,
 )
 from harvestvs.sim.apples import StemBreaker
-from harvestvs.sim.config import ARM_PREFIXES, SceneConfig
+from harvestvs.sim.config import SceneConfig, eih_cam
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.motions import FruitMotion, MotionConfig, make_motion
 from harvestvs.sim.rendered_sensor import make_sensor
-from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
+from harvestvs.sim.scene import TARGET_APPLE, Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import FieldError, bounded, check_fields
-
-ARM = 1  # the right arm servos
-TARGET = 0  # apple 0 is the target
 
 
 @dataclass(frozen=True)
@@ -136,9 +133,9 @@ class RunConfig:
         return self.seed if self.scene.seed is None else self.scene.seed
 
 
-def true_cameras(orchard: Orchard, data: mujoco.MjData, arm: int = ARM) -> tuple[RGBDCamera, RGBDCamera]:
+def true_cameras(orchard: Orchard, data: mujoco.MjData, arm: int) -> tuple[RGBDCamera, RGBDCamera]:
     """Arm ``arm``'s eye-in-hand camera (T_e_c) and the fixed camera in that arm's base frame (T_b_f), depth in mm."""
-    eih = orchard.camera(f"{ARM_PREFIXES[arm]}eih_cam").model
+    eih = orchard.camera(eih_cam(arm)).model
     T_w_b = orchard.T_world_base(data, arm)
     T_b_f = inv_T(T_w_b) @ camera_pose_world(orchard, data, "fixed_cam")
     fixed = orchard.camera("fixed_cam").model
@@ -215,7 +212,8 @@ def build(cfg: RunConfig) -> Rig:
     m = orchard.model
     data = orchard.make_data()
     rng = np.random.default_rng(cfg.seed)
-    eih_true, fixed_true = true_cameras(orchard, data)
+    arm = cfg.scene.target_arm  # it servos on the scene's target apple; the other arm is held where it is
+    eih_true, fixed_true = true_cameras(orchard, data, arm)
     kind: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "oracle" else cfg.controller
     if cfg.controller == "oracle":
         cal = Calibration(eih_true, fixed_true)
@@ -224,16 +222,23 @@ def build(cfg: RunConfig) -> Rig:
     else:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
         ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
-    sensor = make_sensor(orchard, ARM, TARGET, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
-    y0, _ = sensor.snapshot(data)
+    sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
+    y0, yf0 = sensor.snapshot(data)
     if y0 is None:
         sensor.close()
         raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
+    if yf0 is None and kind == "hybrid":
+        sensor.close()
+        raise ValueError(
+            "the fixed camera does not see the target's three markers at the start (aim it with "
+            "scene.fixed_cam_target; a left-arm run, scene.target_arm = 0, mirrors it to x < 0)"
+        )
     traj, approach_end = desired_trajectory(cfg, cal.eih, y0)
-    names = orchard.arms[ARM]
+    names = orchard.arms[arm]
     return Rig(
-        orchard, data, cal, ctrl, sensor, make_estimator(cfg, cal, kind), make_motion(orchard, TARGET, cfg.motion),
-        ArmHolder(orchard, 0), StemBreaker(orchard), traj, approach_end,
+        orchard, data, cal, ctrl, sensor, make_estimator(cfg, cal, kind),
+        make_motion(orchard, TARGET_APPLE, cfg.motion), ArmHolder(orchard, 1 - arm), StemBreaker(orchard), traj,
+        approach_end,
         np.array([m.joint(j).qposadr[0] for j in names.joints]),
         np.array([m.joint(j).dofadr[0] for j in names.joints]),
         np.array([m.actuator(a).id for a in names.actuators]),
@@ -346,7 +351,7 @@ def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int
         bounded, cfg.steady_from, rig.approach_end, cfg.converge_px, in_image=series["in_image"], q=series["q"],
     )  # fmt: skip
     metrics["saturation_fraction"] = sat_count / max(steps, 1)
-    metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET])
+    metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET_APPLE])
     metrics["sim_time_s"] = float(series["t"][-1])
     return metrics
 

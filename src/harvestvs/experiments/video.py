@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from harvestvs.sim.config import ARM_PREFIXES
+from harvestvs.sim.config import ARM_PREFIXES, eih_cam
 from harvestvs.sim.render import Renderer
 from harvestvs.sim.scene import CHASE_CAM, FIXED_CAM, Orchard
 from harvestvs.transforms import Array
@@ -91,9 +91,10 @@ class _Mp4:
 class VideoRecorder(_Mp4):
     """Collects frames during a run; call :meth:`frame` at the video rate and :meth:`close` at the end."""
 
-    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0, eih_camera: str = "right_eih_cam") -> None:
+    def __init__(self, orchard: Orchard, path: Path, fps: float = 10.0, arm: int | None = None) -> None:
         super().__init__(orchard, path, fps)
-        self.eih = eih_camera
+        self.eih = eih_cam(orchard.config.target_arm if arm is None else arm)
+        """The eye-in-hand camera shown: arm ``arm``'s (default: the scene's target arm)."""
 
     def frame(
         self, data: mujoco.MjData, y: Array | None, y_d: Array, y_f: Array | None, seen: Mapping[str, Any] | None = None
@@ -145,7 +146,7 @@ class HarvestVideo(_Mp4):
     def frame(self, data: mujoco.MjData, episode: Any) -> None:
         """Add one frame of the episode's state (``episode``: the running HarvestEpisode, for the arms' phases)."""
         chase = self.renderer.render(data, CHASE_CAM, depth=False).rgb
-        names = [f"{p}eih_cam" for p in ARM_PREFIXES] + [FIXED_CAM]
+        names = [eih_cam(k) for k in range(len(ARM_PREFIXES))] + [FIXED_CAM]
         side = [_shrink(self.renderer.render(data, name, depth=False).rgb, 2) for name in names]
         side[-1] = _shrink(side[-1], max(1, side[-1].shape[1] // side[0].shape[1]))  # the fixed camera may be larger
         for img, rig in zip(side[:2], episode.arms, strict=True):

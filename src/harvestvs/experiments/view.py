@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+from harvestvs.sim.config import eih_cam
 from harvestvs.sim.scene import camera_pose_world
 
 
@@ -48,8 +49,9 @@ def view(cfg: RunConfig, realtime: bool = True) -> None:
             state["viewer"], state["t0"] = viewer, time.perf_counter()
         if not viewer.is_running():  # type: ignore[attr-defined]
             return True
-        cam = orchard.camera("right_eih_cam").model
-        T = camera_pose_world(orchard, data, "right_eih_cam")
+        name = eih_cam(orchard.config.target_arm)
+        cam = orchard.camera(name).model
+        T = camera_pose_world(orchard, data, name)
         scn = viewer.user_scn  # type: ignore[attr-defined]
         scn.ngeom = 0
         for j in range(3):

@@ -11,6 +11,12 @@ from harvestvs.camera import Intrinsics
 from harvestvs.validation import FieldError, bounded, check_fields
 
 ARM_PREFIXES = ("left_", "right_")
+"""Name prefixes of the two arms' bodies, joints and cameras: arm 0 is the left one, arm 1 the right one."""
+
+
+def eih_cam(arm: int) -> str:
+    """The MuJoCo name of arm ``arm``'s eye-in-hand camera."""
+    return f"{ARM_PREFIXES[arm]}eih_cam"
 
 
 @dataclass(frozen=True)
@@ -43,7 +49,12 @@ class SceneConfig:
     apple_mass_per_volume: float = bounded(800.0, gt=0, le=5000)
     """Apple density [kg/m^3] (fresh apple flesh ~ 800)."""
     target_apple_pos: tuple[float, float, float] = bounded((0.35, -0.06, 1.25), ge=-10, le=10)
-    """Rest position [m, world] of the target apple's centre (apple 0), in front of the right arm."""
+    """Rest position [m, world] of the target apple's centre (apple 0, ``TARGET_APPLE``), in front of
+    ``target_arm`` (the default is in front of the right arm; the left one's is ``(-0.35, -0.06, 1.25)``)."""
+    target_arm: int = bounded(1, ge=0, le=1)
+    """The arm aimed at the target apple and servoing in a tracking run: 0 left, 1 right (the other is held).
+    A left-arm run mirrors the scene too: ``target_apple_pos = (-0.35, -0.06, 1.25)``,
+    ``fixed_cam_target = (-0.2, 0.0, 1.1)``."""
     target_clearance: float = bounded(0.16, gt=0, le=1)
     """No branch or other apple comes closer than this to the target apple's centre [m]: room for
     its motion and for the approaching camera."""
@@ -66,9 +77,9 @@ class SceneConfig:
     """Distance between the two arm bases [m]."""
     arm_q0: tuple[float, ...] | None = bounded(None, ge=-7, le=7, integer=False)
     """Initial joint angles [rad] of both arms; None aims each eye-in-hand camera at the wall by IK
-    (the right arm at the target apple from ``approach_distance``)."""
+    (``target_arm`` at the target apple from ``approach_distance``)."""
     approach_distance: float = bounded(0.55, ge=0.1, le=3)
-    """Initial distance [m] of the right eye-in-hand camera from the target apple."""
+    """Initial distance [m] of the target arm's eye-in-hand camera from the target apple."""
     # harvesting gear
     end_effector: Literal["none", "suction_cup"] = "none"
     """Tool on each flange: ``none`` (the paper's tracking experiments) or ``suction_cup`` (a cup along the flange z

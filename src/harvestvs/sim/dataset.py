@@ -24,16 +24,17 @@ import numpy as np
 from harvestvs.camera import Intrinsics
 from harvestvs.perception.evaluate import Truth
 from harvestvs.perception.frames import RGBDFrame
-from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.config import SceneConfig, eih_cam
 from harvestvs.sim.render import Renderer
-from harvestvs.sim.scene import Orchard, build_orchard, camera_pose_world
+from harvestvs.sim.scene import FIXED_CAM, Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import inv_T
 
 Split = Literal["train", "test"]
 TEST_SEED_BASE = 1_000_000
 MIN_VISIBLE_PX = 30
-VIEWS = ("right_eih_cam", "left_eih_cam", "fixed_cam")
+VIEWS = (eih_cam(1), eih_cam(0), FIXED_CAM)
+"""The cameras each dataset scene is rendered from."""
 _LIGHT = {"train": ((0.55, 0.8), (1.0, 1.25)), "test": ((0.8, 1.0), (1.25, 1.45))}
 _EXPOSURE = {"train": ((0.8, 0.95), (1.05, 1.2)), "test": ((0.95, 1.05), (1.2, 1.3))}
 _BRANCHES = {"train": (3, 7), "test": (7, 10)}

@@ -33,6 +33,8 @@ BASE_BITS = (8, 0)
 MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
 MARKER_RADIUS = MARKERS[0].radius_m
 FIXED_CAM = "fixed_cam"
+TARGET_APPLE = 0
+"""The apple the scene places at ``SceneConfig.target_apple_pos`` (a tracking run's target)."""
 OVERVIEW_CAM = "overview"
 CHASE_CAM = "chase_cam"
 """Rides on the mobile base behind the arms (harvest videos follow the base along the row)."""
@@ -455,7 +457,8 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
             q0s.append(np.asarray(cfg.arm_q0, dtype=float))
             continue
         T_wb = T_world_base @ mounts[k]
-        tgt = target if k == 1 else np.array([-0.4, -0.05, 1.3])
+        # the target arm at the target apple; the other at the wall in front of it
+        tgt = target if k == cfg.target_arm else np.array([0.4 if k == 1 else -0.4, -0.05, 1.3])
         q0s.append(_aim_arm(T_wb, eih_T, tgt, cfg.approach_distance, seed_q))
     cams = {
         f"{p}eih_cam": CameraInfo(f"{p}eih_cam", arms[k].flange, RGBDCamera(cfg.eih_intrinsics, 1.0, eih_T))

@@ -31,7 +31,7 @@ import numpy as np
 from harvestvs.camera import RGBDCamera, features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
-from harvestvs.sim.config import ARM_PREFIXES
+from harvestvs.sim.config import eih_cam
 from harvestvs.sim.scene import Orchard, camera_pose_world
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -201,7 +201,7 @@ class FeatureSensor:
         self.cfg = cfg
         self.model = cfg.model
         self.rng = rng
-        self.eih_name = f"{ARM_PREFIXES[arm]}eih_cam"
+        self.eih_name = eih_cam(arm)
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
         self.site_ids = [orchard.model.site(s).id for s in orchard.apples[apple].features]
