@@ -218,6 +218,19 @@ def test_retries_look_from_above_then_from_the_side_away_from_the_other_arm(outw
     assert np.sign(cams[2][1][0] - p[0]) == outward  # the second from the outer side
 
 
+def test_a_fruit_out_of_reach_straight_ahead_is_approached_from_above():
+    agent = _agent()
+    p = np.array([0.205, 0.827, -0.081])  # low, at the edge of the workspace (rendered seed 0, apple 17)
+    assert aim_camera(p, 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE) is None  # no straight view
+    assert agent.assign(Target(1, p), 0.0, VIEW_POSTURE) is None
+    q_view = agent._path.waypoints[-1]
+    cam = (flange_pose(q_view) @ np.asarray(CAM.T_parent_cam))[:3, 3]
+    assert cam[2] > p[2] + 0.1  # the camera looks down at it
+    lip = flange_pose(q_view) @ agent.tool.T_flange_lip
+    np.testing.assert_allclose(lip[:3, 2], agent.retry_views[0] / np.linalg.norm(agent.retry_views[0]), atol=1e-3)
+    assert len(agent._plan) == 1  # one way in: every retry uses it
+
+
 def test_agent_retries_a_missed_grasp_then_skips_it():
     agent = _agent(retries=1)
     agent.target = Target(5, np.array([0.05, 0.78, 0.1]))

@@ -41,14 +41,18 @@ from harvestvs.servo.estimates import Calibration
 from harvestvs.servo.trajectories import ApproachSpiral, TabulatedTrajectory
 from harvestvs.transforms import Array
 
+STRAIGHT = np.array([0.0, 1.0, 0.0])
+"""The first look: straight at the fruit wall (base +y)."""
 RETRY_ANGLE_DEG = 20.0
 
 
 def retry_views(outward: float) -> tuple[Array, Array, Array]:
     """View directions (base frame) of the retries: from ``RETRY_ANGLE_DEG`` above, then from the side away
     from the other arm (``outward``: the sign of base x pointing away from it), then from the side toward it
-    (the first look is straight at the wall, +y). Where a retry's view cannot be reached, the straight one is
-    used. (Looking from the inner side first put one arm's wrist 8 mm from the other arm's parked cup.)"""
+    (the first look is straight at the wall, +y). A direction is used only where its view and the lip at the
+    fruit's front along it are within reach: a low fruit at the edge of the workspace is often reachable from
+    above or from the side only. (Looking from the inner side first put one arm's wrist 8 mm from the other
+    arm's parked cup.)"""
     a = np.deg2rad(RETRY_ANGLE_DEG)
     side = np.sign(outward) or 1.0
     return (
@@ -170,6 +174,8 @@ class PickAgent:
         self._err_sq: list[float] = []
         self._vacuum = False
         self._pull_end: Array | None = None
+        self._plan: list[Array] = []
+        """The current fruit's view poses in the order they are tried (:meth:`_views`)."""
         self.ctrl.adapt = False
 
     # -- bookkeeping -------------------------------------------------------------------------------
@@ -197,31 +203,38 @@ class PickAgent:
         """Start on ``target`` from joint state ``q``; returns None, or the reason it cannot (then nothing starts)."""
         if self.busy:
             raise RuntimeError(f"arm {self.arm} is busy ({self.phase.value}); wait until it is idle")
-        q_view = aim_camera(target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
-        if q_view is None:
+        views = self._views(target.p_b)
+        if not views:
             return "unreachable"
-        # the lip must reach the fruit's front too (the blind move's end), along the view direction
-        lip = target.p_b - np.array([0.0, self.cfg.fruit_radius, 0.0])
-        if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view) is None:
-            return "unreachable"
+        self._plan = views
         self.target = target
         self.record = PickRecord(target.id, self.arm, t)
         self._event(t, "assigned")
         return self._start_attempt(t, q)
 
+    def _views(self, p_b: Array) -> list[Array]:
+        """The view poses (joints) for a fruit at ``p_b`` [m, base frame], in the order they are tried: straight at
+        the wall, then :attr:`retry_views`; a direction counts where both the view (``view_distance`` away) and
+        the lip at the fruit's front along it (the blind move's end) are within reach."""
+        out = []
+        for d in (STRAIGHT, *self.retry_views):
+            q_view = aim_camera(p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, d)
+            if q_view is None:
+                continue
+            lip = p_b - self.cfg.fruit_radius * d / np.linalg.norm(d)
+            if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view, d) is not None:
+                out.append(q_view)
+        return out
+
     def _start_attempt(self, t: float, q: Array) -> str | None:
         assert self.target is not None and self.record is not None
-        q_view = None
-        if self.record.attempts >= 1:  # a retry looks from another side (past the leaf that hid the fruit)
-            view_dir = self.retry_views[(self.record.attempts - 1) % len(self.retry_views)]
-            q_view = aim_camera(
-                self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, view_dir
-            )
-        if q_view is None:
-            q_view = aim_camera(self.target.p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE)
-        if q_view is None:
+        if not self._plan:
+            self._plan = self._views(self.target.p_b)
+        if not self._plan:
             self._finish(t, "skipped", "unreachable")
             return "unreachable"
+        # a retry looks from another side (past the leaf that hid the fruit), where one is in reach
+        q_view = self._plan[self.record.attempts % len(self._plan)]
         self.record.attempts += 1
         self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_view]), t, self.cfg.joint_speed))
         return None
@@ -253,6 +266,7 @@ class PickAgent:
 
     def _go_home(self, t: float, q: Array) -> None:
         self._vacuum = False
+        self._plan = []
         self._enter(Phase.IDLE, t, JointPath.plan(np.vstack([q, self.q_place]), t, self.cfg.joint_speed))
         self.target = None
 
