@@ -102,6 +102,25 @@ def test_harvest_cli_run_directory_and_resume(tmp_path, capsys):
     assert "did you mean 'pick.view_distance'" in capsys.readouterr().err
 
 
+def test_a_harvest_sweep_runs_episodes_into_trial_directories_and_resumes(tmp_path, capsys):
+    cfg = tmp_path / "h.toml"
+    cfg.write_text("stops = 1\nmax_duration = 2.0\n[pick]\nretries = 1\n")
+    out = tmp_path / "sw"
+    args = ["sweep", str(cfg), "--out", str(out), "--grid", "seed=0,1", "--quiet"]
+    assert main(args) == 0
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [r["seed"] for r in rows] == ["0", "1"] and all(r["success_rate"] != "" for r in rows)
+    trials = sorted((out / "trials").iterdir())
+    assert len(trials) == 2 and all((t / "events.csv").is_file() and (t / "metrics.json").is_file() for t in trials)
+    assert json.loads((trials[1] / "config.json").read_text())["harvest"]["seed"] == 1
+    stamps = [(t / "metrics.json").stat().st_mtime_ns for t in trials]
+    assert main(args) == 0  # finished trials are not run again
+    assert [(t / "metrics.json").stat().st_mtime_ns for t in trials] == stamps
+    capsys.readouterr()
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "bad"), "--grid", "pick.retrys=1"]) == 2
+    assert "pick.retrys" in capsys.readouterr().err
+
+
 # -- every harvest key reaches the episode ---------------------------------------------------------------
 EMPTY_STOP = {"window_m": 0.01, "max_duration": 7.0}
 """No fruit in reach at the first stop: the base moves on at once (stops, spacing and timing show)."""

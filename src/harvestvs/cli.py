@@ -138,9 +138,10 @@ def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dic
 def _run_config(args: argparse.Namespace) -> Any:
     from harvestvs.experiments.closed_loop import RunConfig
     from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
+    from harvestvs.experiments.harvest import is_harvest
 
     base, where = _base_dict(args.config)
-    if {"pick", "stops", "stop_spacing"} & set(base):
+    if is_harvest(base):
         raise ConfigError(
             f"{where}: a harvest config (it has a [pick] table or stops): run it with `harvestvs harvest {where}`"
         )

@@ -1,4 +1,5 @@
-"""Many closed-loop runs at once: a local process pool, one run directory per run, resumable.
+"""Many closed-loop runs (or harvest episodes) at once: a local process pool, one run directory per run,
+resumable.
 
 A run whose ``metrics.json`` exists is finished and is not run again; ``metrics.json`` is
 written last and atomically, so an interrupted run simply runs again.
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+from harvestvs.experiments.harvest import HarvestConfig
 from harvestvs.experiments.rundir import locked, prepare, write_config, write_result
 
 OnDone = Callable[[str, dict[str, Any]], None]
@@ -32,7 +34,7 @@ OnDone = Callable[[str, dict[str, Any]], None]
 @dataclass(frozen=True)
 class Job:
     name: str
-    config: RunConfig
+    config: RunConfig | HarvestConfig
 
 
 class BatchInterrupted(KeyboardInterrupt):
@@ -48,6 +50,14 @@ def _run_one(job: Job, root: str) -> tuple[str, dict[str, Any]]:
 
     with locked(Path(root) / job.name) as out:
         prepare(out)
+        if isinstance(job.config, HarvestConfig):  # a harvest episode's run directory (harvest_dir.py)
+            from harvestvs.experiments import harvest_dir
+            from harvestvs.experiments.harvest import run_harvest
+
+            harvest_dir.write_config(out, job.config, None)
+            episode = run_harvest(job.config)
+            harvest_dir.write_result(out, episode)
+            return job.name, episode.metrics
         write_config(out, job.config)
         result = run_closed_loop(job.config)
         write_result(out, result)

@@ -621,6 +621,21 @@ class HarvestEpisode:
         }  # fmt: skip
 
 
+HARVEST_KEYS = frozenset({"pick", "stops", "stop_spacing"})
+"""Top-level keys only a harvest config has (how ``run`` and ``sweep`` tell one from a tracking run's)."""
+HARVEST_METRICS = (
+    "apples_reachable", "apples_harvested", "success_rate", "cycle_time_s_mean", "throughput_s_per_apple",
+    "approach_rms_px_mean", "collisions_total", "dropped_outside_bin", "min_arm_arm_distance_m",
+    "fixed_camera_error_m_median", "eye_in_hand_error_m_median", "episode_sim_s", "wall_time_s",
+)  # fmt: skip
+"""The scalar metrics of an episode (a harvest sweep's ``results.csv`` columns)."""
+
+
+def is_harvest(data: dict[str, Any]) -> bool:
+    """Whether a config table is a harvest's (it has a ``[pick]`` table or ``stops``)."""
+    return bool(HARVEST_KEYS & set(data))
+
+
 def run_harvest(
     cfg: HarvestConfig,
     progress: Callable[[float], None] | None = None,

@@ -1,6 +1,7 @@
 """Grid and Monte-Carlo studies over run parameters, on a local process pool or on Ray.
 
-A sweep is a base :class:`RunConfig` plus a list of trials, each a set of dotted-key overrides
+A sweep is a base :class:`RunConfig` (or a harvest's :class:`HarvestConfig`: a base with a ``[pick]`` table
+or ``stops``) plus a list of trials, each a set of dotted-key overrides
 (``gains.lam``, ``seed``, ``uncertainty.intrinsics``, ``motion.frequency``, ``sensor.rate_hz`` ...):
 
 - ``grid``: the Cartesian product of value lists;
@@ -31,6 +32,7 @@ import numpy as np
 from harvestvs.experiments.batch import BatchInterrupted, Job, finished, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
+from harvestvs.experiments.harvest import HARVEST_METRICS, HarvestConfig, is_harvest
 from harvestvs.experiments.results import SCALAR_METRICS
 from harvestvs.experiments.rundir import locked
 from harvestvs.io import atomic_write_bytes
@@ -157,9 +159,10 @@ def parse_ranges(items: Sequence[str]) -> dict[str, tuple[float, float]]:
     return out
 
 
-def trial_config(base: dict[str, Any], trial: Trial, where: str) -> RunConfig:
+def trial_config(base: dict[str, Any], trial: Trial, where: str) -> RunConfig | HarvestConfig:
     sets = [f"{k}={toml_value(v)}" for k, v in trial.overrides.items()]
-    return from_dict(RunConfig, apply_overrides(base, sets), f"{where} (trial {trial.index}: {trial.overrides})")
+    cls: type[RunConfig] | type[HarvestConfig] = HarvestConfig if is_harvest(base) else RunConfig
+    return from_dict(cls, apply_overrides(base, sets), f"{where} (trial {trial.index}: {trial.overrides})")
 
 
 def _rows(trials: list[Trial], results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -170,7 +173,7 @@ def _rows(trials: list[Trial], results: dict[str, dict[str, Any]]) -> list[dict[
             continue
         row: dict[str, Any] = {"trial": tr.index, "name": tr.name}
         row.update(tr.overrides)
-        row.update({k: m.get(k) for k in METRIC_COLUMNS})
+        row.update({k: m.get(k) for k in (HARVEST_METRICS if "apples_harvested" in m else METRIC_COLUMNS)})
         rows.append(row)
     return rows
 
