@@ -56,6 +56,14 @@ def test_a_pick_cycle_ends_with_the_apple_in_the_bin():
     assert m["eye_in_hand_error_m_median"] < m["fixed_camera_error_m_median"]
 
 
+def test_an_apple_released_as_the_episode_ends_is_counted_once_it_lands():
+    t_h = min(e[0] for e in run(SHORT).events if e[3] == "harvested")  # the first release's end
+    release_s = HarvestConfig().pick.release_s
+    res = run({"stops": 1, "max_duration": round(t_h - release_s + 0.05, 3)})  # 50 ms after the vacuum went off
+    m = res.metrics
+    assert m["dropped_outside_bin"] == 0 and m["apples_harvested"] >= 1  # it fell into the bin
+
+
 def test_stems_that_never_release_are_skipped_and_the_episode_ends():
     res = run(SHORT | {"max_duration": 30.0, "scene.detach_force": 5000.0, "scene.suction_force": 5000.0})
     m = res.metrics

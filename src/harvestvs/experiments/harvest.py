@@ -167,6 +167,10 @@ class HarvestResult:
 SERIES = ("t", "base_x", "q", "tau", "phase", "image_error_px", "vacuum", "holding")
 
 
+LAND_S = 0.6
+"""Physics after an episode [s] before the bin is counted: an apple released 0.33 m above it falls in 0.26 s."""
+
+
 class HarvestEpisode:
     """Builds and steps one episode (module docstring); :meth:`run` returns a :class:`HarvestResult`."""
 
@@ -483,12 +487,31 @@ class HarvestEpisode:
                 self.collisions.update(d, t)
             if not np.all(np.isfinite(d.qpos)):
                 break
+        t_end = k * dt
+        if np.all(np.isfinite(d.qpos)):
+            self._land(t_end)
         wall = time.perf_counter() - wall0
         series = {key: np.asarray(v, dtype=float) for key, v in log.items()}
         records = self._records()
-        metrics = self._metrics(records, k * dt, wall)
+        metrics = self._metrics(records, t_end, wall)
         events = sorted(e for r in self.arms for e in r.agent.events)
         return HarvestResult(cfg, series, records, events, metrics, list(self.collisions.log))
+
+    def _land(self, t0: float) -> None:
+        """After the episode: ``LAND_S`` more of physics (the arms following their paths, vacuum as it was), so an apple
+        released at the very end lies in the bin before the inventory, instead of counting as dropped in mid-air
+        (seen: projected seed 3, one apple in flight at the end)."""
+        d, m, dt = self.data, self.orchard.model, self.cfg.gains.dt
+        for j in range(round(LAND_S / dt)):
+            t = t0 + j * dt
+            for rig in self.arms:  # no phase changes: the records are final
+                inp = ArmInput(t, d.qpos[rig.qadr].copy(), d.qvel[rig.vadr].copy(), None, rig.cup.holding is not None)
+                d.ctrl[rig.act] = rig.agent.hold(inp)
+            for _ in range(self.cfg.substeps):
+                mujoco.mj_step(m, d)
+                self.breaker.update(d)
+                for rig in self.arms:
+                    rig.cup.update(d)
 
     def _progress(self, t: float) -> float:
         done = self.stop + (1.0 if self.mode == "done" else 0.5 if self.mode == "work" else 0.0)

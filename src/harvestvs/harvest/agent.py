@@ -276,6 +276,10 @@ class PickAgent:
             self._path = hold_at(inp.q, inp.t)
         return self.tracker(self._path, inp.t, inp.q, inp.dq)
 
+    def hold(self, inp: ArmInput) -> Array:
+        """Joint torques (6,) [N m] that keep following the current path (or hold still), with no phase change."""
+        return self._track(inp)
+
     def step(self, inp: ArmInput) -> ArmOutput:
         """One control step: the phase's controller, and the phase transitions."""
         t, q = inp.t, inp.q
