@@ -223,11 +223,12 @@ def build(cfg: RunConfig) -> Rig:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
         ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
     sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
-    y0, yf0 = sensor.snapshot(data)
+    y0, _ = sensor.snapshot(data)
     if y0 is None:
         sensor.close()
         raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
-    if yf0 is None and kind == "hybrid":
+    _, yf_true, _ = sensor.true_projection(data)  # a set-up check of the scene's geometry (not the robot's loop)
+    if kind == "hybrid" and not np.all(sensor.fixed.in_image(yf_true.reshape(3, 3))):
         sensor.close()
         raise ValueError(
             "the fixed camera does not see the target's three markers at the start (aim it with "
