@@ -171,3 +171,36 @@ def test_kill_9_of_the_parent_leaves_no_orphan_workers(tmp_path):
     done = len(list((out / "runs").glob("*/metrics.json")))
     time.sleep(1.0)
     assert len(list((out / "runs").glob("*/metrics.json"))) == done  # nobody finishes trials any more
+
+
+def _finish_b_first(args):
+    """A stand-in worker: "b" writes its metrics.json and never reports back; "a" reports once "b" has."""
+    job, root = args
+    out = Path(root) / job.name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps({"job": job.name}))
+    if job.name == "b":
+        time.sleep(60)  # finished on disk, its result still on the way when Ctrl-C comes
+    else:
+        assert _wait_for(lambda: (Path(root) / "b" / "metrics.json").is_file(), 30)
+    return job.name, {"job": job.name}
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="relies on fork inheriting the stand-in worker")
+def test_ctrl_c_keeps_a_run_that_finished_on_disk_before_its_result_arrived(tmp_path, monkeypatch):
+    from harvestvs.experiments import batch
+    from harvestvs.experiments.closed_loop import RunConfig
+
+    monkeypatch.setattr(batch, "_run_star", _finish_b_first)
+
+    seen = []
+
+    def ctrl_c(name, metrics):  # Ctrl-C as the first result arrives
+        seen.append(name)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    jobs = [batch.Job("a", RunConfig()), batch.Job("b", RunConfig())]
+    with pytest.raises(batch.BatchInterrupted) as stop:
+        batch.run_jobs(jobs, tmp_path, workers=2, on_done=ctrl_c)
+    assert stop.value.results == {"a": {"job": "a"}, "b": {"job": "b"}} and seen == ["a", "b"]

@@ -145,6 +145,11 @@ def run_jobs(
         pool.close()
     except KeyboardInterrupt:
         pool.terminate()  # in-flight runs are discarded; their directories have no metrics.json
+        pool.join()
+        # a run that wrote its metrics.json just before Ctrl-C, whose result had not reached us yet
+        for job in todo:
+            if job.name not in results and (done := finished(root, job.name)) is not None:
+                record(job.name, done)
         raise BatchInterrupted(results) from None
     except BaseException:
         pool.terminate()
