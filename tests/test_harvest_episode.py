@@ -167,6 +167,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "learn_offsets": ({"learn_offsets": False}, {}),
     "pick.fruit_radius": ({"pick.fruit_radius": 0.06}, {}),
     "pick.place_height": ({"pick.place_height": 0.4}, {}),
+    "pick.drop_spots": ({"pick.drop_spots": 1}, {}),
 }
 SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
 """The run's own dataclasses, reaching the same constructors (checked leaf by leaf in test_config_knobs.py); here
@@ -226,3 +227,36 @@ def test_harvest_video(tmp_path):
     finally:
         reader.close()
     assert frame.shape[0] >= 480 and frame.shape[1] > 960  # the chase camera beside the arms' views
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 8, 16])
+def test_drop_points_spread_over_the_arms_half_of_the_bin(n):
+    from harvestvs.experiments.harvest import DROP_X_INNER, drop_points
+    from harvestvs.sim.scene import BinInfo
+
+    b, r = BinInfo(), 0.04
+    for side in (-1.0, 1.0):
+        pts = np.array(drop_points(b, side, n, r))
+        assert pts.shape == (n, 2) and len({tuple(p) for p in pts}) == n  # distinct
+        assert np.all(np.sign(pts[:, 0]) == side) and np.all(abs(pts[:, 0]) >= DROP_X_INNER - 1e-12)
+        for x, y in pts:  # a fruit of radius r dropped there is inside the walls
+            assert b.contains(np.array([x, y, b.centre[2] + r]), margin=r)
+        if n >= 4:  # the first pass (zig-zag over both rows) puts fruit a diameter apart along the whole half
+            first = pts[: -(-n // 2)]
+            d = np.linalg.norm(first[:, None] - first[None], axis=-1) + np.eye(len(first))
+            assert d.min() >= 2 * r - 1e-9 and np.ptp(pts[:, 0]) > 0.25 and len(set(first[:, 1])) == 2
+
+
+def test_each_arm_drops_its_fruit_at_its_points_in_turn():
+    from harvestvs.harvest.reach import flange_pose
+
+    ep = HarvestEpisode(_cfg({"pick.drop_spots": 4}))
+    try:
+        for rig in ep.arms:
+            a = rig.agent
+            assert a.drops.shape == (4, 6) and not np.allclose(a.drops[0], a.q_place)
+            xs = [flange_pose(q)[:3, 3] for q in a.drops]  # in the arm's base frame: distinct, at one height
+            assert min(np.linalg.norm(p - q) for i, p in enumerate(xs) for q in xs[i + 1 :]) > 0.07
+            assert np.ptp([p[2] for p in xs]) < 1e-6
+    finally:
+        ep.close()

@@ -37,7 +37,7 @@ from harvestvs.sim.collisions import CollisionMonitor
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.gripper import SuctionCup
 from harvestvs.sim.rendered_sensor import make_sensor
-from harvestvs.sim.scene import FIXED_CAM, build_orchard, camera_pose_world
+from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T, make_T
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -171,6 +171,31 @@ LAND_S = 0.6
 """Physics after an episode [s] before the bin is counted: an apple released 0.33 m above it falls in 0.26 s."""
 
 
+DROP_X_MID = 0.3
+"""|x| of the middle of each arm's half of the bin [m, mobile-base frame]: where the arm waits."""
+DROP_X_INNER = 0.15
+"""Innermost drop point |x| [m]: the two arms' wrists stay apart when both drop at once."""
+
+
+def drop_points(b: BinInfo, side: float, n: int, radius: float) -> list[tuple[float, float]]:
+    """``n`` drop points ``(x, y)`` [m, mobile-base frame] over the half ``sign(x) = side`` of bin ``b``.
+
+    One point: the middle of the half. More: ``ceil(n/2)`` columns from ``DROP_X_INNER`` to a fruit
+    ``radius`` (+ 2 cm) inside the end wall, in two rows a radius either side of the middle, zig-zagging
+    between the rows so that consecutive drops (and the first layer) spread along the bin.
+    """
+    if n == 1:
+        return [(side * DROP_X_MID, b.centre[1])]
+    cols = -(-n // 2)
+    x_out = max(b.half[0] - radius - 0.02, DROP_X_INNER)
+    xs = np.linspace(DROP_X_INNER, x_out, cols) if cols > 1 else np.array([DROP_X_MID])
+    dy = min(radius, max(b.half[1] - radius, 0.0))
+    rows = (b.centre[1] - dy, b.centre[1] + dy)
+    pts = [(side * float(x), rows[j % 2]) for j, x in enumerate(xs)]
+    pts += [(side * float(x), rows[(j + 1) % 2]) for j, x in enumerate(xs)]
+    return pts[:n]
+
+
 class HarvestEpisode:
     """Builds and steps one episode (module docstring); :meth:`run` returns a :class:`HarvestResult`."""
 
@@ -190,12 +215,12 @@ class HarvestEpisode:
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
             ctrl = make_controller(cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
             names = o.arms[k]
-            q_place = self._place_pose(k)
+            q_place, drops = self._place_pose(k), self._drop_poses(k)
             # the side of this arm's base frame away from the other arm (where its retries look from first)
             T_k, T_o = o.T_world_base(self.data, k), o.T_world_base(self.data, 1 - k)
             outward = float(np.sign((T_k[:3, :3].T @ (T_k[:3, 3] - T_o[:3, 3]))[0]))
             agent = PickAgent(
-                k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward
+                k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops
             )
             sensor = make_sensor(o, k, 0, cfg.sensor, np.random.default_rng(cfg.seed + 10_000 + k))
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
@@ -224,19 +249,29 @@ class HarvestEpisode:
         cfg = self.cfg
         return lambda: estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, cfg.controller)
 
-    def _place_pose(self, arm: int) -> Array:
-        """Cup-down pose over the arm's half of the bin (machine geometry, nominal kinematics)."""
+    def _place_pose(self, arm: int, xy: tuple[float, float] | None = None) -> Array:
+        """Cup-down pose over the bin at ``xy`` [m, mobile-base frame] (default: the middle of the arm's half),
+        from the machine's geometry and the nominal kinematics."""
         o, b = self.orchard, self.orchard.bin
         assert b is not None
         T_w_mb = self._T_world_mobile()
         T_b_mb = inv_T(o.T_world_base(self.data, arm)) @ T_w_mb
-        side = -1.0 if arm == 0 else 1.0
-        p_mb = np.array([side * 0.3, b.centre[1], b.centre[2] + self.cfg.pick.place_height])
+        x, y = xy if xy is not None else ((-1.0 if arm == 0 else 1.0) * DROP_X_MID, b.centre[1])
+        p_mb = np.array([x, y, b.centre[2] + self.cfg.pick.place_height])
         p_b = T_b_mb[:3, :3] @ p_mb + T_b_mb[:3, 3]
         q = cup_down(p_b, VIEW_POSTURE, SUCTION_CUP.T_flange_lip)
         if q is None:
-            raise ValueError(f"arm {arm} cannot reach its drop pose over the bin (pick.place_height?)")
+            raise ValueError(
+                f"arm {arm} cannot reach its drop pose ({x:.2f}, {y:.2f}) m over the bin (pick.place_height?)"
+            )
         return q
+
+    def _drop_poses(self, arm: int) -> Array:
+        """The arm's ``pick.drop_spots`` drop poses: :func:`drop_points` over its half of the bin."""
+        b = self.orchard.bin
+        assert b is not None
+        pts = drop_points(b, -1.0 if arm == 0 else 1.0, self.cfg.pick.drop_spots, self.cfg.pick.fruit_radius)
+        return np.array([self._place_pose(arm, p) for p in pts])
 
     def _T_world_mobile(self) -> Array:
         b = self.data.body(self.orchard.base_body)

@@ -14,8 +14,8 @@
   ``grasp_overshoot``; it stops when the vacuum sensor reports a seal, and misses when the move ends without;
 - **pull**: back along the tool axis by ``pull_distance``; the stem let go when the flange follows the pull
   to ``pull_tol`` with the seal held; a lost seal means the stem held harder than the cup;
-- **place**: back off ``retreat_distance`` further along the tool axis, then a joint move to the arm's drop
-  pose above the bin (cup down); **release**: vacuum off.
+- **place**: back off ``retreat_distance`` further along the tool axis, then a joint move to the arm's next
+  drop pose above the bin (cup down; the drop points are used in turn); **release**: vacuum off.
 
 Adaptation of the visual servo runs in the approach only (frozen elsewhere, the controller kept: its
 estimates carry over from fruit to fruit). Every fruit has a time budget; every failure is an event with
@@ -131,9 +131,9 @@ class PickAgent:
     """The phase machine of arm ``arm`` (module docstring).
 
     ``controller``: the arm's visual servo (kept across fruit); ``calibration``: what the arm believes about
-    its cameras; ``new_estimator``: a fresh camera estimator per approach; ``q_place``: the drop pose
-    above the bin; ``dt``: control period [s]; ``outward``: the sign of base x that points away from the
-    other arm (where a retry looks from first).
+    its cameras; ``new_estimator``: a fresh camera estimator per approach; ``q_place``: where the arm waits,
+    above the bin; ``drops``: the drop poses, used in turn (default: ``q_place``); ``dt``: control period [s];
+    ``outward``: the sign of base x that points away from the other arm (where a retry looks from first).
     """
 
     def __init__(
@@ -147,6 +147,7 @@ class PickAgent:
         dt: float,
         tool: SuctionCupTool = SUCTION_CUP,
         outward: float = 1.0,
+        drops: Array | None = None,
     ) -> None:
         self.arm = arm
         self.retry_views = retry_views(outward)
@@ -155,6 +156,8 @@ class PickAgent:
         self.new_estimator = new_estimator
         self.cfg = cfg
         self.q_place = np.asarray(q_place, float)
+        self.drops = self.q_place[None] if drops is None else np.atleast_2d(np.asarray(drops, float))
+        self._n_drops = 0
         self.dt = dt
         self.tool = tool
         self.tracker = JointTracker(controller.dynamic.theta)
@@ -261,7 +264,7 @@ class PickAgent:
         self.record = None
 
     def home(self, t: float, q: Array) -> None:
-        """Move (idle) from joint state ``q`` to the drop pose, which is also where the arm waits."""
+        """Move (idle) from joint state ``q`` to the waiting pose over the bin."""
         self._go_home(t, q)
 
     def _go_home(self, t: float, q: Array) -> None:
@@ -420,7 +423,9 @@ class PickAgent:
                 # wall would drag the fruit through the branches below it
                 back = along_tool(q, -self.cfg.retreat_distance, self.tool.T_flange_lip, min_length=0.0)
                 way = [q] if back is None else [q, back[-1]]
-                self._enter(Phase.PLACE, t, JointPath.plan(np.vstack([*way, self.q_place]), t, self.cfg.joint_speed))
+                drop = self.drops[self._n_drops % len(self.drops)]
+                self._n_drops += 1
+                self._enter(Phase.PLACE, t, JointPath.plan(np.vstack([*way, drop]), t, self.cfg.joint_speed))
             elif t - self._path.t_end > 1.0:
                 self._vacuum = False
                 self._event(t, "failed", "stem_will_not_release")
