@@ -13,7 +13,7 @@ from run import median_time  # type: ignore[import-not-found]
 def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     sys.path.insert(0, "tests")
     from harvestvs.robot.dynamics import DynamicsRegressor, theta_d_from
-    from harvestvs.robot.pinocchio_model import FastKinematics
+    from harvestvs.robot.fast import FastKinematics
     from harvestvs.servo import parameterization as par
     from servo_fixtures import make_setup  # type: ignore[import-not-found]
 

@@ -221,7 +221,7 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
     """adapt_on="frames": a predicted observation alone never moves theta_k / theta_m; a frame moves them by
     exactly (t_c - t_prev) / (1 + |q_dot_c|^2 / v^2) * Psi^-1 Y(q_c, y_c, y_f, q_dot_c)^T K1 (y_c - y_d(t_c)),
     with the joint state *of the frame* and y_d at its capture time (not the observation's)."""
-    from harvestvs.robot.pinocchio_model import FastKinematics
+    from harvestvs.robot.fast import FastKinematics
     from harvestvs.servo import parameterization as par
     from harvestvs.servo.controller import Measurement
 
@@ -292,3 +292,106 @@ def test_steps_law_and_measured_observations_adapt_every_step(rng):
         ctrl.step(obs, ref)
         assert not np.allclose(ctrl.theta_k.theta, th0)
         assert ctrl.frames_used == 0
+
+
+def _twins(kind, seed, **cfg):
+    """The same controller twice: the fused compiled step and the step-by-step form (``fused = False``)."""
+    setup = make_setup(np.random.default_rng(seed))
+    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(seed + 1))
+    config = dataclasses.replace(ControllerConfig(), **cfg)
+    fast, slow = make_controller(kind, est, config), make_controller(kind, est, config)
+    assert fast.fused
+    slow.fused = False
+    return setup, fast, slow
+
+
+def _estimates(ctrl):
+    laws = ("kinematic", "mapping", "dynamic") if ctrl.kind == "hybrid" else ("eye_in_hand", "dynamic")
+    return np.concatenate([getattr(ctrl, name).theta for name in laws])
+
+
+@pytest.mark.parametrize(
+    ("kind", "cfg"),
+    [("hybrid", {}), ("reference", {}), ("hybrid", {"adapt_on": "steps", "diag_every": 1}),
+     ("hybrid", {"torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
+     ("hybrid", {"freeze_when_saturated": False, "torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
+     ("reference", {"normalize_speed": float("inf"), "deadzone_px": 0.0}),
+     ("hybrid", {"kinematic": AdaptationConfig(leak=2.0), "dynamic": AdaptationConfig(gamma=0.5, leak=1.0)})],
+)  # fmt: skip
+def test_the_fused_step_equals_the_step_by_step_control_law(kind, cfg):
+    """Closed loop on the rigid arm with measured, predicted (with and without a frame), unsettled and lost
+    observations: the compiled one-call step gives the same torques, diagnostics and estimates."""
+    from harvestvs.servo.controller import Measurement
+
+    setup, fast, slow = _twins(kind, 5, **cfg)
+    arm = RigidArm(setup.q0)
+    goal = _goal(setup, setup.q0 + np.array([0.03, -0.02, 0.02, 0.03, -0.03, 0.04]))
+    t_prev_frame, saturated, held = None, False, False
+    for k in range(400):
+        t = k * 1e-3
+        y, y_f = setup.measure(arm.q, setup.points(t, np.array([0.0, 0.02 * np.sin(3 * t), 0.0])))
+        dy_f = np.full(9, 2.0 * np.cos(3 * t))
+        phase = (k // 50) % 4
+        if phase == 0:  # measured
+            obs = Observation(t, arm.q.copy(), arm.dq.copy(), y, y_f, dy_f)
+        elif phase == 3 and k % 50 in (10, 11, 12):  # lost features
+            bad = y.copy()
+            bad[2 if k % 2 else 0] = np.nan if k % 3 else -1.0
+            obs = Observation(t, arm.q.copy(), arm.dq.copy(), bad, y_f, dy_f, valid=k % 50 != 12)
+        else:  # predicted, a frame every 33 steps, unsettled in phase 2
+            m = None
+            if k % 33 == 0:
+                m = Measurement(t - 0.004, arm.q - 0.001, arm.dq.copy(), y + 0.5, y_f, dy_f)
+                t_prev_frame = t
+            obs = Observation(t, arm.q.copy(), arm.dq.copy(), y + 0.2, y_f, dy_f, predicted=True, measurement=m,
+                              settled=phase != 2)  # fmt: skip
+        fast.adapt = slow.adapt = k < 300 or k >= 350  # a phase layer freezing adaptation for a while
+        ref = StaticSetpoint(goal)(t)
+        a, b = fast.step(obs, ref), slow.step(obs, ref)
+        saturated, held = saturated or a.diag.saturated, held or not a.diag.features_ok
+        np.testing.assert_allclose(a.tau, b.tau, rtol=1e-9, atol=1e-9)
+        for name in Diagnostics_fields():
+            va, vb = getattr(a.diag, name), getattr(b.diag, name)
+            np.testing.assert_allclose(np.asarray(va, float), np.asarray(vb, float), rtol=1e-9, atol=1e-9,
+                                       equal_nan=True, err_msg=f"{name} at step {k}")  # fmt: skip
+        np.testing.assert_allclose(_estimates(fast), _estimates(slow), rtol=1e-10, atol=1e-12)
+        arm.step(a.tau)
+    assert t_prev_frame is not None and fast.frames_used == slow.frames_used
+    assert fast.frames_used > 0 or cfg  # the default exercises the frames law
+    assert held and (saturated or "torque_limit" not in cfg)  # holding (and saturation) were exercised
+    frozen = "torque_limit" in cfg and cfg.get("freeze_when_saturated", True)  # saturated throughout: frozen
+    assert frozen != (not np.allclose(_estimates(fast), _estimates(_twins(kind, 5, **cfg)[1])))  # estimates moved
+
+
+def Diagnostics_fields():
+    from harvestvs.servo.controller import Diagnostics
+
+    return Diagnostics._fields
+
+
+def test_a_subclassed_law_or_the_square_variant_runs_step_by_step(rng, monkeypatch):
+    from harvestvs.servo import _kernels
+    from harvestvs.servo.laws import KinematicLaw
+
+    setup = make_setup(rng)
+    est = initial_estimates(setup.eih, setup.fixed, rng)
+    y, y_f = setup.measure(setup.q0, setup.points(0.0, STILL))
+    obs, ref = (
+        Observation(0.0, setup.q0, np.zeros(6), y, y_f, np.zeros(9)),
+        TrajectorySample(y + 3.0, np.zeros(9), np.zeros(9)),
+    )
+    calls = []
+    fused = _kernels.servo_step
+    monkeypatch.setattr(_kernels, "servo_step", lambda *a: calls.append(1) or fused(*a))
+
+    class Mine(KinematicLaw):
+        def direction(self, *a):
+            return 2.0 * super().direction(*a)
+
+    ctrl = HybridController(est)
+    ctrl.step(obs, ref)
+    assert len(calls) == 1
+    ctrl.kinematic = Mine(est.theta_k, ctrl.cfg.kinematic)  # a law swapped in: its equations must run
+    ctrl.step(obs, ref)
+    make_controller("hybrid", est, ControllerConfig(square=True)).step(obs, ref)
+    assert len(calls) == 1

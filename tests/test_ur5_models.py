@@ -107,8 +107,11 @@ def test_bad_joint_vector_is_clear_error():
         kin.flange_pose(np.array([0, 0, np.nan, 0, 0, 0]))
 
 
-def test_fast_kinematics_equals_dh(rng):
-    fk = pm.FastKinematics()
+@pytest.mark.parametrize("impl", ["kernel", "pinocchio"])
+def test_fast_kinematics_equals_dh(rng, impl):
+    from harvestvs.robot.fast import FastKinematics
+
+    fk = FastKinematics() if impl == "kernel" else pm.PinocchioKinematics()
     for _ in range(10):
         q = rng.uniform(-np.pi, np.pi, 6)
         T, J = fk(q)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvestvs.robot.fast import FastKinematics
 from harvestvs.robot.params import UR5
-from harvestvs.robot.pinocchio_model import FastKinematics
 from harvestvs.transforms import Array, look_at, make_T
 
 IK_TOL = 1e-5

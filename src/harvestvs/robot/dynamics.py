@@ -24,6 +24,8 @@ from dataclasses import replace
 import numpy as np
 import pinocchio as pin
 
+from harvestvs.robot import _kernels as kernels
+from harvestvs.robot.fast import Placements
 from harvestvs.robot.params import UR5, LinkInertia, UR5Params
 from harvestvs.robot.pinocchio_model import build_model
 from harvestvs.transforms import Array
@@ -33,21 +35,17 @@ P_DYN = 72
 
 
 class DynamicsRegressor:
-    """``Y_d(q, q_d, q_d_r, q_dd_r)`` for a 6-joint arm; holds a pinocchio model of the kinematic structure only.
+    """``Y_d(q, q_d, q_d_r, q_dd_r)`` for a 6-joint arm, from compiled kernels on the kinematic structure only
+    (:mod:`harvestvs.robot._kernels`; equal to the polarized pinocchio ``computeJointTorqueRegressor`` form
+    above to 1e-14, tested).
 
-    The pinocchio model's inertias do not enter the regressor (only the kinematics does), so the
-    controller knows nothing it should not.
+    The arm's inertias do not enter the regressor (only the kinematics does), so the controller knows
+    nothing it should not.
     """
 
     def __init__(self, params: UR5Params = UR5) -> None:
-        self.model = build_model(params)
-        self.model.armature[:] = 0.0
-        self.data = self.model.createData()
-        self.model0 = build_model(params)  # the same arm without gravity
-        self.model0.armature[:] = 0.0
-        self.model0.gravity.linear = np.zeros(3)
-        self.data0 = self.model0.createData()
-        self.n = self.model.nv
+        self.placements = Placements(params)
+        self.n = self.placements.nq
         self._zero = np.zeros(self.n)
 
     def __call__(self, q: Array, dq: Array, dq_r: Array, ddq_r: Array) -> Array:
@@ -56,15 +54,31 @@ class DynamicsRegressor:
         if q.shape != (n,) or dq.shape != (n,) or dq_r.shape != (n,) or ddq_r.shape != (n,):
             shapes = [np.shape(x) for x in (q, dq, dq_r, ddq_r)]
             raise ValueError(f"q, dq, dq_r, ddq_r must each have shape ({n},), got {shapes}")
-        out = np.zeros((n, N_INERTIAL * n + 2 * n))
-        ni = N_INERTIAL * n
-        # each call returns a fresh contiguous array (pinocchio copies out of its data): combine in place
-        r = pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (dq + dq_r), ddq_r)
-        r -= pin.computeJointTorqueRegressor(self.model0, self.data0, q, 0.5 * (dq - dq_r), self._zero)
-        out[:, :ni] = r
-        out.ravel()[ni :: out.shape[1] + 1] = ddq_r  # diagonal of the armature block
-        out.ravel()[ni + n :: out.shape[1] + 1] = dq_r  # diagonal of the damping block
-        return out
+        pl = self.placements
+        R_rel, R, p = kernels.chain_poses(np.ascontiguousarray(q, dtype=float), pl.P_R, pl.P_p)
+        return self.at(R_rel, R, p, dq, dq_r, ddq_r)
+
+    def at(self, R_rel: Array, R: Array, p: Array, dq: Array, dq_r: Array, ddq_r: Array) -> Array:
+        """:meth:`__call__` with the joint frames of ``q`` given (``ChainState.R_rel``, ``.R``, ``.p``)."""
+        f = np.ascontiguousarray
+        return kernels.slotine_li_regressor(
+            R_rel, self.placements.P_p, R, p, f(dq, dtype=float), f(dq_r, dtype=float), f(ddq_r, dtype=float),
+            self.placements.gravity,
+        )  # fmt: skip
+
+
+def pinocchio_regressor(model: pin.Model, model0: pin.Model, q: Array, dq: Array, dq_r: Array, ddq_r: Array) -> Array:
+    """The same ``Y_d`` from pinocchio's ``computeJointTorqueRegressor`` (``model0``: without gravity; both
+    with zero armature): the reference :class:`DynamicsRegressor` is tested against."""
+    n = model.nv
+    out = np.zeros((n, (N_INERTIAL + 2) * n))
+    ni = N_INERTIAL * n
+    r = pin.computeJointTorqueRegressor(model, model.createData(), q, 0.5 * (dq + dq_r), ddq_r)
+    r = r - pin.computeJointTorqueRegressor(model0, model0.createData(), q, 0.5 * (dq - dq_r), np.zeros(n))
+    out[:, :ni] = r
+    out[:, ni : ni + n] = np.diag(ddq_r)
+    out[:, ni + n :] = np.diag(dq_r)
+    return out
 
 
 def theta_d_from(params: UR5Params = UR5) -> Array:

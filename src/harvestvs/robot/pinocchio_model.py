@@ -64,11 +64,11 @@ def flange_pose(model: pin.Model, data: pin.Data, q: Array) -> Array:
     return np.asarray(data.oMf[model.getFrameId(FLANGE_FRAME)].homogeneous)
 
 
-class FastKinematics:
-    """Flange pose and geometric Jacobian through pinocchio (same DH model, ~10x faster than numpy).
+class PinocchioKinematics:
+    """Flange pose and geometric Jacobian through pinocchio: the reference for
+    :class:`harvestvs.robot.fast.FastKinematics` (what the control step uses).
 
-    ``__call__(q)`` returns ``(T_be, J_b)`` like :func:`harvestvs.robot.kinematics.geometric_jacobian`,
-    with ``J_b = [v; w]`` of the flange origin in the base frame.
+    ``__call__(q)`` returns ``(T_be, J_b)`` with ``J_b = [v; w]`` of the flange origin in the base frame.
     """
 
     def __init__(self, params: UR5Params = UR5) -> None:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from harvestvs.robot import _kernels as robot_kernels
+
 
 @njit(cache=True)
 def _put_neg_dinv(Q, M, y, i):
@@ -195,6 +197,11 @@ def eih_direction(R, Jv, Jw, y, dq, r):
 
 @njit(cache=True)
 def all_finite(x):
+    return _all_finite(x)
+
+
+@njit(cache=True)
+def _all_finite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
             return False
@@ -258,3 +265,129 @@ def pixel_sq(dy):
     for i in range(0, dy.shape[0], 3):
         acc += dy[i] * dy[i] + dy[i + 1] * dy[i + 1]
     return acc
+
+
+# ---------------------------------------------------------------- one fused control step (controller.py)
+
+HYBRID, REFERENCE = 0, 1
+# layout of ``consts`` (the controller's gains, packed once)
+C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, N_CONSTS = (
+    0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34
+)  # fmt: skip
+# layout of ``placements`` (the arm's fixed joint placements, packed once): P_R (6,3,3), P_p (6,3), F_R, F_p, g
+N_PLACEMENTS = 54 + 18 + 9 + 3 + 3
+# layout of the step's output vector
+O_TAU, O_E, O_K1E, O_S, O_DQR, O_DYHAT, O_ENORM, O_COND, O_V, N_OUT = 0, 6, 15, 24, 30, 36, 45, 46, 47, 48
+# layout of the workspace: the chain (R_rel, R, p, R_be, t_be, J_v, J_w) and A = Q_hat^T Q_hat
+W_RREL, W_R, W_P, W_RE, W_TE, W_JV, W_JW, W_A, N_WS = 0, 54, 108, 126, 135, 138, 156, 174, 210
+F_SATURATED, F_ADAPTING, F_IMAGE_STEPPED, F_LOST, F_BAD_JOINTS = 1, 2, 4, 8, 16
+
+
+@njit(cache=True)
+def _valid_features(y):
+    """Every entry finite, every depth (u, v, d per point) positive."""
+    for i in range(y.shape[0]):
+        if not np.isfinite(y[i]):
+            return False
+    for i in range(2, y.shape[0], 3):
+        if y[i] <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def adapt_packed(P, direction, dt, leak):
+    """:meth:`harvestvs.servo.adaptation.AdaptiveParameter.step` on its packed rows ``P = [theta, gain, lo, hi,
+    theta0]``: ``theta += dt gain direction``, the box, then the sigma-modification ``leak`` [1/s] (in place)."""
+    adapt(P[0], P[1], direction, dt, P[2], P[3])
+    if leak > 0:
+        f = min(1.0, dt * leak)
+        for j in range(P.shape[1]):
+            P[0, j] -= f * (P[0, j] - P[4, j])
+
+
+@njit(cache=True)
+def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, slot, P_img, P_m, P_d, leaks, dq_r_f,
+               init, may_adapt, image_now, diag_now, consts, placements, ws):  # fmt: skip
+    """The control law of :meth:`harvestvs.servo.controller._ServoBase.step` in one call (plain variant; the same
+    kernels in the same order as the step-by-step form, tested equal):
+
+        eq15  e = y - y_d,  y_dot_r = y_dot_d - lam e - J_hat y_f_dot,  q_dot_r = Q_hat^# y_dot_r,  s = dq - q_dot_r
+        eq16  tau = Y_d theta_d - Q_hat^T K1 e - K2 s  (saturated)
+        eq17  theta_d += dt Psi_d^-1 (-Y_d^T s)                       while adapting (not saturated, or not frozen)
+        eq18/19 (or spec 6): the image laws on this observation, if ``image_now`` and above the dead-zone
+
+    ``kind``: HYBRID (``P_img`` = theta_k's packed rows, ``P_m`` theta_m's) or REFERENCE (``P_img`` = theta_e's);
+    ``leaks`` (image, mapping, dynamic) [1/s]. First the checks: non-finite joints return ``F_BAD_JOINTS``, then
+    ``(t, y_d)`` goes to the desired-image ring at ``slot``, then a lost feature (``valid`` False, a non-finite
+    entry or a non-positive depth) returns ``F_LOST``, with nothing else changed. Otherwise updates ``dq_r_f``, the
+    estimates and the workspace ``ws`` in place and returns ``(out, flags)``: ``out`` = (tau, e, K1 e, s, q_dot_r,
+    Q_hat dq + J_hat y_f_dot, |e|, and with ``diag_now`` cond(Q_hat) and ``V = 1/2 s^T H_hat s + 1/2 e^T K1 e``)
+    at ``O_*``; flags ``F_*``.
+    """
+    out = np.full(N_OUT, np.nan)
+    if not (_all_finite(q) and _all_finite(dq)):
+        return out, F_BAD_JOINTS
+    ring_t[slot] = t
+    ring_y[slot] = y_d
+    if not valid or not _valid_features(y):
+        return out, F_LOST
+    if kind == HYBRID and not (_valid_features(y_f) and _all_finite(dy_f)):
+        return out, F_LOST
+    P_R = placements[0:54].reshape(6, 3, 3)
+    P_p = placements[54:72].reshape(6, 3)
+    F_R = placements[72:81].reshape(3, 3)
+    F_p = placements[81:84]
+    gravity = placements[84:87]
+    R_rel, R, p = robot_kernels.chain_poses(q, P_R, P_p)
+    Re, te, Jv, Jw = robot_kernels.flange_jacobian(R, p, F_R, F_p)
+    n9 = y.shape[0]
+    e = y - y_d  # Delta y
+    if kind == HYBRID:
+        Q = q_hybrid(Re, te, Jv, Jw, y, y_f, P_img[0])
+        J_dyf = j_times(Re, y, y_f, P_m[0], dy_f)
+    else:
+        Q = q_eih(Re, Jv, Jw, y, P_img[0])
+        J_dyf = np.zeros(n9)
+    y_dot_r = dy_d - consts[C_LAM] * e - J_dyf  # eq15
+    v_lim = consts[C_VLIM : C_VLIM + 6]
+    dq_r, ddq_r, A = joint_reference(Q, y_dot_r, consts[C_DAMP], v_lim, dq_r_f, init, consts[C_DT], consts[C_TAU_F])
+    s = dq - dq_r
+    Yd = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, gravity)
+    K1_e = consts[C_K1 : C_K1 + 9] * e
+    tau, sat = torque(Yd, P_d[0], Q, K1_e, consts[C_K2 : C_K2 + 6], s, consts[C_TLIM : C_TLIM + 6])  # eq16
+    adapting = may_adapt and not (sat and consts[C_FREEZE] > 0)
+    dt = consts[C_DT]
+    flags = (F_SATURATED if sat else 0) | (F_ADAPTING if adapting else 0)
+    if adapting:
+        adapt_packed(P_d, -(Yd.T @ s), dt, leaks[2])  # eq17
+        if image_now and pixel_sq(e) > consts[C_DEADZONE]:
+            dt_i = dt / (1.0 + np.dot(dq, dq) / consts[C_SPEED2])  # normalized by the joint speed
+            if kind == HYBRID:
+                adapt_packed(P_img, kinematic_direction(Re, te, Jv, Jw, y, y_f, dq, K1_e), dt_i, leaks[0])  # eq18
+                adapt_packed(P_m, mapping_direction(Re, y, y_f, dy_f, K1_e), dt_i, leaks[1])  # eq19
+            else:
+                adapt_packed(P_img, eih_direction(Re, Jv, Jw, y, dq, K1_e), dt_i, leaks[0])  # spec 6
+            flags |= F_IMAGE_STEPPED
+    out[O_TAU : O_TAU + 6] = tau
+    out[O_E : O_E + 9] = e
+    out[O_K1E : O_K1E + 9] = K1_e
+    out[O_S : O_S + 6] = s
+    out[O_DQR : O_DQR + 6] = dq_r
+    out[O_DYHAT : O_DYHAT + 9] = Q @ dq + J_dyf
+    out[O_ENORM] = np.sqrt(np.dot(e, e))
+    if diag_now:
+        ev = np.linalg.eigvalsh(A)
+        out[O_COND] = np.sqrt(ev[-1] / max(ev[0], 1e-300))
+        z6 = np.zeros(6)
+        Hs = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, z6, z6, s, np.zeros(3)) @ P_d[0]  # H_hat s
+        out[O_V] = 0.5 * np.dot(s, Hs) + 0.5 * np.dot(e, K1_e)
+    ws[W_RREL:W_R] = R_rel.ravel()
+    ws[W_R:W_P] = R.ravel()
+    ws[W_P:W_RE] = p.ravel()
+    ws[W_RE:W_TE] = Re.ravel()
+    ws[W_TE:W_JV] = te
+    ws[W_JV:W_JW] = Jv.ravel()
+    ws[W_JW:W_A] = Jw.ravel()
+    ws[W_A:N_WS] = A.ravel()
+    return out, flags

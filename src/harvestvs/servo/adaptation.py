@@ -55,8 +55,12 @@ class AdaptiveParameter:
         groups = np.asarray(groups)
         if groups.shape != theta0.shape:
             raise ValueError(f"groups {groups.shape} must match theta {theta0.shape}")
-        self.theta0 = theta0.copy()
-        self.theta = theta0.copy()
+        self.packed = np.empty((6, theta0.size))
+        """Rows ``theta, gain, lo, hi, theta0, scale`` (the compiled control step updates ``theta`` in place); the
+        attributes below are views of them."""
+        self.theta0 = self.packed[4]
+        self.theta = self.packed[0]
+        self.theta0[:] = self.theta[:] = theta0
         self.cfg = cfg
         scale = np.abs(theta0)
         for g in np.unique(groups):
@@ -64,8 +68,10 @@ class AdaptiveParameter:
             top = float(np.max(np.abs(theta0[m]))) if m.any() else 0.0
             scale[m] = np.maximum(scale[m], cfg.floor * top)
         scale[scale == 0] = 1.0
-        self.scale = scale
-        self.gain = cfg.gamma * scale**2
+        self.scale = self.packed[5]
+        self.scale[:] = scale
+        self.gain = self.packed[1]
+        self.gain[:] = cfg.gamma * scale**2
         if spread is None:
             half = scale
         else:
@@ -74,8 +80,9 @@ class AdaptiveParameter:
                 raise ValueError(f"spread must be finite, non-negative and shaped {theta0.shape}")
         with np.errstate(invalid="ignore"):  # inf * 0 (no projection, entry without spread) stays frozen
             width = np.where(half > 0, cfg.box * half, 0.0)
-        self.lo = theta0 - width
-        self.hi = theta0 + width
+        self.lo, self.hi = self.packed[2], self.packed[3]
+        self.lo[:] = theta0 - width
+        self.hi[:] = theta0 + width
 
     def step(self, direction: Array, dt: float) -> None:
         """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""

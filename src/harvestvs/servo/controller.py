@@ -37,8 +37,8 @@ import numpy as np
 
 from harvestvs.camera import features_valid
 from harvestvs.robot.dynamics import DynamicsRegressor
+from harvestvs.robot.fast import ChainState, FastKinematics
 from harvestvs.robot.params import UR5, UR5Params
-from harvestvs.robot.pinocchio_model import FastKinematics
 from harvestvs.servo import _kernels as kernels
 from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.estimates import Estimates
@@ -227,6 +227,11 @@ class _ServoBase:
         self.adapt = config.adapt
         """Whether the adaptive laws run (``ControllerConfig.adapt`` at first); a phase layer may freeze and resume
         them without rebuilding the controller (the estimates are kept)."""
+        self.fused = not config.square
+        """Whether :meth:`step` may run the control law as one compiled kernel (``_kernels.servo_step``, equal to
+        the step-by-step form, tested): not in the square variant, and only while every law is the stock class of
+        :mod:`harvestvs.servo.laws` (a subclassed law runs step by step). Set False to force the step-by-step form."""
+        self._init_fused()
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(
@@ -296,13 +301,15 @@ class _ServoBase:
         if kernels.pixel_sq(e_c) <= dz:
             return
         q_c, dq_c = np.asarray(m.q, float), np.asarray(m.dq, float)
-        arm_c = ArmState.from_jacobian(*self.fk(q_c))
+        arm_c = _arm(self.fk.state(q_c))
         self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, dq_c, self._weighted(e_c), (m.t - prev) / self._norm(dq_c))
         self.frames_used += 1
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
+        if self.fused and self._stock_laws():
+            return self._step_fused(obs, ref)
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
         if q.shape != (6,) or dq.shape != (6,) or not (kernels.all_finite(q) and kernels.all_finite(dq)):
@@ -312,11 +319,10 @@ class _ServoBase:
         self._yd_t[slot] = obs.t
         self._yd[slot] = ref.y
         self._steps += 1
-        zero = np.zeros(6)
         if not self._features_ok(obs):
             return self._hold(obs, q, dq)  # spec 5: lost feature -> hold, adaptation frozen
-        T_be, Jb = self.fk(q)
-        arm = ArmState.from_jacobian(T_be, Jb)
+        chain = self.fk.state(q)
+        arm = _arm(chain)
         e = np.asarray(obs.y, dtype=float) - ref.y  # Delta y = y - y_d                         (spec 5)
         y_dot_r, Q_hat, J_dyf = self._reference(obs, arm, ref, e)  # eq15: y_dot_r = y_dot_d - lam e - J_hat y_f_dot
         if cfg.square:  # spec 5, square variant: z = L y, L = Q_hat(0)^#
@@ -335,7 +341,7 @@ class _ServoBase:
             self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau,
         )  # eq15: q_dot_r = Q_hat^# y_dot_r (damped, speed-limited); q_ddot_r by dirty derivative (spec 4)  # fmt: skip
         s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
-        Yd = self.Yd(q, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
+        Yd = self.Yd.at(chain.R_rel, chain.R, chain.p, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
         tau, saturated = kernels.torque(
             Yd, self.dynamic.theta, np.ascontiguousarray(Q_hat), K1_e, self.K2, s, self.tau_lim
         )
@@ -344,17 +350,102 @@ class _ServoBase:
         if adapting:
             self.dynamic.update(self.dynamic.direction(Yd, s), cfg.dt)  # eq17
         self._image_laws(obs, arm, e, K1_e, adapting and obs.settled)  # eq18, eq19 (spec 6 for the reference)
-        if self._steps % cfg.diag_every == 1 or cfg.diag_every == 1:
-            ev = np.linalg.eigvalsh(A)
-            self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
-            Hs = (self.Yd(q, zero, zero, s) - self.Yd(q, zero, zero, zero)) @ self.dynamic.theta
-            self._V = float(0.5 * s @ Hs + 0.5 * e @ K1_e)  # = 1/2 dz^T K1_z dz in the square variant
-            self._norms = self.theta_norms()
+        self._diagnose(chain, A, e, K1_e, s)
         diag = Diagnostics(
             obs.t, e, float(np.sqrt(e @ e)), s, dq_r, self._cond, self._V, saturated, True, adapting, self._norms,
             Q_hat @ dq + J_dyf,
         )  # fmt: skip
         return Command(tau, diag)
+
+    def _step_fused(self, obs: Observation, ref: TrajectorySample) -> Command:
+        """:meth:`step` with the checks and eq15-eq19 in one compiled call (``_kernels.servo_step``); a frame that
+        arrived with a predicted observation steps the image laws here, as in the step-by-step form."""
+        cfg, c, k = self.cfg, np.ascontiguousarray, kernels
+        q, dq = c(obs.q, dtype=float), c(obs.dq, dtype=float)
+        if q.shape != (6,) or dq.shape != (6,):
+            raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
+        y, y_f, dy_f = obs.y, obs.y_f, obs.dy_f
+        if self.kind == "reference":
+            y_f = dy_f = _ZERO9
+        if y is None or y_f is None or dy_f is None:
+            y, y_f, dy_f, valid = _ZERO9, _ZERO9, _ZERO9, False
+        else:
+            y, y_f, dy_f = c(y, dtype=float), c(y_f, dtype=float), c(dy_f, dtype=float)
+            valid = obs.valid and y.shape == y_f.shape == dy_f.shape == (9,)
+            if not valid:
+                y = y_f = dy_f = _ZERO9
+        init = self._dq_r_f is None
+        if self._dq_r_f is None:
+            self._dq_r_f = np.zeros(6)
+        slot = self._steps % len(self._yd_t)
+        self._steps += 1
+        diag_now = self._steps % cfg.diag_every == 1 or cfg.diag_every == 1
+        image_now = obs.settled and (not obs.predicted or cfg.adapt_on == "steps")
+        P_img, P_m = self._image_packed()
+        out, flags = k.servo_step(
+            self._kind_id, obs.t, q, dq, y, y_f, dy_f, valid, c(ref.y, dtype=float), c(ref.dy, dtype=float),
+            self._yd_t, self._yd, slot, P_img, P_m, self.dynamic.param.packed, self._leaks, self._dq_r_f, init,
+            self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed, self._ws,
+        )  # fmt: skip
+        if flags & k.F_BAD_JOINTS:
+            self._steps -= 1
+            raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
+        if flags & k.F_LOST:
+            return self._hold(obs, q, dq)  # spec 5: lost feature -> hold, adaptation frozen
+        adapting = bool(flags & k.F_ADAPTING)
+        e, K1_e = out[k.O_E : k.O_K1E], out[k.O_K1E : k.O_S]
+        if obs.predicted and cfg.adapt_on == "frames":
+            self._image_laws(obs, self._arm_ws, e, K1_e, adapting and obs.settled)  # eq18, eq19 on a frame
+        if diag_now:
+            self._cond, self._V, self._norms = float(out[k.O_COND]), float(out[k.O_V]), self.theta_norms()
+        diag = Diagnostics(
+            obs.t, e, float(out[k.O_ENORM]), out[k.O_S : k.O_DQR], out[k.O_DQR : k.O_DYHAT], self._cond, self._V,
+            bool(flags & k.F_SATURATED), True, adapting, self._norms, out[k.O_DYHAT : k.O_ENORM],
+        )  # fmt: skip
+        return Command(out[k.O_TAU : k.O_E], diag)
+
+    def _init_fused(self) -> None:
+        """The packed gains, leaks and workspace (with its chain and arm views) of the fused step."""
+        cfg, k = self.cfg, kernels
+        consts = np.zeros(k.N_CONSTS)
+        consts[[k.C_LAM, k.C_DAMP, k.C_DT, k.C_TAU_F]] = cfg.lam, cfg.pinv_damping, cfg.dt, cfg.ddq_r_tau
+        consts[k.C_FREEZE] = float(cfg.freeze_when_saturated)
+        consts[k.C_DEADZONE] = 6.0 * cfg.deadzone_px**2  # dead-zone on the RMS over the 6 pixel coordinates
+        consts[k.C_SPEED2] = cfg.normalize_speed**2
+        consts[k.C_K1 : k.C_K1 + 9], consts[k.C_K2 : k.C_K2 + 6] = self.K1, self.K2
+        consts[k.C_VLIM : k.C_VLIM + 6], consts[k.C_TLIM : k.C_TLIM + 6] = self.v_lim, self.tau_lim
+        self._consts = consts
+        self._leaks = np.array([cfg.kinematic.leak, cfg.mapping.leak, cfg.dynamic.leak])
+        ws = self._ws = np.zeros(k.N_WS)
+        self._chain_ws = ChainState(
+            ws[k.W_RREL : k.W_R].reshape(6, 3, 3), ws[k.W_R : k.W_P].reshape(6, 3, 3), ws[k.W_P : k.W_RE].reshape(6, 3),
+            ws[k.W_RE : k.W_TE].reshape(3, 3), ws[k.W_TE : k.W_JV], ws[k.W_JV : k.W_JW].reshape(3, 6),
+            ws[k.W_JW : k.W_A].reshape(3, 6),
+        )  # fmt: skip
+        self._arm_ws = _arm(self._chain_ws)
+        self._A_ws = ws[k.W_A : k.N_WS].reshape(6, 6)
+
+    def _stock_laws(self) -> bool:
+        """Whether every law is the stock class (the fused step hard-codes their equations)."""
+        raise NotImplementedError
+
+    def _image_packed(self) -> tuple[Array, Array]:
+        """The image laws' packed estimates the fused step updates: theta_k's and theta_m's, or theta_e's and a
+        placeholder."""
+        raise NotImplementedError
+
+    _kind_id = kernels.HYBRID
+
+    def _diagnose(self, chain: ChainState, A: Array, e: Array, K1_e: Array, s: Array) -> None:
+        """Every ``diag_every`` steps: ``cond(Q_hat)`` from ``A = Q_hat^T Q_hat``, ``V``, the estimate norms."""
+        if self._steps % self.cfg.diag_every == 1 or self.cfg.diag_every == 1:
+            ev = np.linalg.eigvalsh(A)
+            self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
+            zero = np.zeros(6)
+            at = self.Yd.at
+            Hs = (at(chain.R_rel, chain.R, chain.p, zero, zero, s) - at(chain.R_rel, chain.R, chain.p, zero, zero, zero)) @ self.dynamic.theta  # fmt: skip
+            self._V = float(0.5 * s @ Hs + 0.5 * e @ K1_e)  # = 1/2 dz^T K1_z dz in the square variant
+            self._norms = self.theta_norms()
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
         zero = np.zeros(6)
@@ -368,6 +459,11 @@ class _ServoBase:
             self.theta_norms(), np.zeros(9),
         )  # fmt: skip
         return Command(tau, diag)
+
+
+def _arm(c: ChainState) -> ArmState:
+    """What the image models need from the arm (:class:`ArmState`) out of the kernels' :class:`ChainState`."""
+    return ArmState(c.R_be, c.t_be, c.Jv, c.Jw)
 
 
 def _norm_of(law: DynamicLaw | KinematicLaw | MappingLaw | EyeInHandLaw) -> float:
@@ -386,6 +482,16 @@ class HybridController(_ServoBase):
         self.mapping = MappingLaw(estimates.theta_m, cfg.mapping, _spread(estimates, "theta_m"))
         self.theta_k = self.kinematic.param
         self.theta_m = self.mapping.param
+
+    def _stock_laws(self) -> bool:
+        return (
+            type(self.kinematic) is KinematicLaw
+            and type(self.mapping) is MappingLaw
+            and type(self.dynamic) is DynamicLaw
+        )
+
+    def _image_packed(self) -> tuple[Array, Array]:
+        return self.kinematic.param.packed, self.mapping.param.packed
 
     def _features_ok(self, obs: Observation) -> bool:
         return obs.valid and features_valid(obs.y) and features_valid(obs.y_f) and _finite9(obs.dy_f)
@@ -422,6 +528,15 @@ class ReferenceController(_ServoBase):
         super().__init__(estimates, cfg, params)
         self.eye_in_hand = EyeInHandLaw(estimates.theta_e, cfg.kinematic, _spread(estimates, "theta_e"))
         self.theta_e = self.eye_in_hand.param
+
+    def _stock_laws(self) -> bool:
+        return type(self.eye_in_hand) is EyeInHandLaw and type(self.dynamic) is DynamicLaw
+
+    _kind_id = kernels.REFERENCE
+    _no_mapping = np.zeros((5, 81))
+
+    def _image_packed(self) -> tuple[Array, Array]:
+        return self.eye_in_hand.param.packed, self._no_mapping
 
     def _reference(
         self, obs: Observation, arm: ArmState, ref: TrajectorySample, e: Array
