@@ -229,7 +229,7 @@ def test_harvest_video(tmp_path):
     assert frame.shape[0] >= 480 and frame.shape[1] > 960  # the chase camera beside the arms' views
 
 
-@pytest.mark.parametrize("n", [1, 2, 5, 8, 16])
+@pytest.mark.parametrize("n", [1, 2, 5, 8])
 def test_drop_points_spread_over_the_arms_half_of_the_bin(n):
     from harvestvs.experiments.harvest import DROP_X_INNER, drop_points
     from harvestvs.sim.scene import BinInfo
@@ -244,7 +244,7 @@ def test_drop_points_spread_over_the_arms_half_of_the_bin(n):
         if n >= 4:  # the first pass (zig-zag over both rows) puts fruit a diameter apart along the whole half
             first = pts[: -(-n // 2)]
             d = np.linalg.norm(first[:, None] - first[None], axis=-1) + np.eye(len(first))
-            assert d.min() >= 2 * r - 1e-9 and np.ptp(pts[:, 0]) > 0.25 and len(set(first[:, 1])) == 2
+            assert d.min() >= 2 * r - 1e-9 and np.ptp(pts[:, 0]) > 0.2 and len(set(first[:, 1])) == 2
 
 
 def test_each_arm_drops_its_fruit_at_its_points_in_turn():

@@ -173,8 +173,9 @@ LAND_S = 0.6
 
 DROP_X_MID = 0.3
 """|x| of the middle of each arm's half of the bin [m, mobile-base frame]: where the arm waits."""
-DROP_X_INNER = 0.15
-"""Innermost drop point |x| [m]: the two arms' wrists stay apart when both drop at once."""
+DROP_X_INNER = 0.25
+"""Innermost drop point |x| [m]: an arm dropping there stays clear of the other arm working near the middle
+(at 0.15 m, projected seed 4 brought a waiting wrist within 8 mm of the other arm's)."""
 
 
 def drop_points(b: BinInfo, side: float, n: int, radius: float) -> list[tuple[float, float]]:

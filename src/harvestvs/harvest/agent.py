@@ -451,6 +451,5 @@ class PickAgent:
         tau = self._track(inp)
         if inp.t - self._t_phase >= self.cfg.release_s:
             self._finish(inp.t, "harvested")
-            self.phase = Phase.IDLE
-            self.target = None
+            self._go_home(inp.t, inp.q)  # back to the waiting pose (clear of the other arm) unless assigned first
         return ArmOutput(tau, False)

@@ -57,9 +57,10 @@ class PickConfig:
     and to its centre (the reach check)."""
     place_height: float = bounded(0.33, gt=0, le=1.0)
     """Flange height above the bin floor when releasing [m] (the cup points down)."""
-    drop_spots: int = bounded(8, ge=1, le=16)
+    drop_spots: int = bounded(8, ge=1, le=8)
     """Drop points per arm, spread over its half of the bin in two rows and used in turn, so the fruit do not
-    pile up at one point and roll over the rim; 1: the middle of the half, where the arm also waits."""
+    pile up at one point and roll over the rim (8: one layer of the default bin, a fruit apart); 1: the middle of
+    the half, where the arm waits between fruit."""
 
     def __post_init__(self) -> None:
         check_fields(self)
