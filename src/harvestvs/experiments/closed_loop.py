@@ -24,6 +24,7 @@ from harvestvs.estimation.estimator import Estimator, EstimatorConfig, Predictin
 from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
+from harvestvs.servo._kernels import all_finite
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
 from harvestvs.servo.estimates import (
     Calibration,
@@ -333,7 +334,7 @@ def simulate(
         rig.breaker.update(data)
         if clock is not None:
             clock.lap("breaker")
-        if not np.all(np.isfinite(data.qpos)):
+        if not all_finite(data.qpos):
             break  # diverged: stop, keep what was logged
     return {key: np.asarray(v, dtype=float) for key, v in log.items()}, sat_count, k + 1
 

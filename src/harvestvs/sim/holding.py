@@ -7,12 +7,22 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from harvestvs.sim.scene import Orchard
 from harvestvs.transforms import Array
 
 KP = np.array([400.0, 400.0, 300.0, 60.0, 60.0, 30.0])
 KD = np.array([40.0, 40.0, 30.0, 4.0, 4.0, 2.0])
+
+
+@njit(cache=True)
+def _hold(qpos, qvel, qfrc_bias, ctrl, qadr, vadr, act, q_ref, kp, kd, lim):
+    """``ctrl[act] = clip(qfrc_bias - kp (q - q_ref) - kd dq, -lim, lim)`` (in place)."""
+    for j in range(qadr.shape[0]):
+        v = vadr[j]
+        tau = qfrc_bias[v] - kp[j] * (qpos[qadr[j]] - q_ref[j]) - kd[j] * qvel[v]
+        ctrl[act[j]] = min(max(tau, -lim[j]), lim[j])
 
 
 class ArmHolder:
@@ -24,13 +34,12 @@ class ArmHolder:
         self.qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
         self.vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
         self.act = np.array([m.actuator(a).id for a in names.actuators])
-        self.lim = m.actuator_ctrlrange[self.act, 1]
-        self.q_ref = np.asarray(orchard.q0[arm] if q_ref is None else q_ref, dtype=float)
+        self.lim = np.ascontiguousarray(m.actuator_ctrlrange[self.act, 1])
+        self.q_ref = np.ascontiguousarray(orchard.q0[arm] if q_ref is None else q_ref, dtype=float)
 
     def apply(self, data: mujoco.MjData) -> None:
-        q, dq = data.qpos[self.qadr], data.qvel[self.vadr]
-        tau = data.qfrc_bias[self.vadr] - KP * (q - self.q_ref) - KD * dq
-        data.ctrl[self.act] = np.clip(tau, -self.lim, self.lim)
+        _hold(data.qpos, data.qvel, data.qfrc_bias, data.ctrl, self.qadr, self.vadr, self.act, self.q_ref, KP, KD,
+              self.lim)  # fmt: skip
 
 
 def hold_arms(orchard: Orchard, data: mujoco.MjData, duration: float) -> None:

@@ -9,6 +9,7 @@ Corners are rounded with radius ``corner`` [m]; speed ramps in smoothly over ``r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -73,9 +74,10 @@ class CircleMotion:
 
     def offset(self, t: float) -> Array:
         c = self.cfg
-        w = 2 * np.pi * c.frequency
+        w = 2 * math.pi * c.frequency
         amp = quintic(t / c.ramp)[0] if c.ramp > 0 else 1.0
-        return amp * c.radius * np.array([np.cos(w * t) - 1.0, 0.0, np.sin(w * t)])
+        r = amp * c.radius
+        return np.array([r * (math.cos(w * t) - 1.0), 0.0, r * math.sin(w * t)])
 
     def apply(self, data: mujoco.MjData, t: float) -> None:
         data.mocap_pos[self.mocap] = self.a0 + self.offset(t)

@@ -27,13 +27,14 @@ from typing import Literal
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from harvestvs.camera import RGBDCamera, features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
 from harvestvs.sim.config import eih_cam
-from harvestvs.sim.scene import Orchard, camera_pose_world
-from harvestvs.transforms import Array, inv_T
+from harvestvs.sim.scene import R_MJ_CV, Orchard
+from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
 MM_PER_M = 1000.0
@@ -193,6 +194,30 @@ def _part(y: Array | None) -> Array | None:
     return out.ravel()
 
 
+@njit(cache=True)
+def _project_markers(pts, xmat, xpos, R_mj_cv, K, depth_scale, min_depth, width, height, margin, y):
+    """Project world points ``pts`` (N, 3) [m] into a MuJoCo camera (``xmat`` (9,), ``xpos`` (3,)): the optical
+    frame is ``R_wc = xmat R_mj_cv^T`` at ``xpos``, ``x = R_wc^T (p - xpos)``, ``y = (K x / Z, depth_scale Z)``
+    into ``y`` (3N,). Returns ``(all in front (Z > min_depth), all inside the image with margin [px])``."""
+    R = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            R[a, b] = xmat[3 * a] * R_mj_cv[b, 0] + xmat[3 * a + 1] * R_mj_cv[b, 1] + xmat[3 * a + 2] * R_mj_cv[b, 2]
+    inside = True
+    for i in range(pts.shape[0]):
+        d0, d1, d2 = pts[i, 0] - xpos[0], pts[i, 1] - xpos[1], pts[i, 2] - xpos[2]
+        x0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
+        x1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
+        z = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
+        if z <= min_depth:
+            return False, False
+        u = (K[0, 0] * x0 + K[0, 1] * x1 + K[0, 2] * z) / z
+        v = (K[1, 0] * x0 + K[1, 1] * x1 + K[1, 2] * z) / z
+        y[3 * i], y[3 * i + 1], y[3 * i + 2] = u, v, depth_scale * z
+        inside = inside and margin <= u <= width - margin and margin <= v <= height - margin
+    return True, inside
+
+
 class FeatureSensor:
     """Samples the target apple's three markers in the eye-in-hand camera of ``arm`` and in the fixed camera."""
 
@@ -205,6 +230,7 @@ class FeatureSensor:
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
         self.site_ids = [orchard.model.site(s).id for s in orchard.apples[apple].features]
+        self._cams: list[tuple[int, Array, RGBDCamera]] | None = None
         self.period = 1.0 / cfg.rate_hz
         self._nominal = 0.0
         self._next = self._jittered(0.0)
@@ -224,16 +250,21 @@ class FeatureSensor:
     def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
         """Per camera (eye-in-hand, fixed): the true (9,) projection (None behind the camera) and whether
         every feature lies inside the image (``margin_px`` from the border)."""
-        pts = data.site_xpos[self.site_ids]
+        if self._cams is None:
+            m = self.orchard.model
+            self._cams = [
+                (m.camera(self.orchard.camera(name).name).id, np.ascontiguousarray(cam.K), cam)
+                for name, cam in ((self.eih_name, self.eih), ("fixed_cam", self.fixed))
+            ]
+        pts = np.ascontiguousarray(data.site_xpos[self.site_ids])
         out: list[tuple[Array | None, bool]] = []
-        for name, cam in ((self.eih_name, self.eih), ("fixed_cam", self.fixed)):
-            T = inv_T(camera_pose_world(self.orchard, data, name))
-            x = pts @ T[:3, :3].T + T[:3, 3]
-            if np.any(x[:, 2] <= cam.min_depth):
-                out.append((None, False))
-                continue
-            y = cam.project(x)
-            out.append((y.ravel(), bool(np.all(cam.in_image(y, self.cfg.margin_px)))))
+        for cam_id, K, cam in self._cams:
+            y = np.empty(3 * len(pts))
+            front, inside = _project_markers(
+                pts, data.cam_xmat[cam_id], data.cam_xpos[cam_id], R_MJ_CV, K, cam.depth_scale, cam.min_depth,
+                float(cam.intrinsics.width), float(cam.intrinsics.height), self.cfg.margin_px, y,
+            )  # fmt: skip
+            out.append((y, inside) if front else (None, False))
         return out
 
     def true_projection(self, data: mujoco.MjData) -> tuple[Array, Array, bool]:
