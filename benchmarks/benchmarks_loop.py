@@ -25,10 +25,18 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     est = initial_estimates(s.eih, s.fixed, rng)
     obs = Observation(0.0, s.q0, np.full(6, 0.1), y, y_f, np.full(9, 5.0))
     ref = TrajectorySample(y + 5.0, np.ones(9), np.zeros(9))
-    for name, ctrl in (("hybrid", HybridController(est)), ("reference", ReferenceController(est))):
-        ctrl.step(obs, ref)
-        t = median_time(lambda c=ctrl: c.step(obs, ref), 300 if quick else 2000)
-        yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", "target <= 60 us (hybrid)")
+    predicted = Observation(0.0, s.q0, np.full(6, 0.1), y, y_f, np.full(9, 5.0), predicted=True)
+    for name, ctrl, o, fused in (
+        ("hybrid", HybridController(est), obs, True),
+        ("hybrid, between frames", HybridController(est), predicted, True),
+        ("reference", ReferenceController(est), obs, True),
+        ("hybrid, step-by-step form", HybridController(est), obs, False),
+    ):
+        ctrl.fused = fused
+        ctrl.step(o, ref)
+        t = median_time(lambda c=ctrl, o=o: c.step(o, ref), 300 if quick else 2000)
+        note = "target <= 25 us (hybrid)" if fused else "the readable reference the fused step equals"
+        yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", note)
     yield from estimator_rows(quick)
     duration = 5.0 if quick else 20.0
     run_closed_loop(RunConfig(duration=0.05, steady_from=0.01, log_every=1))  # compiled kernels warm

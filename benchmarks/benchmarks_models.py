@@ -12,8 +12,9 @@ from run import median_time  # type: ignore[import-not-found]
 
 def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     sys.path.insert(0, "tests")
-    from harvestvs.robot.dynamics import DynamicsRegressor, theta_d_from
+    from harvestvs.robot.dynamics import DynamicsRegressor, pinocchio_models, pinocchio_regressor, theta_d_from
     from harvestvs.robot.fast import FastKinematics
+    from harvestvs.robot.pinocchio_model import PinocchioKinematics
     from harvestvs.servo import parameterization as par
     from servo_fixtures import make_setup  # type: ignore[import-not-found]
 
@@ -36,11 +37,18 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         par.J_times(a, y, y_f, th_m, dyf)
         Yd(q, dq, dqr, ddqr) @ th_d
 
+    pk = PinocchioKinematics()
+    models = pinocchio_models()
     tests = [
-        ("model: flange pose + Jacobian (pinocchio)", lambda: fk(q)),
+        ("model: flange pose + Jacobian (compiled)", lambda: fk(q)),
+        ("model: flange pose + Jacobian (pinocchio, reference)", lambda: pk(q)),
         ("model: Q_hat from theta_k (9x6)", lambda: par.Q_matrix(arm, y, y_f, th_k)),
         ("model: J_hat dy_f from theta_m", lambda: par.J_times(arm, y, y_f, th_m, dyf)),
-        ("model: Y_d(q, dq, dq_r, ddq_r) theta_d", lambda: Yd(q, dq, dqr, ddqr) @ th_d),
+        ("model: Y_d(q, dq, dq_r, ddq_r) theta_d (compiled)", lambda: Yd(q, dq, dqr, ddqr) @ th_d),
+        (
+            "model: Y_d theta_d (pinocchio regressors, reference)",
+            lambda: pinocchio_regressor(models, q, dq, dqr, ddqr) @ th_d,
+        ),
         ("model: all of one control step", step),
     ]
     for name, fn in tests:

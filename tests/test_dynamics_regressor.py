@@ -82,15 +82,15 @@ def test_regressor_is_linear_in_parameters_and_perturbation_changes_them(Yd, rng
 
 def test_compiled_regressor_equals_pinocchios_torque_regressor(Yd, rng):
     from harvestvs.robot import _kernels
-    from harvestvs.robot.dynamics import pinocchio_regressor
+    from harvestvs.robot.dynamics import pinocchio_models, pinocchio_regressor
     from harvestvs.robot.fast import FastKinematics
 
-    model, model0 = pm.build_model(), pm.build_model(gravity=np.zeros(3))
-    model.armature[:] = model0.armature[:] = 0.0
+    models = pinocchio_models()
+    model = models[0]
     pl, fk = Yd.placements, FastKinematics()
     for _ in range(20):
         q, dq, dq_r, ddq_r = rng.uniform(-np.pi, np.pi, 6), *rng.normal(0, 2, (3, 6))
-        np.testing.assert_allclose(Yd(q, dq, dq_r, ddq_r), pinocchio_regressor(model, model0, q, dq, dq_r, ddq_r),
+        np.testing.assert_allclose(Yd(q, dq, dq_r, ddq_r), pinocchio_regressor(models, q, dq, dq_r, ddq_r),
                                    rtol=0, atol=1e-12)  # fmt: skip
         # the plain torque regressor R(q, v, a), the building block
         out = np.zeros((6, 72))

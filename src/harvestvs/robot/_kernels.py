@@ -77,6 +77,20 @@ def flange_jacobian(R, p, F_R, F_p):
 
 
 @njit(cache=True)
+def flange_T_J(q, P_R, P_p, F_R, F_p):
+    """``(T_be (4x4), J (6x6) = [J_v; J_w])`` of :func:`flange_jacobian` at ``q`` in one call."""
+    _, R, p = chain_poses(q, P_R, P_p)
+    Re, te, Jv, Jw = flange_jacobian(R, p, F_R, F_p)
+    T = np.eye(4)
+    T[:3, :3] = Re
+    T[:3, 3] = te
+    J = np.empty((6, q.shape[0]))
+    J[:3] = Jv
+    J[3:] = Jw
+    return T, J
+
+
+@njit(cache=True)
 def arm_state(q, P_R, P_p, F_R, F_p):
     """:func:`chain_poses` and :func:`flange_jacobian` in one call: ``(R_rel, R, p, R_be, t_be, J_v, J_w)``."""
     R_rel, R, p = chain_poses(q, P_R, P_p)

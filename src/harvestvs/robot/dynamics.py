@@ -67,18 +67,29 @@ class DynamicsRegressor:
         )  # fmt: skip
 
 
-def pinocchio_regressor(model: pin.Model, model0: pin.Model, q: Array, dq: Array, dq_r: Array, ddq_r: Array) -> Array:
-    """The same ``Y_d`` from pinocchio's ``computeJointTorqueRegressor`` (``model0``: without gravity; both
-    with zero armature): the reference :class:`DynamicsRegressor` is tested against."""
+def pinocchio_regressor(
+    models: tuple[pin.Model, pin.Data, pin.Model, pin.Data], q: Array, dq: Array, dq_r: Array, ddq_r: Array
+) -> Array:
+    """The same ``Y_d`` from pinocchio's ``computeJointTorqueRegressor``: the reference :class:`DynamicsRegressor`
+    is tested against. ``models``: the arm with gravity and without (``model0``), both with zero armature, and
+    their data."""
+    model, data, model0, data0 = models
     n = model.nv
     out = np.zeros((n, (N_INERTIAL + 2) * n))
     ni = N_INERTIAL * n
-    r = pin.computeJointTorqueRegressor(model, model.createData(), q, 0.5 * (dq + dq_r), ddq_r)
-    r = r - pin.computeJointTorqueRegressor(model0, model0.createData(), q, 0.5 * (dq - dq_r), np.zeros(n))
+    r = pin.computeJointTorqueRegressor(model, data, q, 0.5 * (dq + dq_r), ddq_r)
+    r = r - pin.computeJointTorqueRegressor(model0, data0, q, 0.5 * (dq - dq_r), np.zeros(n))
     out[:, :ni] = r
     out[:, ni : ni + n] = np.diag(ddq_r)
     out[:, ni + n :] = np.diag(dq_r)
     return out
+
+
+def pinocchio_models(params: UR5Params = UR5) -> tuple[pin.Model, pin.Data, pin.Model, pin.Data]:
+    """The ``models`` argument of :func:`pinocchio_regressor` for ``params``."""
+    model, model0 = build_model(params), build_model(params, gravity=np.zeros(3))
+    model.armature[:] = model0.armature[:] = 0.0
+    return model, model.createData(), model0, model0.createData()
 
 
 def theta_d_from(params: UR5Params = UR5) -> Array:

@@ -60,7 +60,6 @@ class FastKinematics:
         return ChainState(*kernels.arm_state(np.ascontiguousarray(q, dtype=float), pl.P_R, pl.P_p, pl.F_R, pl.F_p))
 
     def __call__(self, q: Array) -> tuple[Array, Array]:
-        c = self.state(q)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = c.R_be, c.t_be
-        return T, np.vstack([c.Jv, c.Jw])
+        pl = self.placements
+        T, J = kernels.flange_T_J(np.ascontiguousarray(q, dtype=float), pl.P_R, pl.P_p, pl.F_R, pl.F_p)
+        return T, J
