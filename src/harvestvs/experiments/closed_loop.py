@@ -271,6 +271,12 @@ class StageTimes:
         self._t = now
 
 
+def _as_slice(idx: Array) -> slice | Array:
+    """Consecutive indices as a slice (cheaper to index with than the index array)."""
+    i = np.asarray(idx)
+    return slice(int(i[0]), int(i[-1]) + 1) if len(i) and np.array_equal(i, np.arange(i[0], i[0] + len(i))) else i
+
+
 def simulate(
     rig: Rig,
     cfg: RunConfig,
@@ -288,13 +294,14 @@ def simulate(
     log: dict[str, list[Any]] = {k: [] for k in LOGGED}
     sat_count = 0
     dy_hat = None
+    qs, vs = _as_slice(rig.qadr), _as_slice(rig.vadr)
     for k in range(n_steps + 1):
         t = k * dt
         rig.motion.apply(data, t)
         if clock is not None:
             clock.lap("scene")
         frame = rig.sensor.update(data, t)
-        obs = rig.estimator.update(t, data.qpos[rig.qadr].copy(), data.qvel[rig.vadr].copy(), frame, dy_hat)
+        obs = rig.estimator.update(t, data.qpos[qs].copy(), data.qvel[vs].copy(), frame, dy_hat)
         ref = rig.traj(t)
         if clock is not None:
             clock.lap("sensor+estimator")
