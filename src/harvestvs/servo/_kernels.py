@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from harvestvs.camera import _finite_with_positive_depths
 from harvestvs.robot import _kernels as robot_kernels
 
 
@@ -284,18 +285,6 @@ F_SATURATED, F_ADAPTING, F_IMAGE_STEPPED, F_LOST, F_BAD_JOINTS = 1, 2, 4, 8, 16
 
 
 @njit(cache=True)
-def _valid_features(y):
-    """Every entry finite, every depth (u, v, d per point) positive."""
-    for i in range(y.shape[0]):
-        if not np.isfinite(y[i]):
-            return False
-    for i in range(2, y.shape[0], 3):
-        if y[i] <= 0.0:
-            return False
-    return True
-
-
-@njit(cache=True)
 def adapt_packed(P, direction, dt, leak):
     """:meth:`harvestvs.servo.adaptation.AdaptiveParameter.step` on its packed rows ``P = [theta, gain, lo, hi,
     theta0]``: ``theta += dt gain direction``, the box, then the sigma-modification ``leak`` [1/s] (in place)."""
@@ -330,9 +319,9 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
         return out, F_BAD_JOINTS
     ring_t[slot] = t
     ring_y[slot] = y_d
-    if not valid or not _valid_features(y):
+    if not valid or not _finite_with_positive_depths(y):
         return out, F_LOST
-    if kind == HYBRID and not (_valid_features(y_f) and _all_finite(dy_f)):
+    if kind == HYBRID and not (_finite_with_positive_depths(y_f) and _all_finite(dy_f)):
         return out, F_LOST
     P_R = placements[0:54].reshape(6, 3, 3)
     P_p = placements[54:72].reshape(6, 3)
