@@ -243,3 +243,50 @@ def test_the_kinematic_law_is_changed_in_its_one_object(monkeypatch):
     assert len(calls) > 5
     assert not np.array_equal(base.series["y"], changed.series["y"])
     assert not np.array_equal(base.series["theta_norms"][:, 0], changed.series["theta_norms"][:, 0])
+
+
+def test_joint_addresses_index_as_a_slice_only_when_consecutive():
+    from harvestvs.experiments.closed_loop import _as_slice
+
+    x = np.arange(20.0)
+    for idx in (np.array([3, 4, 5, 6]), np.array([3, 5, 6]), np.array([6, 5, 4])):
+        np.testing.assert_array_equal(x[_as_slice(idx)], x[idx])
+    assert _as_slice(np.array([3, 4, 5])) == slice(3, 6) and isinstance(_as_slice(np.array([3, 5])), np.ndarray)
+
+
+def test_the_arm_holder_is_gravity_compensated_pd_clipped_at_the_actuator_range(small):
+    orchard = small
+    data = orchard.make_data()
+    h = ArmHolder(orchard, 0)
+    rng = np.random.default_rng(2)
+    data.qpos[h.qadr] = h.q_ref + rng.normal(0, 0.3, 6)
+    data.qvel[h.vadr] = rng.normal(0, 2.0, 6)
+    mujoco.mj_forward(orchard.model, data)
+    h.apply(data)
+    from harvestvs.sim.holding import KD, KP
+
+    tau = data.qfrc_bias[h.vadr] - KP * (data.qpos[h.qadr] - h.q_ref) - KD * data.qvel[h.vadr]
+    np.testing.assert_allclose(data.ctrl[h.act], np.clip(tau, -h.lim, h.lim), rtol=0, atol=1e-12)
+    assert np.any(np.abs(tau) > h.lim)  # the clip was exercised
+
+
+def test_the_sensors_true_projection_is_the_camera_model_at_the_simulated_pose(small):
+    from harvestvs.sim.scene import camera_pose_world
+    from harvestvs.transforms import inv_T
+
+    data = small.make_data()
+    mujoco.mj_forward(small.model, data)
+    sensor = FeatureSensor(small, 1, 0, SensorConfig(), np.random.default_rng(0))
+    pts = data.site_xpos[sensor.site_ids]
+    flags = []
+    for margin in (0.0, 20.0, 200.0):
+        sensor.cfg = dataclasses.replace(sensor.cfg, margin_px=margin)
+        for (y, inside), name, cam in zip(sensor._project(data), (sensor.eih_name, "fixed_cam"),
+                                          (sensor.eih, sensor.fixed), strict=True):  # fmt: skip
+            T = inv_T(camera_pose_world(small, data, name))
+            expect = cam.project(pts @ T[:3, :3].T + T[:3, 3])
+            assert y is not None
+            np.testing.assert_allclose(y, expect.ravel(), rtol=1e-12, atol=1e-9)
+            assert inside == bool(np.all(cam.in_image(expect, margin)))
+            flags.append(inside)
+    assert True in flags and False in flags  # both sides of the image border were exercised
