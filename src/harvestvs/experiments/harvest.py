@@ -465,7 +465,7 @@ class HarvestEpisode:
     def run(
         self, progress: Callable[[float], None] | None = None, recorder: Any = None, video_every: int = 100
     ) -> HarvestResult:
-        cfg, d, m = self.cfg, self.data, self.orchard.model
+        cfg, d = self.cfg, self.data
         dt = cfg.gains.dt
         n_max = round(cfg.max_duration / dt)
         log: dict[str, list[Any]] = {k: [] for k in SERIES}
@@ -514,11 +514,7 @@ class HarvestEpisode:
                     progress(self._progress(t))
             if recorder is not None and k % video_every == 0:
                 recorder.frame(d, self)
-            for _ in range(cfg.substeps):
-                mujoco.mj_step(m, d)
-                self.breaker.update(d)
-                for rig in self.arms:
-                    rig.cup.update(d)
+            self._physics()
             if k % 10 == 0:
                 self.collisions.update(d, t)
             if not np.all(np.isfinite(d.qpos)):
@@ -537,17 +533,22 @@ class HarvestEpisode:
         """After the episode: ``LAND_S`` more of physics (the arms following their paths, vacuum as it was), so an apple
         released at the very end lies in the bin before the inventory, instead of counting as dropped in mid-air
         (seen: projected seed 3, one apple in flight at the end)."""
-        d, m, dt = self.data, self.orchard.model, self.cfg.gains.dt
+        d, dt = self.data, self.cfg.gains.dt
         for j in range(round(LAND_S / dt)):
             t = t0 + j * dt
             for rig in self.arms:  # no phase changes: the records are final
                 inp = ArmInput(t, d.qpos[rig.qadr].copy(), d.qvel[rig.vadr].copy(), None, rig.cup.holding is not None)
                 d.ctrl[rig.act] = rig.agent.hold(inp)
-            for _ in range(self.cfg.substeps):
-                mujoco.mj_step(m, d)
-                self.breaker.update(d)
-                for rig in self.arms:
-                    rig.cup.update(d)
+            self._physics()
+
+    def _physics(self) -> None:
+        """One control period of physics: ``substeps`` MuJoCo steps, each followed by the stems and the cups."""
+        d, m = self.data, self.orchard.model
+        for _ in range(self.cfg.substeps):
+            mujoco.mj_step(m, d)
+            self.breaker.update(d)
+            for rig in self.arms:
+                rig.cup.update(d)
 
     def _progress(self, t: float) -> float:
         done = self.stop + (1.0 if self.mode == "done" else 0.5 if self.mode == "work" else 0.0)
