@@ -146,3 +146,44 @@ def test_eih_pitch_turns_the_optical_axis_toward_the_tool_axis():
     cam = o.camera("right_eih_cam").model
     p = np.linalg.inv(cam.T_parent_cam) @ np.array([0.0, 0.0, 0.025 + d, 1.0])  # on the tool axis
     np.testing.assert_allclose(cam.project(p[:3])[:2], [cam.intrinsics.u0, cam.intrinsics.v0], atol=1e-6)
+
+
+def test_an_apple_released_from_a_still_cup_falls_instead_of_sleeping_in_the_air(orchard):
+    """MuJoCo lets a body that has been still for a few steps sleep as soon as nothing awake holds it: an apple held
+    still by the cup (the arm waits over the bin) used to hang in the air after the release (projected seed 0)."""
+    from harvestvs.sim.holding import ArmHolder
+
+    m = orchard.model
+    data = orchard.make_data()
+    cup = SuctionCup(orchard, 1)
+    cup.set_vacuum(data, True)
+    _touch(orchard, data, cup)
+    assert cup.update(data) == "sealed"
+    data.eq_active[m.equality(orchard.apples[0].weld).id] = 0  # off its stem: only the cup holds it
+    holders = [ArmHolder(orchard, k, data.qpos[ArmHolder(orchard, k).qadr].copy()) for k in range(2)]
+    body = m.body(orchard.apples[0].body).id
+    tree = m.body_treeid[body]
+    for _ in range(300):  # hold still ...
+        for h in holders:
+            h.apply(data)
+        mujoco.mj_step(m, data)
+    ready = 0
+    for _ in range(5000):  # ... until the apple has been still long enough to sleep (kept awake by the arm only)
+        for h in holders:
+            h.apply(data)
+        mujoco.mj_step(m, data)
+        ready = ready + 1 if data.tree_asleep[tree] == -1 else 0
+        if ready >= 2:
+            break
+    assert ready >= 2
+    bits, cup._bits = cup._bits, (0, 0)  # after the release the apple hangs clear of the lip (no contact with the arm)
+    z0 = data.xpos[body][2]
+    try:
+        cup.set_vacuum(data, False)
+        for _ in range(100):  # 0.1 s
+            for h in holders:
+                h.apply(data)
+            mujoco.mj_step(m, data)
+    finally:
+        m.geom_contype[cup.cup_geom], m.geom_conaffinity[cup.cup_geom] = bits  # the module's scene, as it was
+    assert z0 - data.xpos[body][2] > 0.03  # free fall: 4.9 cm (without the fix: 2e-8 m, asleep in the air)

@@ -589,6 +589,12 @@ class HarvestEpisode:
                 out.append(i)
         return out
 
+    def _where(self, apple: int) -> dict[str, float]:
+        """Where apple ``apple`` is now [m, mobile-base frame, the bin's frame] (truth)."""
+        T_mb_w = inv_T(self._T_world_mobile())
+        p = T_mb_w[:3, :3] @ self.data.body(self.orchard.apples[apple].body).xpos + T_mb_w[:3, 3]
+        return {"x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2])}
+
     def _records(self) -> list[dict[str, Any]]:
         rows = []
         recs: list[PickRecord] = sorted((r for a in self.arms for r in a.agent.records), key=lambda r: r.t_start)
@@ -667,6 +673,7 @@ class HarvestEpisode:
             "failures": dict(failures),
             "skipped": dict(skipped),
             "dropped_outside_bin": len(dropped),
+            "dropped_apples": [{"apple": i} | self._where(i) for i in dropped],
             "collisions": {k: v for k, v in col.items() if k != "min_arm_arm_distance_m"},
             "collisions_total": int(sum(v for k, v in col.items() if k != "min_arm_arm_distance_m")),
             "min_arm_arm_distance_m": col["min_arm_arm_distance_m"],

@@ -117,6 +117,12 @@ class SuctionCup:
     def _let_go(self, data: mujoco.MjData) -> None:
         assert self.holding is not None
         data.eq_active[self.welds[self.holding]] = 0
+        # MuJoCo lets a tree sleep once it has been still for mjMINAWAKE steps and nothing awake holds it: an apple
+        # held still over the bin would sleep in the air the moment the weld goes. Restart its countdown, so it
+        # must be still on its own (it falls) before it may sleep.
+        tree = self.model.body_treeid[self.apple_bodies[self.holding]]
+        if data.tree_asleep[tree] < 0:
+            data.tree_asleep[tree] = -(1 + mujoco.mjMINAWAKE)
         self.holding = None
         self.model.geom_contype[self.cup_geom], self.model.geom_conaffinity[self.cup_geom] = self._bits
 
