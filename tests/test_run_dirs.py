@@ -121,7 +121,11 @@ def _metrics(out: Path) -> dict[str, dict]:
 
 @pytest.mark.slow
 def test_ctrl_c_stops_reproduce_fast_with_a_partial_summary_and_resume_matches(tmp_path):
-    cfg = _tiny(tmp_path, "[reproduce]\nseeds = 3\nworkers = 2\n")
+    # runs long enough (~0.5 s each) that Ctrl-C lands while most are still to do, however fast the loop gets
+    cfg = tmp_path / "rep.toml"
+    cfg.write_text(
+        _tiny(tmp_path, "[reproduce]\nseeds = 3\nworkers = 2\n").read_text().replace("duration = 1.2", "duration = 6.0")
+    )
     out = tmp_path / "rep"
     proc = _spawn(["reproduce", str(cfg), "--out", str(out), "--quiet"])
     assert _wait_for(lambda: len(list((out / "runs").glob("*/metrics.json"))) >= 2, 120), proc.stderr
