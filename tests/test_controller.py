@@ -395,3 +395,13 @@ def test_a_subclassed_law_or_the_square_variant_runs_step_by_step(rng, monkeypat
     ctrl.step(obs, ref)
     make_controller("hybrid", est, ControllerConfig(square=True)).step(obs, ref)
     assert len(calls) == 1
+    # a stock class with a patched method (a user trying a variant in place) also runs step by step
+    stock_direction = KinematicLaw.direction
+    monkeypatch.setattr(KinematicLaw, "direction", lambda self, *a: 2.0 * stock_direction(self, *a))
+    patched = HybridController(est)
+    patched.step(obs, ref)
+    assert len(calls) == 1
+    monkeypatch.undo()
+    unpatched = HybridController(est)
+    unpatched.step(obs, ref)
+    assert unpatched.fused and not unpatched._patched

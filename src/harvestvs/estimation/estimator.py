@@ -33,6 +33,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from harvestvs.camera import features_valid
+from harvestvs.estimation import _kernels as kernels
 from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.frames import Frame
 from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter, ImmFruitFilter
@@ -117,24 +118,35 @@ class _Settling:
         return t - self._since >= self.settle_s
 
 
-class _JointHistory:
-    """A ring of ``(t, q, dq)`` at the control rate: the joint state at a frame's capture time."""
+class _History:
+    """A ring of ``(t, I, q, dq)`` at the control rate: the integral ``I = int y_dot_hat`` of the predicted image
+    rate and the joint state, looked up at a frame's capture time (latency compensation)."""
 
     def __init__(self, n: int) -> None:
         self.t = np.full(n, -np.inf)
+        self.I = np.zeros((n, 9))
         self.q = np.zeros((n, 6))
         self.dq = np.zeros((n, 6))
         self._k = 0
 
-    def push(self, t: float, q: Array, dq: Array) -> None:
-        i = self._k % len(self.t)
-        self.t[i], self.q[i], self.dq[i] = t, q, dq
+    def advance(self, t: float, q: Array, dq: Array, rate: Array, dt: float, integral: Array, y_hat: Array) -> Array:
+        """Log step ``t``: ``integral += dt rate`` (in place; ``rate`` empty: no change), then ``(t, integral, q,
+        dq)``; returns ``y_hat + dt rate`` (a new array)."""
+        slot = self._k % len(self.t)
         self._k += 1
+        return kernels.advance(t, q, dq, rate, dt, integral, y_hat, self.t, self.I, self.q, self.dq, slot)
 
-    def at(self, t: float) -> tuple[Array, Array]:
-        """The logged state nearest to ``t`` (the oldest kept if ``t`` is older)."""
-        i = int(np.argmin(np.abs(self.t - t)))
+    def nearest(self, t: float) -> int:
+        """The row logged nearest to ``t`` (the oldest kept if ``t`` is older)."""
+        return int(kernels.nearest(self.t, t))
+
+    def joints_at(self, t: float) -> tuple[Array, Array]:
+        """The joint state logged nearest to ``t``."""
+        i = self.nearest(t)
         return self.q[i].copy(), self.dq[i].copy()
+
+
+_NO_RATE = np.zeros(0)
 
 
 class ZohEstimator:
@@ -155,13 +167,14 @@ class ZohEstimator:
         self._dyf = np.zeros(9)
         self._prev: tuple[float, Array] | None = None
         self._settling = _Settling(settle_s)
-        self._joints = _JointHistory(max(2, int(np.ceil(history_s / dt)) + 2))
+        self._hist = _History(max(2, int(np.ceil(history_s / dt)) + 2))
+        self._no_integral = np.zeros(9)
 
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
-        self._joints.push(t, q, dq)
+        self._hist.advance(t, q, dq, _NO_RATE, 0.0, self._no_integral, self._no_integral)
         measurement = None
         if frame is not None and self.completion is not None:
-            frame = self.completion.complete(frame, self._joints.at(frame.t_capture)[0])
+            frame = self.completion.complete(frame, self._hist.joints_at(frame.t_capture)[0])
         if frame is not None:
             if frame.y is None or frame.y_f is None:
                 nan = np.full(9, np.nan)
@@ -174,7 +187,7 @@ class ZohEstimator:
                     self._dyf = self._dyf + alpha * ((yf - self._prev[1]) / h - self._dyf)
                 self._prev = (tc, yf)
                 self._y, self._yf, self._valid = frame.y, yf, True
-                measurement = Measurement(tc, *self._joints.at(tc), frame.y, yf, self._dyf.copy())
+                measurement = Measurement(tc, *self._hist.joints_at(tc), frame.y, yf, self._dyf.copy())
         settled = self._settling(t, self._valid)
         return Observation(
             t, q, dq, self._y, self._yf, self._dyf.copy(), self._valid, predicted=True, measurement=measurement,
@@ -202,12 +215,8 @@ class PredictingEstimator:
         self.fruit = fruit
         self.dt = dt
         self.needs_fixed = needs_fixed
-        n = max(2, int(np.ceil(cfg.history_s / dt)) + 2)
-        self._hist_t = np.full(n, -np.inf)
-        self._hist_I = np.zeros((n, 9))
-        self._joints = _JointHistory(n)
+        self._hist = _History(max(2, int(np.ceil(cfg.history_s / dt)) + 2))
         self._settling = _Settling(cfg.settle_s)
-        self._k = 0
         self._I = np.zeros(9)
         self.y_hat = np.full(9, np.nan)
         self._eih_seen = -np.inf
@@ -215,24 +224,15 @@ class PredictingEstimator:
         self.innovation = np.full(9, np.nan)
         """Last eye-in-hand correction (carried-forward measurement minus prediction) (9,)."""
 
-    def _integral_at(self, t: float) -> Array:
-        """``int_0^t y_dot_hat`` at the logged step nearest to ``t`` (the oldest kept if ``t`` is older)."""
-        i = int(np.argmin(np.abs(self._hist_t - t)))
-        return self._hist_I[i]
-
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
-        if dy_hat is not None:  # a non-finite rate makes y_hat non-finite: the controller holds until a frame
-            step = dy_hat * self.dt
-            self._I = self._I + step
-            self.y_hat = self.y_hat + step  # new arrays: observations handed out are never changed later
-        slot = self._k % len(self._hist_t)
-        self._hist_t[slot] = t
-        self._hist_I[slot] = self._I
-        self._joints.push(t, q, dq)
-        self._k += 1
+        # y_hat += dt dy_hat, int y_dot_hat += dt dy_hat, logged with (q, dq); a new y_hat array: observations
+        # handed out are never changed later. A non-finite rate makes y_hat non-finite: the controller holds
+        # until a frame.
+        rate = _NO_RATE if dy_hat is None else np.asarray(dy_hat, dtype=float)
+        self.y_hat = self._hist.advance(t, q, dq, rate, self.dt, self._I, self.y_hat)
         measurement = None
         if frame is not None and self.completion is not None:
-            frame = self.completion.complete(frame, self._joints.at(frame.t_capture)[0])
+            frame = self.completion.complete(frame, self._hist.joints_at(frame.t_capture)[0])
         if frame is not None:
             if features_valid(frame.y_f):
                 assert frame.y_f is not None
@@ -240,7 +240,8 @@ class PredictingEstimator:
                 self._fixed_seen = t
             if features_valid(frame.y):
                 assert frame.y is not None
-                carried = frame.y + (self._I - self._integral_at(frame.t_capture))
+                i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
+                carried = frame.y + (self._I - self._hist.I[i_c])
                 if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
                     self.innovation = carried - self.y_hat
                     self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
@@ -251,7 +252,8 @@ class PredictingEstimator:
                     yf_c, dyf_c = self.fruit.output(frame.t_capture)
                 else:
                     yf_c, dyf_c = None, None
-                measurement = Measurement(frame.t_capture, *self._joints.at(frame.t_capture), frame.y, yf_c, dyf_c)
+                q_c, dq_c = self._hist.q[i_c].copy(), self._hist.dq[i_c].copy()
+                measurement = Measurement(frame.t_capture, q_c, dq_c, frame.y, yf_c, dyf_c)
         coast = self.cfg.coast_s
         eih_ok = t - self._eih_seen <= coast
         fixed_ok = t - self._fixed_seen <= coast  # only ever set after the filter took a frame

@@ -294,23 +294,32 @@ def simulate(
     log: dict[str, list[Any]] = {k: [] for k in LOGGED}
     sat_count = 0
     dy_hat = None
-    qs, vs = _as_slice(rig.qadr), _as_slice(rig.vadr)
+    # views of the arm's joints and actuators in MjData (its buffers never move)
+    q_arm, dq_arm, qpos = data.qpos[_as_slice(rig.qadr)], data.qvel[_as_slice(rig.vadr)], data.qpos
+    act = _as_slice(rig.act)
+    tau_arm = data.ctrl[act] if isinstance(act, slice) else None
+    motion, sensor, estimator, traj, ctrl, holder, breaker = (
+        rig.motion, rig.sensor, rig.estimator, rig.traj, rig.ctrl, rig.holder, rig.breaker
+    )  # fmt: skip
     for k in range(n_steps + 1):
         t = k * dt
-        rig.motion.apply(data, t)
+        motion.apply(data, t)
         if clock is not None:
             clock.lap("scene")
-        frame = rig.sensor.update(data, t)
-        obs = rig.estimator.update(t, data.qpos[qs].copy(), data.qvel[vs].copy(), frame, dy_hat)
-        ref = rig.traj(t)
+        frame = sensor.update(data, t)
+        obs = estimator.update(t, q_arm.copy(), dq_arm.copy(), frame, dy_hat)
+        ref = traj(t)
         if clock is not None:
             clock.lap("sensor+estimator")
-        cmd = rig.ctrl.step(obs, ref)
+        cmd = ctrl.step(obs, ref)
         dy_hat = cmd.diag.dy_hat
-        data.ctrl[rig.act] = cmd.tau
+        if tau_arm is not None:
+            tau_arm[:] = cmd.tau
+        else:
+            data.ctrl[rig.act] = cmd.tau
         if clock is not None:
             clock.lap("controller")
-        rig.holder.apply(data)
+        holder.apply(data)
         sat_count += cmd.diag.saturated
         if clock is not None:
             clock.lap("scene")
@@ -338,10 +347,10 @@ def simulate(
         mujoco.mj_step(m, data)
         if clock is not None:
             clock.lap("physics")
-        rig.breaker.update(data)
+        breaker.update(data)
         if clock is not None:
             clock.lap("breaker")
-        if not all_finite(data.qpos):
+        if not all_finite(qpos):
             break  # diverged: stop, keep what was logged
     return {key: np.asarray(v, dtype=float) for key, v in log.items()}, sat_count, k + 1
 

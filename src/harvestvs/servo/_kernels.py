@@ -198,11 +198,7 @@ def eih_direction(R, Jv, Jw, y, dq, r):
 
 @njit(cache=True)
 def all_finite(x):
-    return _all_finite(x)
-
-
-@njit(cache=True)
-def _all_finite(x):
+    """Every entry of the vector ``x`` finite."""
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
             return False
@@ -210,20 +206,76 @@ def _all_finite(x):
 
 
 @njit(cache=True)
+def nearest(ring_t, t):
+    """Index of the entry of ``ring_t`` nearest to ``t`` (the first of equals; NaN entries never), 0 if none."""
+    best, k = np.inf, 0
+    for i in range(ring_t.shape[0]):
+        d = abs(ring_t[i] - t)
+        if d < best:
+            best, k = d, i
+    return k
+
+
+@njit(cache=True)
+def _cholesky_solve(A, b):
+    """``(A^-1 b, True)`` for a symmetric positive definite ``A`` (n x n); ``(b, False)`` when a pivot is not
+    positive."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return b.copy(), False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            v = A[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    x = np.empty(n)
+    for i in range(n):  # L z = b
+        v = b[i]
+        for k in range(i):
+            v -= L[i, k] * x[k]
+        x[i] = v / L[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = z
+        v = x[i]
+        for k in range(i + 1, n):
+            v -= L[k, i] * x[k]
+        x[i] = v / L[i, i]
+    return x, True
+
+
+@njit(cache=True)
 def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
-    """Damped least squares ``q_dot_r = (Q^T Q + eps^2 I)^-1 Q^T y_dot_r`` (eps^2 = damping^2 trace),
-    speed-limited by uniform scaling, and its dirty derivative; updates the filter ``dq_r_f`` in place.
-    Returns ``(dq_r, ddq_r, Q^T Q)``."""
-    A = Q.T @ Q
+    """Damped least squares ``q_dot_r = (Q^T Q + eps^2 I)^-1 Q^T y_dot_r`` (eps^2 = damping^2 trace; Cholesky,
+    LU if ``Q`` is degenerate), speed-limited by uniform scaling, and its dirty derivative; updates the filter
+    ``dq_r_f`` in place. Returns ``(dq_r, ddq_r, Q^T Q)``."""
+    m, n = Q.shape
+    A = np.empty((n, n))
+    b = np.empty(n)
     tr = 0.0
-    for j in range(A.shape[0]):
-        tr += A[j, j]
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.0
+            for k in range(m):
+                v += Q[k, i] * Q[k, j]
+            A[i, j] = A[j, i] = v
+        tr += A[i, i]
+        v = 0.0
+        for k in range(m):
+            v += Q[k, i] * y_dot_r[k]
+        b[i] = v
     Ad = A.copy()
-    for j in range(A.shape[0]):
+    for j in range(n):
         Ad[j, j] += pinv_damping * pinv_damping * tr
-    dq_r = np.linalg.solve(Ad, Q.T @ y_dot_r)
+    dq_r, ok = _cholesky_solve(Ad, b)
+    if not ok:
+        dq_r = np.linalg.solve(Ad, b)
     over = 0.0
-    for j in range(dq_r.shape[0]):
+    for j in range(n):
         r = abs(dq_r[j]) / v_lim[j]
         if r > over:
             over = r
@@ -239,9 +291,16 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
 @njit(cache=True)
 def torque(Yd, theta_d, Q_hat, K1_e, K2, s, tau_lim):
     """``tau = Y_d theta_d - Q_hat^T K1 e - K2 s`` clipped to the limits; returns ``(tau, saturated)``."""
-    tau = Yd @ theta_d - Q_hat.T @ K1_e - K2 * s
+    n = tau_lim.shape[0]
+    tau = np.empty(n)
     sat = False
-    for j in range(tau.shape[0]):
+    for j in range(n):
+        v = -K2[j] * s[j]
+        for i in range(theta_d.shape[0]):
+            v += Yd[j, i] * theta_d[i]
+        for i in range(K1_e.shape[0]):
+            v -= Q_hat[i, j] * K1_e[i]
+        tau[j] = v
         if tau[j] > tau_lim[j]:
             tau[j] = tau_lim[j]
             sat = True
@@ -275,24 +334,59 @@ HYBRID, REFERENCE = 0, 1
 C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, N_CONSTS = (
     0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34
 )  # fmt: skip
-# layout of ``placements`` (the arm's fixed joint placements, packed once): P_R (6,3,3), P_p (6,3), F_R, F_p, g
-N_PLACEMENTS = 54 + 18 + 9 + 3 + 3
+# ``placements`` (the arm's fixed joint placements, packed once by robot.fast.Placements.packed): P_R (6,3,3) at 0,
+# P_p (6,3) at 54, F_R (3,3) at 72, F_p at 81, gravity at 84
 # layout of the step's output vector
-O_TAU, O_E, O_K1E, O_S, O_DQR, O_DYHAT, O_ENORM, O_COND, O_V, N_OUT = 0, 6, 15, 24, 30, 36, 45, 46, 47, 48
+O_TAU, O_E, O_K1E, O_S, O_DQR, O_DYHAT, O_ENORM, O_COND, O_V, O_NORMS, N_OUT = (
+    0, 6, 15, 24, 30, 36, 45, 46, 47, 48, 51
+)  # fmt: skip
 # layout of the workspace: the chain (R_rel, R, p, R_be, t_be, J_v, J_w) and A = Q_hat^T Q_hat
 W_RREL, W_R, W_P, W_RE, W_TE, W_JV, W_JW, W_A, N_WS = 0, 54, 108, 126, 135, 138, 156, 174, 210
-F_SATURATED, F_ADAPTING, F_IMAGE_STEPPED, F_LOST, F_BAD_JOINTS = 1, 2, 4, 8, 16
+F_SATURATED, F_ADAPTING, F_LOST, F_BAD_JOINTS = 1, 2, 8, 16
+
+
+@njit(cache=True)
+def normalized_norm(P):
+    """``||(theta - theta0) / scale||`` from packed rows (:attr:`AdaptiveParameter.normalized`'s norm)."""
+    acc = 0.0
+    for j in range(P.shape[1]):
+        z = (P[0, j] - P[4, j]) / P[5, j]
+        acc += z * z
+    return np.sqrt(acc)
 
 
 @njit(cache=True)
 def adapt_packed(P, direction, dt, leak):
     """:meth:`harvestvs.servo.adaptation.AdaptiveParameter.step` on its packed rows ``P = [theta, gain, lo, hi,
-    theta0]``: ``theta += dt gain direction``, the box, then the sigma-modification ``leak`` [1/s] (in place)."""
+    theta0, scale]``: ``theta += dt gain direction``, the box, then the sigma-modification ``leak`` [1/s]:
+    ``theta -= min(1, dt leak) (theta - theta0)`` (in place)."""
     adapt(P[0], P[1], direction, dt, P[2], P[3])
     if leak > 0:
         f = min(1.0, dt * leak)
         for j in range(P.shape[1]):
             P[0, j] -= f * (P[0, j] - P[4, j])
+
+
+@njit(cache=True)
+def _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m, leaks):
+    """The image laws' step by ``dt`` [s]: eq18 and eq19 (HYBRID) or spec 6 (REFERENCE), in place."""
+    if kind == HYBRID:
+        adapt_packed(P_img, kinematic_direction(Re, te, Jv, Jw, y, y_f, dq, K1_e), dt, leaks[0])  # eq18
+        adapt_packed(P_m, mapping_direction(Re, y, y_f, dy_f, K1_e), dt, leaks[1])  # eq19
+    else:
+        adapt_packed(P_img, eih_direction(Re, Jv, Jw, y, dq, K1_e), dt, leaks[0])  # spec 6
+
+
+@njit(cache=True)
+def frame_step(kind, q, dq, y, y_f, dy_f, e, dt, P_img, P_m, leaks, consts, placements):
+    """The image laws on one measured frame (``adapt_on = "frames"``), in one call: the chain at the capture-time
+    joints ``q``, ``dq``, ``K1 e`` of the frame's error ``e = y(t_c) - y_d(t_c)``, then :func:`_adapt_image` by
+    ``dt`` [s] (already normalized by the joint speed). ``y_f``, ``dy_f``: the fixed camera's estimates at the
+    capture (ignored by REFERENCE)."""
+    _, R, p = robot_kernels.chain_poses(q, placements[0:54].reshape(6, 3, 3), placements[54:72].reshape(6, 3))
+    Re, te, Jv, Jw = robot_kernels.flange_jacobian(R, p, placements[72:81].reshape(3, 3), placements[81:84])
+    K1_e = consts[C_K1 : C_K1 + 9] * e
+    _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m, leaks)
 
 
 @njit(cache=True)
@@ -315,13 +409,13 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
     at ``O_*``; flags ``F_*``.
     """
     out = np.full(N_OUT, np.nan)
-    if not (_all_finite(q) and _all_finite(dq)):
+    if not (all_finite(q) and all_finite(dq)):
         return out, F_BAD_JOINTS
     ring_t[slot] = t
     ring_y[slot] = y_d
     if not valid or not _finite_with_positive_depths(y):
         return out, F_LOST
-    if kind == HYBRID and not (_finite_with_positive_depths(y_f) and _all_finite(dy_f)):
+    if kind == HYBRID and not (_finite_with_positive_depths(y_f) and all_finite(dy_f)):
         return out, F_LOST
     P_R = placements[0:54].reshape(6, 3, 3)
     P_p = placements[54:72].reshape(6, 3)
@@ -352,12 +446,7 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
         adapt_packed(P_d, -(Yd.T @ s), dt, leaks[2])  # eq17
         if image_now and pixel_sq(e) > consts[C_DEADZONE]:
             dt_i = dt / (1.0 + np.dot(dq, dq) / consts[C_SPEED2])  # normalized by the joint speed
-            if kind == HYBRID:
-                adapt_packed(P_img, kinematic_direction(Re, te, Jv, Jw, y, y_f, dq, K1_e), dt_i, leaks[0])  # eq18
-                adapt_packed(P_m, mapping_direction(Re, y, y_f, dy_f, K1_e), dt_i, leaks[1])  # eq19
-            else:
-                adapt_packed(P_img, eih_direction(Re, Jv, Jw, y, dq, K1_e), dt_i, leaks[0])  # spec 6
-            flags |= F_IMAGE_STEPPED
+            _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt_i, P_img, P_m, leaks)  # eq18, eq19
     out[O_TAU : O_TAU + 6] = tau
     out[O_E : O_E + 9] = e
     out[O_K1E : O_K1E + 9] = K1_e
@@ -371,6 +460,9 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
         z6 = np.zeros(6)
         Hs = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, z6, z6, s, np.zeros(3)) @ P_d[0]  # H_hat s
         out[O_V] = 0.5 * np.dot(s, Hs) + 0.5 * np.dot(e, K1_e)
+        out[O_NORMS] = normalized_norm(P_img)
+        out[O_NORMS + 1] = normalized_norm(P_m) if kind == HYBRID else 0.0
+        out[O_NORMS + 2] = normalized_norm(P_d)
     ws[W_RREL:W_R] = R_rel.ravel()
     ws[W_R:W_P] = R.ravel()
     ws[W_P:W_RE] = p.ravel()

@@ -85,14 +85,9 @@ class AdaptiveParameter:
         self.hi[:] = theta0 + width
 
     def step(self, direction: Array, dt: float) -> None:
-        """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""
-        _k.adapt(self.theta, self.gain, np.ascontiguousarray(direction, dtype=float), dt, self.lo, self.hi)
-        self.relax(dt)
-
-    def relax(self, dt: float) -> None:
-        """The sigma-modification part of a step: ``theta -= dt * leak * (theta - theta(0))`` (stays in the box)."""
-        if self.cfg.leak > 0:
-            self.theta -= min(1.0, dt * self.cfg.leak) * (self.theta - self.theta0)
+        """``theta += dt * Psi^-1 direction``, project onto the box, then the sigma-modification ``theta -= min(1,
+        dt leak) (theta - theta(0))`` (stays in the box). ``direction`` = e.g. ``Y^T K1 dy``."""
+        _k.adapt_packed(self.packed, np.ascontiguousarray(direction, dtype=float), dt, self.cfg.leak)
 
     @property
     def at_bound(self) -> int:

@@ -42,15 +42,14 @@ from harvestvs.robot.params import UR5, UR5Params
 from harvestvs.servo import _kernels as kernels
 from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.estimates import Estimates
-from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw
+from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw, is_stock
 from harvestvs.servo.parameterization import ArmState
 from harvestvs.servo.trajectories import TrajectorySample
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """One eye-in-hand frame as the image laws use it: features ``y`` (9,) [px, px, mm] measured at capture
     time ``t`` [s], the joint state ``q`` [rad], ``dq`` [rad/s] (6,) at that time, and the fixed camera's
     estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use)."""
@@ -63,9 +62,9 @@ class Measurement:
     dy_f: Array | None = None
 
 
-@dataclass(frozen=True)
-class Observation:
-    """What the controller sees at time ``t`` [s].
+class Observation(NamedTuple):
+    """What the controller sees at time ``t`` [s] (an immutable value: built at every control step, so a
+    named tuple, ~4x cheaper to build than a frozen dataclass).
 
     ``q`` [rad], ``dq`` [rad/s] (6,); ``y`` eye-in-hand features (9,) [px, px, mm]; ``y_f`` fixed-camera
     features (9,) and ``dy_f`` their estimated rate (9,) [per s] (None for eye-in-hand-only use);
@@ -230,7 +229,9 @@ class _ServoBase:
         self.fused = not config.square
         """Whether :meth:`step` may run the control law as one compiled kernel (``_kernels.servo_step``, equal to
         the step-by-step form, tested): not in the square variant, and only while every law is the stock class of
-        :mod:`harvestvs.servo.laws` (a subclassed law runs step by step). Set False to force the step-by-step form."""
+        :mod:`harvestvs.servo.laws` with its methods as defined there (a subclassed law, or a patched method, runs step
+        by step). Set False to force the step-by-step form (e.g. after editing a law's method in ``laws.py``)."""
+        self._patched: bool | None = None
         self._init_fused()
 
     # subclass hooks -------------------------------------------------------------------------
@@ -264,6 +265,7 @@ class _ServoBase:
         self._yd_t[:] = np.nan
         self._last_frame_t = None
         self.frames_used = 0
+        self._patched = None
 
     def _weighted(self, e: Array) -> Array:
         """``K1 e``, or ``L^T K1_z L e`` in the square variant (enters the torque and the laws alike)."""
@@ -273,7 +275,7 @@ class _ServoBase:
 
     def _desired_at(self, t: float) -> Array | None:
         """The desired image remembered nearest to time ``t`` [s] (None if older than the history)."""
-        i = int(np.nanargmin(np.abs(self._yd_t - t)))
+        i = kernels.nearest(self._yd_t, t)
         return self._yd[i] if abs(self._yd_t[i] - t) <= 1.5 * self.cfg.dt else None
 
     def _norm(self, dq: Array) -> float:
@@ -291,25 +293,38 @@ class _ServoBase:
                 self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, cfg.dt / self._norm(obs.dq))
             return
         m = obs.measurement
-        if m is None or not self._measurement_ok(m):
-            return
+        gated = None if m is None else self._frame_gate(m, adapt)
+        if m is None or gated is None:
+            return  # no frame, or one that does not step the laws
+        e_c, dt_c = gated
+        arm_c = _arm(self.fk.state(m.q))
+        self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, np.asarray(m.dq, float), self._weighted(e_c), dt_c)
+        self.frames_used += 1
+
+    def _frame_gate(self, m: Measurement, adapt: bool) -> tuple[Array, float] | None:
+        """Whether a frame steps the image laws: valid, its desired image remembered, ``adapt``, within
+        ``max_frame_gap_s`` of the previous frame (whose time it notes) and above the dead-zone. Returns its error
+        ``e_c = y(t_c) - y_d(t_c)`` and the step [s] (time since the previous frame over the speed normalization)."""
+        cfg = self.cfg
+        if not self._measurement_ok(m):
+            return None
         prev, self._last_frame_t = self._last_frame_t, m.t
         y_d = self._desired_at(m.t)
         if not adapt or prev is None or y_d is None or not 0 < m.t - prev <= cfg.max_frame_gap_s:
-            return
+            return None
         e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
-        if kernels.pixel_sq(e_c) <= dz:
-            return
-        q_c, dq_c = np.asarray(m.q, float), np.asarray(m.dq, float)
-        arm_c = _arm(self.fk.state(q_c))
-        self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, dq_c, self._weighted(e_c), (m.t - prev) / self._norm(dq_c))
-        self.frames_used += 1
+        if kernels.pixel_sq(e_c) <= 6.0 * cfg.deadzone_px**2:
+            return None
+        return e_c, (m.t - prev) / self._norm(np.asarray(m.dq, float))
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
         """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
         if self.fused and self._stock_laws():
-            return self._step_fused(obs, ref)
+            if self._patched is None:  # once: a stock class whose methods were patched runs step by step
+                self._patched = not all(is_stock(law) for law in self._laws())
+            if not self._patched:
+                return self._step_fused(obs, ref)
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
         if q.shape != (6,) or dq.shape != (6,) or not (kernels.all_finite(q) and kernels.all_finite(dq)):
@@ -393,16 +408,34 @@ class _ServoBase:
         if flags & k.F_LOST:
             return self._hold(obs, q, dq)  # spec 5: lost feature -> hold, adaptation frozen
         adapting = bool(flags & k.F_ADAPTING)
-        e, K1_e = out[k.O_E : k.O_K1E], out[k.O_K1E : k.O_S]
-        if obs.predicted and cfg.adapt_on == "frames":
-            self._image_laws(obs, self._arm_ws, e, K1_e, adapting and obs.settled)  # eq18, eq19 on a frame
+        e = out[k.O_E : k.O_K1E]
+        m = obs.measurement
+        framed = m is not None and obs.predicted and cfg.adapt_on == "frames"
+        if m is not None and framed:  # eq18, eq19 on the frame that arrived
+            self._frame_fused(m, adapting and obs.settled)
         if diag_now:
-            self._cond, self._V, self._norms = float(out[k.O_COND]), float(out[k.O_V]), self.theta_norms()
+            self._cond, self._V = float(out[k.O_COND]), float(out[k.O_V])
+            self._norms = self.theta_norms() if framed else (out[k.O_NORMS], out[k.O_NORMS + 1], out[k.O_NORMS + 2])
         diag = Diagnostics(
-            obs.t, e, float(out[k.O_ENORM]), out[k.O_S : k.O_DQR], out[k.O_DQR : k.O_DYHAT], self._cond, self._V,
+            obs.t, e, out[k.O_ENORM], out[k.O_S : k.O_DQR], out[k.O_DQR : k.O_DYHAT], self._cond, self._V,
             bool(flags & k.F_SATURATED), True, adapting, self._norms, out[k.O_DYHAT : k.O_ENORM],
         )  # fmt: skip
         return Command(out[k.O_TAU : k.O_E], diag)
+
+    def _frame_fused(self, m: Measurement, adapt: bool) -> None:
+        """The frame branch of :meth:`_image_laws` with the laws' step in one compiled call (``_kernels.frame_step``)."""
+        gated = self._frame_gate(m, adapt)
+        if gated is None:
+            return
+        e_c, dt_c = gated
+        c, hybrid = np.ascontiguousarray, self.kind == "hybrid"
+        y_f, dy_f = (c(m.y_f, dtype=float), c(m.dy_f, dtype=float)) if hybrid else (_ZERO9, _ZERO9)
+        P_img, P_m = self._image_packed()
+        kernels.frame_step(
+            self._kind_id, c(m.q, dtype=float), c(m.dq, dtype=float), c(m.y, dtype=float), y_f, dy_f, e_c, dt_c,
+            P_img, P_m, self._leaks, self._consts, self.fk.placements.packed,
+        )  # fmt: skip
+        self.frames_used += 1
 
     def _init_fused(self) -> None:
         """The packed gains, leaks and workspace (with its chain and arm views) of the fused step."""
@@ -426,7 +459,12 @@ class _ServoBase:
         self._A_ws = ws[k.W_A : k.N_WS].reshape(6, 6)
 
     def _stock_laws(self) -> bool:
-        """Whether every law is the stock class (the fused step hard-codes their equations)."""
+        """Whether every law is the stock class (the fused step hard-codes their equations; checked at every step,
+        cheaply: whether the classes' methods were patched is checked once, at the first step, by ``is_stock``)."""
+        raise NotImplementedError
+
+    def _laws(self) -> tuple[object, ...]:
+        """The law objects."""
         raise NotImplementedError
 
     def _image_packed(self) -> tuple[Array, Array]:
@@ -490,6 +528,9 @@ class HybridController(_ServoBase):
             and type(self.dynamic) is DynamicLaw
         )
 
+    def _laws(self) -> tuple[object, ...]:
+        return self.kinematic, self.mapping, self.dynamic
+
     def _image_packed(self) -> tuple[Array, Array]:
         return self.kinematic.param.packed, self.mapping.param.packed
 
@@ -532,8 +573,11 @@ class ReferenceController(_ServoBase):
     def _stock_laws(self) -> bool:
         return type(self.eye_in_hand) is EyeInHandLaw and type(self.dynamic) is DynamicLaw
 
+    def _laws(self) -> tuple[object, ...]:
+        return self.eye_in_hand, self.dynamic
+
     _kind_id = kernels.REFERENCE
-    _no_mapping = np.zeros((5, 81))
+    _no_mapping = np.ones((6, 81))
 
     def _image_packed(self) -> tuple[Array, Array]:
         return self.eye_in_hand.param.packed, self._no_mapping
