@@ -39,7 +39,8 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", note)
     yield from estimator_rows(quick)
     duration = 5.0 if quick else 20.0
-    run_closed_loop(RunConfig(duration=0.05, steady_from=0.01, log_every=1))  # compiled kernels warm
+    # compiled kernels loaded (the frame path's too: the image laws adapt after the estimator's settle_s = 1 s)
+    run_closed_loop(RunConfig(duration=1.5, steady_from=0.01, log_every=1))
     t0 = time.perf_counter()
     res = run_closed_loop(RunConfig(duration=duration, steady_from=1.0))
     wall = time.perf_counter() - t0

@@ -270,6 +270,25 @@ def test_the_arm_holder_is_gravity_compensated_pd_clipped_at_the_actuator_range(
     assert np.any(np.abs(tau) > h.lim)  # the clip was exercised
 
 
+def test_the_holder_and_the_fruit_motion_write_to_the_data_they_are_given(small):
+    """They keep views of MjData's arrays: a second MjData gets its own, the first is left alone."""
+    motion = CircleMotion(small, 0, MotionConfig(radius=0.05, frequency=0.5, ramp=0.0))
+    h = ArmHolder(small, 0)
+    a, b = small.make_data(), small.make_data()
+    for d in (a, b):
+        mujoco.mj_forward(small.model, d)
+    motion.apply(a, 0.3)
+    h.apply(a)
+    before = a.mocap_pos.copy(), a.ctrl.copy()
+    motion.apply(b, 0.7)
+    h.apply(b)
+    np.testing.assert_array_equal(a.mocap_pos, before[0])
+    np.testing.assert_array_equal(a.ctrl, before[1])
+    row = b.mocap_pos[motion.mocap]
+    np.testing.assert_allclose(row, motion.a0 + np.array(motion.offset(0.7)), atol=1e-15)
+    assert np.any(b.ctrl[h.act] != 0.0)
+
+
 def test_the_sensors_true_projection_is_the_camera_model_at_the_simulated_pose(small):
     from harvestvs.sim.scene import camera_pose_world
     from harvestvs.transforms import inv_T

@@ -31,6 +31,35 @@ def test_no_lag_on_a_constant_velocity_target_and_latency_is_predicted_away():
     np.testing.assert_allclose(dy, V, atol=1e-3)
 
 
+def test_the_filter_step_is_the_textbook_kalman_filter_per_coordinate():
+    """Predict ``x <- F x``, ``P <- F P F^T + Q(h)`` and update ``K = P H^T / (H P H^T + R)`` with 2x2 matrices,
+    coordinate by coordinate, against the compiled step (a gated point left as predicted)."""
+    rng = np.random.default_rng(7)
+    f = _filter(gate=10.0)
+    f.update(0.0, Y0)
+    for k in range(1, 5):
+        f.update(k * T, Y0 + V * k * T + rng.normal(0, 0.3, 9))
+    p, v, P = f.p.copy(), f.v.copy(), f.P.copy()
+    h = 0.04
+    z = p + h * v + rng.normal(0, 0.5, 9)
+    z[6:9] += 50.0  # point 3 far off: gated
+    R, _ = f._noise(z)
+    _, Sp = f._noise(p)
+    f.update(f.t + h, z)
+    F, H = np.array([[1.0, h], [0.0, 1.0]]), np.array([[1.0, 0.0]])
+    for c in range(9):
+        Q = Sp[c] * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+        x = F @ np.array([p[c], v[c]])
+        Pc = F @ P[c] @ F.T + Q
+        if c < 6:
+            K = Pc @ H.T / (H @ Pc @ H.T + R[c])
+            x = x + (K * (z[c] - x[0])).ravel()
+            Pc = (np.eye(2) - K @ H) @ Pc
+        np.testing.assert_allclose([f.p[c], f.v[c]], x, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(f.P[c], Pc, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(f.rejected, [0, 0, 1])
+
+
 def test_noise_is_reduced_in_position_and_velocity():
     rng = np.random.default_rng(3)
     f = _filter(pixel_sigma=0.5, depth_coeff=2.0)

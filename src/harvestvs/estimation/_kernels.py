@@ -1,15 +1,18 @@
-"""Compiled (numba) per-step bookkeeping of the estimators: the history rings and the prediction's integral.
+"""Compiled (numba) arithmetic of the estimators: the history rings and the prediction's integral at every control
+step, and the fruit filter's noise model, prediction and update at every frame (equations in
+:mod:`~harvestvs.estimation.fruit_filter`).
 
 At 1 kHz a dozen numpy calls on 9-vectors cost more than the arithmetic; one call does them all.
 """
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from harvestvs.servo._kernels import nearest
 
-__all__ = ["advance", "nearest"]
+__all__ = ["advance", "kf_noise", "kf_position", "kf_predict", "kf_update", "nearest"]
 
 
 @njit(cache=True)
@@ -27,3 +30,80 @@ def advance(t, q, dq, rate, dt, integral, y_hat, ring_t, ring_i, ring_q, ring_dq
     ring_q[slot, :] = q
     ring_dq[slot, :] = dq
     return y_new
+
+
+# ---------------------------------------------------------------- the fruit filter (fruit_filter.py)
+
+
+@njit(cache=True)
+def kf_noise(z, depth_scale, pixel_sigma, depth_coeff, accel, focal, period):
+    """Measurement variances ``R`` (9,) and process spectral densities ``S`` (9,) at features ``z`` (9,):
+    ``R = sigma_px^2`` (u, v), ``(k z^2)^2`` (d); ``S = (a f / z)^2 T`` (u, v), ``(a mu)^2 T`` (d)."""
+    R = np.empty(9)
+    S = np.empty(9)
+    for i in range(3):
+        depth_m = z[3 * i + 2] / depth_scale
+        if depth_m < 1e-3:
+            depth_m = 1e-3
+        R[3 * i] = R[3 * i + 1] = pixel_sigma**2
+        R[3 * i + 2] = (depth_coeff * depth_m**2) ** 2
+        a = accel * focal / depth_m
+        S[3 * i] = S[3 * i + 1] = a**2 * period
+        S[3 * i + 2] = (accel * depth_scale) ** 2 * period
+    return R, S
+
+
+@njit(cache=True)
+def kf_position(p, v, h):
+    """The constant-velocity position ``p + h v`` (new array)."""
+    out = np.empty_like(p)
+    for c in range(p.shape[0]):
+        out[c] = p[c] + h * v[c]
+    return out
+
+
+@njit(cache=True)
+def kf_predict(p, v, P, S, h):
+    """Constant-velocity prediction by ``h`` [s]: ``P <- F P F^T + Q(h)`` in place; returns ``p + h v`` (new)."""
+    p_new = np.empty_like(p)
+    for c in range(p.shape[0]):
+        p00, p01, p11 = P[c, 0, 0], P[c, 0, 1], P[c, 1, 1]
+        P[c, 0, 0] = p00 + 2 * h * p01 + h * h * p11 + S[c] * h**3 / 3
+        P[c, 0, 1] = P[c, 1, 0] = p01 + h * p11 + S[c] * h * h / 2
+        P[c, 1, 1] = p11 + S[c] * h
+        p_new[c] = p[c] + h * v[c]
+    return p_new
+
+
+@njit(cache=True)
+def kf_update(z, p, v, P, R, gate, rejected, ratio_state, q_scale, beta, q_lo, q_hi):
+    """Kalman update of the nine coordinates with per-point chi^2 gating (3 coordinates a point): ``P``, the
+    rejection counts, and with ``beta > 0`` the innovation ratios and process-noise scales, in place. Returns the new
+    ``(p, v)``, the per-point accept flags (3,) and the NIS (3,)."""
+    n = p.shape[0] // 3
+    nis = np.zeros(n)
+    nu = np.empty(3 * n)
+    Sv = np.empty(3 * n)
+    for c in range(3 * n):
+        nu[c] = z[c] - p[c]
+        Sv[c] = P[c, 0, 0] + R[c]
+        r = nu[c] * nu[c] / Sv[c]
+        nis[c // 3] += r
+        if beta > 0:
+            ratio_state[c] += beta * (min(r, 100.0) - ratio_state[c])
+            q_scale[c] = min(max(q_scale[c] * ratio_state[c] ** beta, q_lo), q_hi)
+    accept = nis <= gate
+    p_new, v_new = p.copy(), v.copy()
+    for i in range(n):
+        rejected[i] = 0 if accept[i] else rejected[i] + 1
+        if not accept[i]:
+            continue
+        for c in range(3 * i, 3 * i + 3):
+            k0, k1 = P[c, 0, 0] / Sv[c], P[c, 1, 0] / Sv[c]
+            p_new[c] = p[c] + k0 * nu[c]
+            v_new[c] = v[c] + k1 * nu[c]
+            p00, p01, p11 = P[c, 0, 0], P[c, 0, 1], P[c, 1, 1]
+            P[c, 0, 0] = (1 - k0) * p00
+            P[c, 0, 1] = P[c, 1, 0] = (1 - k0) * p01
+            P[c, 1, 1] = p11 - k1 * p01
+    return p_new, v_new, accept, nis

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvestvs.estimation import _kernels as kernels
 from harvestvs.transforms import Array
 
 CHI2_3DOF_999 = 16.266
@@ -83,14 +84,10 @@ class FruitFilter:
     # model --------------------------------------------------------------------------------------
     def _noise(self, z: Array) -> tuple[Array, Array]:
         """Measurement variances ``R`` (9,) and process spectral densities ``S`` (9,) at measurement ``z``."""
-        depth_m = np.maximum(z[2::3] / self.depth_scale, 1e-3)
-        R = np.empty(9)
-        R[0::3] = R[1::3] = self.pixel_sigma**2
-        R[2::3] = (self.depth_coeff * depth_m**2) ** 2
-        a = np.empty(9)
-        a[0::3] = a[1::3] = self.fruit_accel * self.focal_px / depth_m
-        a[2::3] = self.fruit_accel * self.depth_scale
-        return R, a**2 * self.frame_period
+        return kernels.kf_noise(
+            z, self.depth_scale, self.pixel_sigma, self.depth_coeff, self.fruit_accel, self.focal_px,
+            self.frame_period,
+        )  # fmt: skip
 
     def _init(self, z: Array, idx: np.ndarray) -> None:
         R, _ = self._noise(z)
@@ -106,18 +103,12 @@ class FruitFilter:
         if h <= 0:
             return
         _, S = self._noise(self.p)
-        S = S * self.q_scale
-        P = self.P
-        p00 = P[:, 0, 0] + 2 * h * P[:, 0, 1] + h * h * P[:, 1, 1] + S * h**3 / 3
-        p01 = P[:, 0, 1] + h * P[:, 1, 1] + S * h * h / 2
-        p11 = P[:, 1, 1] + S * h
-        P[:, 0, 0], P[:, 0, 1], P[:, 1, 0], P[:, 1, 1] = p00, p01, p01, p11
-        self.p = self.p + h * self.v
+        self.p = kernels.kf_predict(self.p, self.v, self.P, S * self.q_scale, h)
         self.t = t
 
     def update(self, t: float, z: Array) -> Array:
         """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
-        z = np.asarray(z, dtype=float)
+        z = np.ascontiguousarray(z, dtype=float)
         if not self.initialized:
             self._init(z, np.arange(9))
             self.t, self.initialized = t, True
@@ -125,27 +116,10 @@ class FruitFilter:
             return np.ones(3, dtype=bool)
         self.predict(t)
         R, _ = self._noise(z)
-        nu = z - self.p
-        S = self.P[:, 0, 0] + R
-        ratio = nu * nu / S
-        nis = ratio.reshape(3, 3).sum(axis=1)
-        self.last_nis = nis
-        if self.adapt_s > 0:
-            beta = min(1.0, self.frame_period / self.adapt_s)
-            self._ratio += beta * (np.minimum(ratio, 100.0) - self._ratio)
-            self.q_scale = np.clip(self.q_scale * self._ratio**beta, *self.q_range)
-        accept = nis <= self.gate
-        self.rejected = np.where(accept, 0, self.rejected + 1)
-        use = np.repeat(accept, 3)
-        K0 = self.P[:, 0, 0] / S
-        K1 = self.P[:, 1, 0] / S
-        self.p = np.where(use, self.p + K0 * nu, self.p)
-        self.v = np.where(use, self.v + K1 * nu, self.v)
-        P00, P01, P11 = self.P[:, 0, 0].copy(), self.P[:, 0, 1].copy(), self.P[:, 1, 1].copy()
-        new00, new01, new11 = (1 - K0) * P00, (1 - K0) * P01, P11 - K1 * P01
-        self.P[:, 0, 0] = np.where(use, new00, P00)
-        self.P[:, 0, 1] = self.P[:, 1, 0] = np.where(use, new01, P01)
-        self.P[:, 1, 1] = np.where(use, new11, P11)
+        beta = min(1.0, self.frame_period / self.adapt_s) if self.adapt_s > 0 else 0.0
+        self.p, self.v, accept, self.last_nis = kernels.kf_update(
+            z, self.p, self.v, self.P, R, self.gate, self.rejected, self._ratio, self.q_scale, beta, *self.q_range
+        )
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: start that point afresh at the measurement
             self._init(z, np.flatnonzero(np.repeat(lost, 3)))
@@ -154,8 +128,7 @@ class FruitFilter:
 
     def output(self, t: float) -> tuple[Array, Array]:
         """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture)."""
-        h = t - self.t
-        return self.p + h * self.v, self.v
+        return kernels.kf_position(self.p, self.v, t - self.t), self.v
 
     @property
     def std(self) -> tuple[Array, Array]:

@@ -232,6 +232,7 @@ class _ServoBase:
         :mod:`harvestvs.servo.laws` with its methods as defined there (a subclassed law, or a patched method, runs step
         by step). Set False to force the step-by-step form (e.g. after editing a law's method in ``laws.py``)."""
         self._patched: bool | None = None
+        self._adapt_steps = config.adapt_on == "steps"
         self._init_fused()
 
     # subclass hooks -------------------------------------------------------------------------
@@ -375,32 +376,30 @@ class _ServoBase:
     def _step_fused(self, obs: Observation, ref: TrajectorySample) -> Command:
         """:meth:`step` with the checks and eq15-eq19 in one compiled call (``_kernels.servo_step``); a frame that
         arrived with a predicted observation steps the image laws here, as in the step-by-step form."""
-        cfg, c, k = self.cfg, np.ascontiguousarray, kernels
+        c, k = np.ascontiguousarray, kernels
         q, dq = c(obs.q, dtype=float), c(obs.dq, dtype=float)
         if q.shape != (6,) or dq.shape != (6,):
             raise ValueError(f"joint state must be finite with shape (6,), got q={obs.q}, dq={obs.dq}")
-        y, y_f, dy_f = obs.y, obs.y_f, obs.dy_f
-        if self.kind == "reference":
-            y_f = dy_f = _ZERO9
-        if y is None or y_f is None or dy_f is None:
-            y, y_f, dy_f, valid = _ZERO9, _ZERO9, _ZERO9, False
-        else:
+        y = obs.y
+        y_f, dy_f = (_ZERO9, _ZERO9) if self._kind_id == k.REFERENCE else (obs.y_f, obs.dy_f)
+        valid = obs.valid and y is not None and y_f is not None and dy_f is not None
+        if valid:
             y, y_f, dy_f = c(y, dtype=float), c(y_f, dtype=float), c(dy_f, dtype=float)
-            valid = obs.valid and y.shape == y_f.shape == dy_f.shape == (9,)
-            if not valid:
-                y = y_f = dy_f = _ZERO9
+            valid = y.shape == y_f.shape == dy_f.shape == (9,)
+        if not valid:
+            y = y_f = dy_f = _ZERO9
         init = self._dq_r_f is None
-        if self._dq_r_f is None:
+        if init:
             self._dq_r_f = np.zeros(6)
-        slot = self._steps % len(self._yd_t)
-        self._steps += 1
-        diag_now = self._steps % cfg.diag_every == 1 or cfg.diag_every == 1
-        image_now = obs.settled and (not obs.predicted or cfg.adapt_on == "steps")
+        steps = self._steps
+        self._steps = steps + 1
+        diag_now = steps % self.cfg.diag_every == 0  # the 1st, (n+1)th, ... step, as in _diagnose
+        image_now = obs.settled and (self._adapt_steps or not obs.predicted)
         P_img, P_m = self._image_packed()
         out, flags = k.servo_step(
             self._kind_id, obs.t, q, dq, y, y_f, dy_f, valid, c(ref.y, dtype=float), c(ref.dy, dtype=float),
-            self._yd_t, self._yd, slot, P_img, P_m, self.dynamic.param.packed, self._leaks, self._dq_r_f, init,
-            self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed, self._ws,
+            self._yd_t, self._yd, steps % len(self._yd_t), P_img, P_m, self.dynamic.param.packed, self._leaks,
+            self._dq_r_f, init, self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed, self._ws,
         )  # fmt: skip
         if flags & k.F_BAD_JOINTS:
             self._steps -= 1
@@ -410,7 +409,7 @@ class _ServoBase:
         adapting = bool(flags & k.F_ADAPTING)
         e = out[k.O_E : k.O_K1E]
         m = obs.measurement
-        framed = m is not None and obs.predicted and cfg.adapt_on == "frames"
+        framed = m is not None and obs.predicted and not self._adapt_steps
         if m is not None and framed:  # eq18, eq19 on the frame that arrived
             self._frame_fused(m, adapting and obs.settled)
         if diag_now:

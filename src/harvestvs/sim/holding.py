@@ -36,10 +36,16 @@ class ArmHolder:
         self.act = np.array([m.actuator(a).id for a in names.actuators])
         self.lim = np.ascontiguousarray(m.actuator_ctrlrange[self.act, 1])
         self.q_ref = np.ascontiguousarray(orchard.q0[arm] if q_ref is None else q_ref, dtype=float)
+        self._data: mujoco.MjData | None = None
+        self._args: tuple[Array, Array, Array, Array] | None = None
 
     def apply(self, data: mujoco.MjData) -> None:
-        _hold(data.qpos, data.qvel, data.qfrc_bias, data.ctrl, self.qadr, self.vadr, self.act, self.q_ref, KP, KD,
-              self.lim)  # fmt: skip
+        args = self._args
+        if data is not self._data or args is None:  # the arrays of MjData, kept per data (its buffers never move)
+            args = (data.qpos, data.qvel, data.qfrc_bias, data.ctrl)
+            self._data, self._args = data, args
+        qpos, qvel, bias, ctrl = args
+        _hold(qpos, qvel, bias, ctrl, self.qadr, self.vadr, self.act, self.q_ref, KP, KD, self.lim)
 
 
 def hold_arms(orchard: Orchard, data: mujoco.MjData, duration: float) -> None:

@@ -71,16 +71,28 @@ class CircleMotion:
         self.mocap = int(orchard.model.body_mocapid[body.id])
         self.a0 = orchard.model.body_pos[body.id].copy()
         self.cfg = cfg
+        self._data: mujoco.MjData | None = None
+        self._row = self.a0
 
-    def offset(self, t: float) -> Array:
+    def offset(self, t: float) -> tuple[float, float, float]:
+        """The anchor's offset from ``a0`` at time ``t`` [s] [m]."""
         c = self.cfg
         w = 2 * math.pi * c.frequency
         amp = quintic(t / c.ramp)[0] if c.ramp > 0 else 1.0
         r = amp * c.radius
-        return np.array([r * (math.cos(w * t) - 1.0), 0.0, r * math.sin(w * t)])
+        return r * (math.cos(w * t) - 1.0), 0.0, r * math.sin(w * t)
 
     def apply(self, data: mujoco.MjData, t: float) -> None:
-        data.mocap_pos[self.mocap] = self.a0 + self.offset(t)
+        row = self._anchor(data)
+        off = self.offset(t)
+        row[0], row[2] = self.a0[0] + off[0], self.a0[2] + off[2]  # y stays (the offset's y is 0)
+
+    def _anchor(self, data: mujoco.MjData) -> Array:
+        """The anchor's row of ``data.mocap_pos`` (a view, kept per ``data``: its buffer never moves)."""
+        if data is not self._data:
+            self._data, self._row = data, data.mocap_pos[self.mocap]
+            self._row[:] = self.a0
+        return self._row
 
 
 class RectangleMotion:
