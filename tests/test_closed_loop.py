@@ -309,3 +309,20 @@ def test_the_sensors_true_projection_is_the_camera_model_at_the_simulated_pose(s
             assert inside == bool(np.all(cam.in_image(expect, margin)))
             flags.append(inside)
     assert True in flags and False in flags  # both sides of the image border were exercised
+
+
+def test_a_logged_truth_projects_later_to_what_the_sensor_saw_then(small):
+    """The loop logs ``truth`` (marker and camera poses) and projects it after the run: the same numbers as the
+    projection at that step, whatever moved or was retargeted since."""
+    data = small.make_data()
+    mujoco.mj_forward(small.model, data)
+    sensor = FeatureSensor(small, 1, 0, SensorConfig(), np.random.default_rng(0))
+    then, logged = sensor.true_projection(data), sensor.truth(data)
+    data.qpos[:] += 0.05
+    mujoco.mj_forward(small.model, data)
+    sensor.retarget(1)
+    assert not np.allclose(sensor.true_projection(data)[0], then[0])
+    later = sensor.true_projection_of(logged)
+    np.testing.assert_array_equal(later[0], then[0])
+    np.testing.assert_array_equal(later[1], then[1])
+    assert later[2] == then[2]

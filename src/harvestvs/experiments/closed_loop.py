@@ -291,7 +291,7 @@ def simulate(
     data, m = rig.data, rig.orchard.model
     dt = cfg.gains.dt
     n_steps = round(cfg.duration / dt)
-    log: dict[str, list[Any]] = {k: [] for k in LOGGED}
+    log: dict[str, list[Any]] = {k: [] for k in (*LOGGED, "truth") if k not in ("y", "y_f", "in_image")}
     sat_count = 0
     dy_hat = None
     # views of the arm's joints and actuators in MjData (its buffers never move)
@@ -324,13 +324,12 @@ def simulate(
         if clock is not None:
             clock.lap("scene")
         if k % cfg.log_every == 0:
-            y_true, yf_true, in_image = rig.sensor.true_projection(data)
             for key, value in (
-                ("t", t), ("y", y_true), ("y_d", ref.y), ("y_hat", obs.y), ("y_f", yf_true), ("y_f_hat", obs.y_f),
-                ("in_image", in_image), ("tau", cmd.tau), ("q", obs.q), ("dq", obs.dq),
+                ("t", t), ("truth", sensor.truth(data)), ("y_d", ref.y), ("y_hat", obs.y), ("y_f_hat", obs.y_f),
+                ("tau", cmd.tau), ("q", obs.q), ("dq", obs.dq),
                 ("saturated", cmd.diag.saturated), ("cond_Q", cmd.diag.cond_Q), ("V", cmd.diag.V),
                 ("features_ok", cmd.diag.features_ok), ("theta_norms", cmd.diag.theta_norms),
-                ("adapting", cmd.diag.adapting), ("target_box", rig.sensor.boxes()),
+                ("adapting", cmd.diag.adapting), ("target_box", sensor.boxes()),
             ):  # fmt: skip
                 log[key].append(value)
             if progress is not None:
@@ -352,7 +351,11 @@ def simulate(
             clock.lap("breaker")
         if not all_finite(qpos):
             break  # diverged: stop, keep what was logged
-    return {key: np.asarray(v, dtype=float) for key, v in log.items()}, sat_count, k + 1
+    # the true images of the logged states, projected now (the same projection as at the step, off the loop)
+    projected = [sensor.true_projection_of(x) for x in log.pop("truth")]
+    for i, key in enumerate(("y", "y_f", "in_image")):
+        log[key] = [p[i] for p in projected]
+    return {key: np.asarray(log[key], dtype=float) for key in LOGGED}, sat_count, k + 1
 
 
 def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int, steps: int) -> dict[str, Any]:

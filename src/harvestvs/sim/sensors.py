@@ -194,6 +194,27 @@ def _part(y: Array | None) -> Array | None:
     return out.ravel()
 
 
+TRUTH_WIDTH = 9 + 2 * 12
+"""Length of :meth:`FeatureSensor.truth`: three marker positions, two camera poses (xmat, xpos)."""
+
+
+@njit(cache=True)
+def _gather_truth(site_xpos, site_ids, cam_xmat, cam_xpos, cam_ids, out):
+    """``out`` = the sites' positions (3 each), then per camera ``xmat`` (9) and ``xpos`` (3)."""
+    k = 0
+    for s in site_ids:
+        for a in range(3):
+            out[k] = site_xpos[s, a]
+            k += 1
+    for c in cam_ids:
+        for a in range(9):
+            out[k] = cam_xmat[c, a]
+            k += 1
+        for a in range(3):
+            out[k] = cam_xpos[c, a]
+            k += 1
+
+
 @njit(cache=True)
 def _project_markers(pts, xmat, xpos, R_mj_cv, K, depth_scale, min_depth, width, height, margin, y):
     """Project world points ``pts`` (N, 3) [m] into a MuJoCo camera (``xmat`` (9,), ``xpos`` (3,)): the optical
@@ -229,8 +250,9 @@ class FeatureSensor:
         self.eih_name = eih_cam(arm)
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
-        self.site_ids = [orchard.model.site(s).id for s in orchard.apples[apple].features]
+        self.site_ids = np.array([orchard.model.site(s).id for s in orchard.apples[apple].features])
         self._cams: list[tuple[int, Array, RGBDCamera]] | None = None
+        self._cam_ids = np.zeros(2, dtype=np.int64)
         self.period = 1.0 / cfg.rate_hz
         self._nominal = 0.0
         self._next = self._jittered(0.0)
@@ -242,35 +264,60 @@ class FeatureSensor:
         """Follow ``apple`` from now on: frames in flight are dropped (they show the old target), the frame
         schedule goes on. ``hints`` (the rendered source): where the planner expects the new target in the
         eye-in-hand and fixed images [px] (None: the projection of its markers)."""
-        self.site_ids = [self.orchard.model.site(s).id for s in self.orchard.apples[apple].features]
+        self.site_ids = np.array([self.orchard.model.site(s).id for s in self.orchard.apples[apple].features])
         self._queue.clear()
         self._losing = False
         self._hints = hints
 
-    def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
-        """Per camera (eye-in-hand, fixed): the true (9,) projection (None behind the camera) and whether
-        every feature lies inside the image (``margin_px`` from the border)."""
+    def _cameras(self) -> list[tuple[int, Array, RGBDCamera]]:
+        """Per camera (eye-in-hand, fixed): its MuJoCo id, intrinsic matrix and model (looked up once)."""
         if self._cams is None:
             m = self.orchard.model
             self._cams = [
                 (m.camera(self.orchard.camera(name).name).id, np.ascontiguousarray(cam.K), cam)
                 for name, cam in ((self.eih_name, self.eih), ("fixed_cam", self.fixed))
             ]
-        pts = np.ascontiguousarray(data.site_xpos[self.site_ids])
+            self._cam_ids = np.array([c[0] for c in self._cams])
+        return self._cams
+
+    def truth(self, data: mujoco.MjData) -> Array:
+        """What the noise-free projection is made of, now (33,): the markers' world positions [m] (9,), then per
+        camera (eye-in-hand, fixed) its ``xmat`` (9,) and ``xpos`` (3,) [m]. A cheap copy to log at the control
+        rate; :meth:`true_projection_of` projects it later."""
+        self._cameras()
+        out = np.empty(TRUTH_WIDTH)
+        _gather_truth(
+            data.site_xpos, self.site_ids, data.cam_xmat, data.cam_xpos, self._cam_ids, out
+        )  # fmt: skip
+        return out
+
+    def _project_truth(self, truth: Array) -> list[tuple[Array | None, bool]]:
+        """Per camera (eye-in-hand, fixed): the true (9,) projection of :meth:`truth` (None behind the camera) and
+        whether every feature lies inside the image (``margin_px`` from the border)."""
+        pts = np.ascontiguousarray(truth[:9].reshape(3, 3))
         out: list[tuple[Array | None, bool]] = []
-        for cam_id, K, cam in self._cams:
+        for i, (_, K, cam) in enumerate(self._cameras()):
+            pose = truth[9 + 12 * i : 21 + 12 * i]
             y = np.empty(3 * len(pts))
             front, inside = _project_markers(
-                pts, data.cam_xmat[cam_id], data.cam_xpos[cam_id], R_MJ_CV, K, cam.depth_scale, cam.min_depth,
+                pts, pose[:9], pose[9:], R_MJ_CV, K, cam.depth_scale, cam.min_depth,
                 float(cam.intrinsics.width), float(cam.intrinsics.height), self.cfg.margin_px, y,
             )  # fmt: skip
             out.append((y, inside) if front else (None, False))
         return out
 
+    def _project(self, data: mujoco.MjData) -> list[tuple[Array | None, bool]]:
+        """:meth:`_project_truth` of the current state."""
+        return self._project_truth(self.truth(data))
+
     def true_projection(self, data: mujoco.MjData) -> tuple[Array, Array, bool]:
         """Noise-free ``(y, y_f, in_image)``: the projection wherever the points are in front of the
         cameras (NaN behind one), also outside the image, and whether all of them are inside both images."""
-        (y, a), (yf, b) = self._project(data)
+        return self.true_projection_of(self.truth(data))
+
+    def true_projection_of(self, truth: Array) -> tuple[Array, Array, bool]:
+        """:meth:`true_projection` of a logged :meth:`truth` (the markers it was taken of)."""
+        (y, a), (yf, b) = self._project_truth(truth)
         nan = np.full(9, np.nan)
         return (nan if y is None else y), (nan if yf is None else yf), a and b
 
