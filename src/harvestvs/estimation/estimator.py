@@ -230,39 +230,37 @@ class PredictingEstimator:
         # until a frame.
         rate = _NO_RATE if dy_hat is None else np.asarray(dy_hat, dtype=float)
         self.y_hat = self._hist.advance(t, q, dq, rate, self.dt, self._I, self.y_hat)
+        measurement = None if frame is None else self._take(t, frame)
+        coast = self.cfg.coast_s  # fixed_seen is only ever set after the fruit filter took a frame
+        valid = t - self._eih_seen <= coast and (not self.needs_fixed or t - self._fixed_seen <= coast)
+        y_f, dy_f = self.fruit.output(t) if self.fruit.initialized else (_NAN9, _ZERO9)
+        return Observation(t, q, dq, self.y_hat, y_f, dy_f, valid, True, measurement, self._settling(t, valid))
+
+    def _take(self, t: float, frame: Frame) -> Measurement | None:
+        """Fuse a frame arriving at ``t`` [s]: the fruit filter, the eye-in-hand correction; returns the measurement
+        handed to the controller (None without a valid eye-in-hand frame)."""
         measurement = None
-        if frame is not None and self.completion is not None:
+        if self.completion is not None:
             frame = self.completion.complete(frame, self._hist.joints_at(frame.t_capture)[0])
-        if frame is not None:
-            if features_valid(frame.y_f):
-                assert frame.y_f is not None
-                self.fruit.update(frame.t_capture, frame.y_f)
-                self._fixed_seen = t
-            if features_valid(frame.y):
-                assert frame.y is not None
-                i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
-                carried = frame.y + (self._I - self._hist.I[i_c])
-                if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
-                    self.innovation = carried - self.y_hat
-                    self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
-                else:
-                    self.y_hat = carried  # first frame, or re-acquired after a loss
-                self._eih_seen = t
-                if self.fruit.initialized:
-                    yf_c, dyf_c = self.fruit.output(frame.t_capture)
-                else:
-                    yf_c, dyf_c = None, None
-                q_c, dq_c = self._hist.q[i_c].copy(), self._hist.dq[i_c].copy()
-                measurement = Measurement(frame.t_capture, q_c, dq_c, frame.y, yf_c, dyf_c)
-        coast = self.cfg.coast_s
-        eih_ok = t - self._eih_seen <= coast
-        fixed_ok = t - self._fixed_seen <= coast  # only ever set after the filter took a frame
-        if self.fruit.initialized:
-            y_f, dy_f = self.fruit.output(t)
-        else:
-            y_f, dy_f = _NAN9, _ZERO9
-        valid = eih_ok and (fixed_ok or not self.needs_fixed)
-        settled = self._settling(t, valid)
-        return Observation(
-            t, q, dq, self.y_hat, y_f, dy_f, valid, predicted=True, measurement=measurement, settled=settled
-        )
+        if features_valid(frame.y_f):
+            assert frame.y_f is not None
+            self.fruit.update(frame.t_capture, frame.y_f)
+            self._fixed_seen = t
+        if features_valid(frame.y):
+            assert frame.y is not None
+            i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
+            carried = frame.y + (self._I - self._hist.I[i_c])
+            if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
+                self.innovation = carried - self.y_hat
+                self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
+            else:
+                self.y_hat = carried  # first frame, or re-acquired after a loss
+            self._eih_seen = t
+            if self.fruit.initialized:
+                yf_c, dyf_c = self.fruit.output(frame.t_capture)
+            else:
+                yf_c, dyf_c = None, None
+            q_c, dq_c = self._hist.q[i_c].copy(), self._hist.dq[i_c].copy()
+            measurement = Measurement(frame.t_capture, q_c, dq_c, frame.y, yf_c, dyf_c)
+        return measurement
+
