@@ -55,20 +55,25 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
 
 
 def stage_rows(duration: float) -> Iterator[tuple[str, float, str, str]]:
-    """Where a closed-loop step's time goes (one run, timed per stage), and the physics alone on the same scene."""
+    """Where a closed-loop step's time goes (one run, timed per stage), then the loop without the per-stage clock
+    against the physics alone on the same scene, each ``duration`` simulated seconds, back to back."""
     import mujoco
 
     from harvestvs.experiments.closed_loop import RunConfig, StageTimes, build, simulate
 
     cfg = RunConfig(duration=duration, steady_from=1.0)
+    n = round(duration / cfg.gains.dt)
     rig = build(cfg)
     clock = StageTimes()
     t0 = time.perf_counter()
     simulate(rig, cfg, clock=clock)
     wall = time.perf_counter() - t0
-    n = round(duration / cfg.gains.dt)
     for stage, total in clock.total.items():
         yield (f"closed loop stage: {stage}", 1e6 * total / n, "us/step", f"{100 * total / wall:.0f} % of the loop")
+    rig = build(cfg)
+    t0 = time.perf_counter()
+    simulate(rig, cfg)
+    loop = time.perf_counter() - t0
     rig = build(cfg)
     m, d = rig.orchard.model, rig.data
     t0 = time.perf_counter()
@@ -77,8 +82,14 @@ def stage_rows(duration: float) -> Iterator[tuple[str, float, str, str]]:
         rig.holder.apply(d)
         mujoco.mj_step(m, d)
     alone = time.perf_counter() - t0
+    yield (
+        "closed loop (no stage clock)",
+        1e6 * loop / n,
+        "us/step",
+        f"{duration:g} s sim: {duration / loop:.1f}x realtime",
+    )
     yield ("physics alone (same scene, fruit motion, arm holder)", 1e6 * alone / n, "us/step", "")
-    yield ("closed loop / physics alone", wall / alone, "x", f"{duration:g} s sim; target <= 2x")
+    yield ("closed loop / physics alone", loop / alone, "x", f"{duration:g} s sim each; target <= 2x")
 
 
 def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
