@@ -5,9 +5,10 @@ The controller side (:mod:`harvestvs.camera`, :mod:`harvestvs.robot`, :mod:`harv
 never imports MuJoCo; :mod:`harvestvs.sim` is the digital twin.
 """
 
-from harvestvs import _gl
+from harvestvs import _gl, _numba_cache
 
 _gl.configure()
+_numba_cache.configure()  # before any kernel module compiles or loads its cache
 
 __version__ = "0.1.0"
 

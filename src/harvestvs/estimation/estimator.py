@@ -263,4 +263,3 @@ class PredictingEstimator:
             q_c, dq_c = self._hist.q[i_c].copy(), self._hist.dq[i_c].copy()
             measurement = Measurement(frame.t_capture, q_c, dq_c, frame.y, yf_c, dyf_c)
         return measurement
-

@@ -151,19 +151,10 @@ def _body_regressor(vl, va, al, aa, Y):
 
 
 @njit(cache=True)
-def torque_regressor(R_rel, P_p, R, p, dq, ddq, g_base, out, sign):
-    """``out[:, :60] += sign * R(q, dq, ddq)`` for gravity ``g_base`` (3,) [m/s^2, base frame]; ``R_rel``, ``R``,
-    ``p`` from :func:`chain_poses` at ``q``.
-
-    Forward: velocities and accelerations in the joint frames. Backward, in the base frame: link ``j``'s
-    wrench ``(R_j f_l, R_j f_a)`` about its origin acts on joint ``i <= j`` as
-    ``z_i . R_j f_a + (z_i x (p_j - p_i)) . R_j f_l``.
-    """
+def _forward(R_rel, P_p, dq, ddq, g_base, v, a):
+    """Forward pass: spatial velocities ``v`` and accelerations ``a`` (n x 6, ``[linear, angular]``) in the joint
+    frames, in place, with the base accelerating at ``-g_base``."""
     n = dq.shape[0]
-    v = np.zeros((n, 6))  # [linear, angular] in joint frame i
-    a = np.zeros((n, 6))
-    Y = np.empty((6, 10))
-    Fw = np.empty((6, 10))
     for i in range(n):
         if i == 0:
             pv0, pv1, pv2, pw0, pw1, pw2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -188,30 +179,64 @@ def torque_regressor(R_rel, P_p, R, p, dq, ddq, g_base, out, sign):
         a[i, 1] -= v[i, 0] * dq[i]
         a[i, 3] += v[i, 4] * dq[i]
         a[i, 4] -= v[i, 3] * dq[i]
+
+
+@njit(cache=True)
+def _backward_link(R, p, j, Y, Fw, out, sign):
+    """Link ``j``'s body regressor ``Y`` (6x10, its joint frame) onto joints ``i <= j``: ``out[i, 10 j:10 j+10] +=
+    sign (z_i . R_j Y_a + (z_i x (p_j - p_i)) . R_j Y_l)``; ``Fw`` (6x10) is scratch."""
+    for c in range(10):
+        for r in range(3):
+            Fw[r, c] = R[j, r, 0] * Y[0, c] + R[j, r, 1] * Y[1, c] + R[j, r, 2] * Y[2, c]
+            Fw[3 + r, c] = R[j, r, 0] * Y[3, c] + R[j, r, 1] * Y[4, c] + R[j, r, 2] * Y[5, c]
+    for i in range(j + 1):
+        z0, z1, z2 = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
+        d0, d1, d2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+        m0, m1, m2 = z1 * d2 - z2 * d1, z2 * d0 - z0 * d2, z0 * d1 - z1 * d0
+        for c in range(10):
+            out[i, 10 * j + c] += sign * (
+                z0 * Fw[3, c] + z1 * Fw[4, c] + z2 * Fw[5, c] + m0 * Fw[0, c] + m1 * Fw[1, c] + m2 * Fw[2, c]
+            )
+
+
+@njit(cache=True)
+def torque_regressor(R_rel, P_p, R, p, dq, ddq, g_base, out, sign):
+    """``out[:, :60] += sign * R(q, dq, ddq)`` for gravity ``g_base`` (3,) [m/s^2, base frame]; ``R_rel``, ``R``,
+    ``p`` from :func:`chain_poses` at ``q``.
+
+    Forward: velocities and accelerations in the joint frames. Backward, in the base frame: link ``j``'s
+    wrench ``(R_j f_l, R_j f_a)`` about its origin acts on joint ``i <= j`` as
+    ``z_i . R_j f_a + (z_i x (p_j - p_i)) . R_j f_l``.
+    """
+    n = dq.shape[0]
+    v = np.zeros((n, 6))
+    a = np.zeros((n, 6))
+    _forward(R_rel, P_p, dq, ddq, g_base, v, a)
+    Y = np.empty((6, 10))
+    Fw = np.empty((6, 10))
     for j in range(n):
         _body_regressor(v[j, :3], v[j, 3:], a[j, :3], a[j, 3:], Y)
-        for c in range(10):
-            for r in range(3):
-                Fw[r, c] = R[j, r, 0] * Y[0, c] + R[j, r, 1] * Y[1, c] + R[j, r, 2] * Y[2, c]
-                Fw[3 + r, c] = R[j, r, 0] * Y[3, c] + R[j, r, 1] * Y[4, c] + R[j, r, 2] * Y[5, c]
-        for i in range(j + 1):
-            z0, z1, z2 = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
-            d0, d1, d2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
-            m0, m1, m2 = z1 * d2 - z2 * d1, z2 * d0 - z0 * d2, z0 * d1 - z1 * d0
-            for c in range(10):
-                out[i, 10 * j + c] += sign * (
-                    z0 * Fw[3, c] + z1 * Fw[4, c] + z2 * Fw[5, c] + m0 * Fw[0, c] + m1 * Fw[1, c] + m2 * Fw[2, c]
-                )
+        _backward_link(R, p, j, Y, Fw, out, sign)
 
 
 @njit(cache=True)
 def slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base):
     """``Y_d`` (6x72) of :mod:`harvestvs.robot.dynamics`: ``R(q, (dq+dq_r)/2, ddq_r) - R_0(q, (dq-dq_r)/2, 0)``
-    (``R_0`` without gravity), then the armature ``diag(ddq_r)`` and viscous ``diag(dq_r)`` blocks."""
+    (``R_0`` without gravity), then the armature ``diag(ddq_r)`` and viscous ``diag(dq_r)`` blocks. The backward
+    pass is linear in the body regressors, so it runs once on their difference."""
     n = dq.shape[0]
     out = np.zeros((n, 12 * n))
-    torque_regressor(R_rel, P_p, R, p, 0.5 * (dq + dq_r), ddq_r, g_base, out, 1.0)
-    torque_regressor(R_rel, P_p, R, p, 0.5 * (dq - dq_r), np.zeros(n), np.zeros(3), out, -1.0)
+    v1, a1, v2, a2 = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
+    _forward(R_rel, P_p, 0.5 * (dq + dq_r), ddq_r, g_base, v1, a1)
+    _forward(R_rel, P_p, 0.5 * (dq - dq_r), np.zeros(n), np.zeros(3), v2, a2)
+    Y1, Y2, Fw = np.empty((6, 10)), np.empty((6, 10)), np.empty((6, 10))
+    for j in range(n):
+        _body_regressor(v1[j, :3], v1[j, 3:], a1[j, :3], a1[j, 3:], Y1)
+        _body_regressor(v2[j, :3], v2[j, 3:], a2[j, :3], a2[j, 3:], Y2)
+        for r in range(6):
+            for c in range(10):
+                Y1[r, c] -= Y2[r, c]
+        _backward_link(R, p, j, Y1, Fw, out, 1.0)
     for i in range(n):
         out[i, 10 * n + i] = ddq_r[i]
         out[i, 11 * n + i] = dq_r[i]

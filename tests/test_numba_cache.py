@@ -1,0 +1,42 @@
+"""numba's cache is keyed by every kernel source (a kernel compiled into another file's never runs stale)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from numba.core import config
+
+from harvestvs import _numba_cache as nc
+
+
+def _tree(root, kernel="def f():\n    pass\n", other="x = 1\n"):
+    (root / "pkg").mkdir(parents=True, exist_ok=True)
+    (root / "pkg" / "_kernels.py").write_text("from numba import njit\n\n@njit(cache=True)\n" + kernel)
+    (root / "pkg" / "plain.py").write_text(other)
+
+
+def test_the_digest_follows_every_kernel_source_and_nothing_else(tmp_path):
+    _tree(tmp_path)
+    d0 = nc.kernel_digest(tmp_path)
+    _tree(tmp_path, other="x = 2\n")
+    assert nc.kernel_digest(tmp_path) == d0  # a file without kernels: same cache
+    _tree(tmp_path, kernel="def f():\n    return 1\n")
+    assert nc.kernel_digest(tmp_path) != d0  # a kernel edited: a fresh cache
+
+
+def test_configure_keys_the_cache_dir_and_respects_a_users_choice(tmp_path, monkeypatch):
+    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)  # restored after the test
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    stale, recent = tmp_path / "harvestvs" / "numba-old", tmp_path / "harvestvs" / "numba-recent"
+    stale.mkdir(parents=True)
+    recent.mkdir()
+    old = time.time() - (nc.STALE_DAYS + 1) * 86400
+    os.utime(stale, (old, old))
+    path = nc.configure()
+    assert path == tmp_path / "harvestvs" / f"numba-{nc.kernel_digest()}" and path.is_dir()
+    assert os.environ["NUMBA_CACHE_DIR"] == str(path) and config.CACHE_DIR == str(path)
+    assert not stale.exists() and recent.exists()  # another source's cache, unused for a week, is removed
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
+    assert nc.configure() is None and os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
