@@ -88,6 +88,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),
+    "estimator.common_velocity": ({"estimator.common_velocity": True}, {"sensor.depth_noise": 4.0}, "series"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
     "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),

@@ -81,6 +81,32 @@ def test_noise_is_reduced_in_position_and_velocity():
     assert np.all((reported_pos > 0.8 * pos) & (reported_pos < sigma)), (reported_pos, pos)
 
 
+def test_one_velocity_for_the_fruit_cuts_the_rate_noise_by_root_three_without_lag():
+    """``common_velocity``: the three points of a translating fruit get one rate, the mean of theirs: no lag on a
+    constant-velocity target (latency predicted away as before) and the rate noise down by ~sqrt(3)."""
+    sigma = np.array([0.5, 0.5, 4.2 * 0.8**2] * 3)  # RealSense-like depth noise
+    err = {False: [], True: []}
+    for common in (False, True):
+        f = _filter(pixel_sigma=0.5, depth_coeff=4.2, common_velocity=common)
+        noise = np.random.default_rng(5)
+        for k in range(900):
+            f.update(k * T, Y0 + V * k * T + noise.normal(0, 1, 9) * sigma)
+            if k > 60:
+                _, dy = f.output(k * T)
+                err[common].append(dy - V)
+        if common:  # one rate per coordinate for all three points
+            for c in range(3):
+                np.testing.assert_array_equal(dy[c::3], dy[c])
+    ratio = np.std(np.array(err[True]), axis=0) / np.std(np.array(err[False]), axis=0)
+    assert np.all((ratio > 0.45) & (ratio < 0.7)), ratio  # 1/sqrt(3) = 0.58
+    for g in (_filter(common_velocity=True), _imm(common_velocity=True)):
+        for k in range(90):
+            g.update(k * T, Y0 + V * k * T)
+        y, dy = g.output(89 * T + 0.05)
+        np.testing.assert_allclose(y, Y0 + V * (89 * T + 0.05), atol=1e-3)
+        np.testing.assert_allclose(dy, V, atol=1e-3)
+
+
 def test_normalized_innovation_squared_is_chi2_on_data_from_the_model():
     """Simulate exactly the filter's model (white-noise acceleration, Gaussian measurements): the mean NIS per
     point must lie inside the 99 % interval of a chi^2 with 3 dof averaged over the frames."""

@@ -12,7 +12,7 @@ from numba import njit
 
 from harvestvs.servo._kernels import nearest
 
-__all__ = ["advance", "kf_noise", "kf_position", "kf_predict", "kf_update", "nearest"]
+__all__ = ["advance", "common_velocity", "kf_noise", "kf_position", "kf_predict", "kf_update", "nearest"]
 
 
 @njit(cache=True)
@@ -59,6 +59,17 @@ def kf_position(p, v, h):
     out = np.empty_like(p)
     for c in range(p.shape[0]):
         out[c] = p[c] + h * v[c]
+    return out
+
+
+@njit(cache=True)
+def common_velocity(v):
+    """The three points' mean rate per coordinate (u, v, d), for each point (9,): ``v_bar_c = (v_c + v_{3+c} +
+    v_{6+c}) / 3``."""
+    out = np.empty(9)
+    for c in range(3):
+        m = (v[c] + v[3 + c] + v[6 + c]) / 3.0
+        out[c] = out[3 + c] = out[6 + c] = m
     return out
 
 

@@ -76,6 +76,11 @@ class EstimatorConfig:
     settle_s: float = bounded(1.0, ge=0, le=60)
     """After the observation becomes valid (start, re-acquisition) it is not ``settled`` for this long [s]: the
     controller does not adapt its image laws while the fruit filter's velocity converges."""
+    common_velocity: bool = False
+    """Give the fixed camera's three points one rate, their mean per coordinate (u, v, d): the markers are on one
+    rigid apple, and their stereo depth noise is independent (:mod:`~harvestvs.estimation.fruit_filter`). With the
+    RealSense preset it takes the hybrid's error from 3.2 to 2.4 px (circle) and keeps every 15 Hz run (README,
+    "Robustness"); off by default until the harvest results are measured with it."""
     complete_markers: bool = False
     """Fill a marker one camera lost but the other saw, through the estimated calibration
     (:class:`~harvestvs.estimation.completion.MarkerCompletion`; only rendered frames lose single markers).

@@ -21,7 +21,14 @@ while too little lags. Each coordinate's density is scaled by ``q_c``, adapted f
 predicts and falls while they are smaller; ``adapt_s = 0`` keeps ``q_c = 1``.
 
 The filter runs at capture times; :meth:`FruitFilter.output` predicts it to any later time, which
-compensates the frame latency. No MuJoCo here.
+compensates the frame latency.
+
+**One velocity for the fruit** (``common_velocity``): the three markers sit on one rigid apple a few cm apart at
+~0.8 m, so a translating apple moves them at the same image rate (to the perspective of the ~3 cm spread) while
+their depth noise is independent. The output then gives every point the mean of the three points' rates per
+coordinate (u, v, d), with 1/sqrt(3) of the noise, and predicts the positions with it; the filter itself stays
+per point. A swinging apple also turns, which moves the markers apart by its rotation rate times ~3 cm.
+No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ class FruitFilter:
 
     ``focal_px``: the (estimated) focal length [px]; ``depth_scale`` [mm per m]; ``fruit_accel`` [m/s^2];
     ``frame_period`` [s]; ``pixel_sigma`` [px]; ``depth_coeff`` [mm per m^2]; ``init_speed``: prior standard
-    deviation of the velocity at initialization [px/s or mm/s].
+    deviation of the velocity at initialization [px/s or mm/s]; ``common_velocity``: output the three points' mean
+    rate (module docstring).
     """
 
     def __init__(
@@ -56,7 +64,9 @@ class FruitFilter:
         init_speed: float = 300.0,
         adapt_s: float = 1.0,
         q_range: tuple[float, float] = (1e-2, 1e3),
+        common_velocity: bool = False,
     ) -> None:
+        self.common_velocity = bool(common_velocity)
         self.focal_px = float(focal_px)
         self.depth_scale = float(depth_scale)
         self.fruit_accel = float(fruit_accel)
@@ -127,8 +137,10 @@ class FruitFilter:
         return accept
 
     def output(self, t: float) -> tuple[Array, Array]:
-        """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture)."""
-        return kernels.kf_position(self.p, self.v, t - self.t), self.v
+        """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture; the
+        points' mean rate with ``common_velocity``)."""
+        v = kernels.common_velocity(self.v) if self.common_velocity else self.v
+        return kernels.kf_position(self.p, v, t - self.t), v
 
     @property
     def std(self) -> tuple[Array, Array]:
@@ -160,7 +172,9 @@ class ImmFruitFilter:
         reacquire_after: int = 3,
         init_speed: float = 300.0,
         stay: float = 0.98,
+        common_velocity: bool = False,
     ) -> None:
+        self.common_velocity = bool(common_velocity)
         if len(accels) < 2 or not 0.0 < stay < 1.0:
             raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {accels}, {stay}")
         self.models = [
@@ -250,7 +264,11 @@ class ImmFruitFilter:
         """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s]."""
         p, v, _ = self._stack()
         h = t - self.t
-        return np.sum(self.mu * (p + h * v), axis=0), np.sum(self.mu * v, axis=0)
+        y, dy = np.sum(self.mu * (p + h * v), axis=0), np.sum(self.mu * v, axis=0)
+        if self.common_velocity:  # the mixture's position at the capture, moved on at the points' mean rate
+            common = kernels.common_velocity(dy)
+            return y + h * (common - dy), common
+        return y, dy
 
     @property
     def std(self) -> tuple[Array, Array]:

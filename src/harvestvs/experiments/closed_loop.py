@@ -184,9 +184,15 @@ def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Ca
     depth = depth_noise if est.depth_coeff is None else est.depth_coeff
     fruit: FruitFilter | ImmFruitFilter
     if est.fruit_model == "imm":
-        fruit = ImmFruitFilter(focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate)
+        fruit = ImmFruitFilter(
+            focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate,
+            common_velocity=est.common_velocity,
+        )  # fmt: skip
     else:
-        fruit = FruitFilter(focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s)
+        fruit = FruitFilter(
+            focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s,
+            common_velocity=est.common_velocity,
+        )  # fmt: skip
     return PredictingEstimator(est, fruit, dt, needs_fixed=kind == "hybrid", completion=completion)
 
 
