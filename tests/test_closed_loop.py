@@ -245,6 +245,20 @@ def test_the_kinematic_law_is_changed_in_its_one_object(monkeypatch):
     assert not np.array_equal(base.series["theta_norms"][:, 0], changed.series["theta_norms"][:, 0])
 
 
+def test_the_loop_reads_the_arm_the_same_through_index_arrays(monkeypatch):
+    """Joint and actuator addresses that are not consecutive are indexed at every step: the same run as through
+    the views of consecutive ones."""
+    from harvestvs.experiments import closed_loop
+
+    cfg = RunConfig(duration=0.3, steady_from=0.1, scene=SMALL)
+    base = run_closed_loop(cfg)
+    monkeypatch.setattr(closed_loop, "_as_slice", lambda idx: np.asarray(idx))
+    indexed = run_closed_loop(cfg)
+    np.testing.assert_array_equal(base.series["q"], indexed.series["q"])
+    np.testing.assert_array_equal(base.series["tau"], indexed.series["tau"])
+    assert np.ptp(base.series["q"][:, 0]) > 0  # the arm moved
+
+
 def test_joint_addresses_index_as_a_slice_only_when_consecutive():
     from harvestvs.experiments.closed_loop import _as_slice
 

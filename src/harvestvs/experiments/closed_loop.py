@@ -300,9 +300,11 @@ def simulate(
     log: dict[str, list[Any]] = {k: [] for k in (*LOGGED, "truth") if k not in ("y", "y_f", "in_image")}
     sat_count = 0
     dy_hat = None
-    # views of the arm's joints and actuators in MjData (its buffers never move)
-    q_arm, dq_arm, qpos = data.qpos[_as_slice(rig.qadr)], data.qvel[_as_slice(rig.vadr)], data.qpos
-    act = _as_slice(rig.act)
+    # views of the arm's joints and actuators in MjData where their addresses are consecutive (its buffers never
+    # move); otherwise indexed at every step
+    qs, vs, act, qpos = _as_slice(rig.qadr), _as_slice(rig.vadr), _as_slice(rig.act), data.qpos
+    views = isinstance(qs, slice) and isinstance(vs, slice)
+    q_arm, dq_arm = data.qpos[qs], data.qvel[vs]
     tau_arm = data.ctrl[act] if isinstance(act, slice) else None
     motion, sensor, estimator, traj, ctrl, holder, breaker = (
         rig.motion, rig.sensor, rig.estimator, rig.traj, rig.ctrl, rig.holder, rig.breaker
@@ -313,7 +315,10 @@ def simulate(
         if clock is not None:
             clock.lap("scene")
         frame = sensor.update(data, t)
-        obs = estimator.update(t, q_arm.copy(), dq_arm.copy(), frame, dy_hat)
+        if views:
+            obs = estimator.update(t, q_arm.copy(), dq_arm.copy(), frame, dy_hat)
+        else:
+            obs = estimator.update(t, data.qpos[qs], data.qvel[vs], frame, dy_hat)
         ref = traj(t)
         if clock is not None:
             clock.lap("sensor+estimator")
