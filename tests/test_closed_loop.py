@@ -325,6 +325,19 @@ def test_the_sensors_true_projection_is_the_camera_model_at_the_simulated_pose(s
     assert True in flags and False in flags  # both sides of the image border were exercised
 
 
+def test_a_sensor_needs_three_marker_sites():
+    from types import SimpleNamespace
+
+    from harvestvs.sim.sensors import _marker_sites
+
+    model = SimpleNamespace(site=lambda name: SimpleNamespace(id=len(name)))
+    three = SimpleNamespace(model=model, apples=[SimpleNamespace(features=("a", "bb", "ccc"))])
+    np.testing.assert_array_equal(_marker_sites(three, 0), [1, 2, 3])
+    two = SimpleNamespace(model=model, apples=[SimpleNamespace(features=("a", "bb"))])
+    with pytest.raises(ValueError, match="exactly three"):
+        _marker_sites(two, 0)
+
+
 def test_a_logged_truth_projects_later_to_what_the_sensor_saw_then(small):
     """The loop logs ``truth`` (marker and camera poses) and projects it after the run: the same numbers as the
     projection at that step, whatever moved or was retargeted since."""

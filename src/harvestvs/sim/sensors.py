@@ -198,6 +198,14 @@ TRUTH_WIDTH = 9 + 2 * 12
 """Length of :meth:`FeatureSensor.truth`: three marker positions, two camera poses (xmat, xpos)."""
 
 
+def _marker_sites(orchard: Orchard, apple: int) -> np.ndarray:
+    """The site ids of apple ``apple``'s three markers (the layout :data:`TRUTH_WIDTH` and the features assume)."""
+    ids = np.array([orchard.model.site(s).id for s in orchard.apples[apple].features], dtype=np.int64)
+    if ids.shape != (3,):
+        raise ValueError(f"apple {apple} has {len(ids)} marker sites; the sensor needs exactly three")
+    return ids
+
+
 @njit(cache=True)
 def _gather_truth(site_xpos, site_ids, cam_xmat, cam_xpos, cam_ids, out):
     """``out`` = the sites' positions (3 each), then per camera ``xmat`` (9) and ``xpos`` (3)."""
@@ -250,7 +258,7 @@ class FeatureSensor:
         self.eih_name = eih_cam(arm)
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
-        self.site_ids = np.array([orchard.model.site(s).id for s in orchard.apples[apple].features])
+        self.site_ids = _marker_sites(orchard, apple)
         self._cams: list[tuple[int, Array, RGBDCamera]] | None = None
         self._cam_ids = np.zeros(2, dtype=np.int64)
         self.period = 1.0 / cfg.rate_hz
@@ -264,7 +272,7 @@ class FeatureSensor:
         """Follow ``apple`` from now on: frames in flight are dropped (they show the old target), the frame
         schedule goes on. ``hints`` (the rendered source): where the planner expects the new target in the
         eye-in-hand and fixed images [px] (None: the projection of its markers)."""
-        self.site_ids = np.array([self.orchard.model.site(s).id for s in self.orchard.apples[apple].features])
+        self.site_ids = _marker_sites(self.orchard, apple)
         self._queue.clear()
         self._losing = False
         self._hints = hints
