@@ -145,10 +145,13 @@ class _History:
         """The row logged nearest to ``t`` (the oldest kept if ``t`` is older)."""
         return int(kernels.nearest(self.t, t))
 
+    def joints(self, i: int) -> tuple[Array, Array]:
+        """The joint state of row ``i`` (copies)."""
+        return self.q[i].copy(), self.dq[i].copy()
+
     def joints_at(self, t: float) -> tuple[Array, Array]:
         """The joint state logged nearest to ``t``."""
-        i = self.nearest(t)
-        return self.q[i].copy(), self.dq[i].copy()
+        return self.joints(self.nearest(t))
 
 
 _NO_RATE = np.zeros(0)
@@ -265,6 +268,5 @@ class PredictingEstimator:
                 yf_c, dyf_c = self.fruit.output(frame.t_capture)
             else:
                 yf_c, dyf_c = None, None
-            q_c, dq_c = self._hist.q[i_c].copy(), self._hist.dq[i_c].copy()
-            measurement = Measurement(frame.t_capture, q_c, dq_c, frame.y, yf_c, dyf_c)
+            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c)
         return measurement
