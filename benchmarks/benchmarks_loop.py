@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 
@@ -92,15 +93,12 @@ def stage_rows(duration: float) -> Iterator[tuple[str, float, str, str]]:
     yield ("closed loop / physics alone", loop / alone, "x", f"{duration:g} s sim each; target <= 2x")
 
 
-def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
-    """The estimator between camera and controller: per control step between frames, and at a frame."""
+def _estimator_times(fruit: Any, quick: bool) -> tuple[float, float]:
+    """Median time [s] of one estimator step between frames and of one at a frame, with fruit filter ``fruit``."""
     from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
     from harvestvs.estimation.frames import Frame
-    from harvestvs.estimation.fruit_filter import FruitFilter
 
-    cfg = EstimatorConfig()
-    fruit = FruitFilter(615.0, 1000.0, cfg.fruit_accel, 1 / 30, 0.2, 4.2)
-    est = PredictingEstimator(cfg, fruit, 1e-3)
+    est = PredictingEstimator(EstimatorConfig(), fruit, 1e-3)
     y = np.tile([320.0, 240.0, 500.0], 3)
     q, dq, dy_hat = np.zeros(6), np.zeros(6), np.ones(9)
     est.update(0.0, q, dq, Frame(0.0, 0.0, y, y + 1.0), dy_hat)
@@ -115,8 +113,25 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         est.update(clock["t"], q, dq, Frame(clock["t"] - 0.033, clock["t"], y, y + 1.0), dy_hat)
 
     n = 500 if quick else 5000
-    t_between, t_frame = median_time(between, n), median_time(at_frame, n // 10)
-    yield ("estimator step between frames (predict)", 1e6 * t_between, "us/step", "")
-    yield ("estimator step at a frame (predict, Kalman update)", 1e6 * t_frame, "us/step", "30 of 1000 steps at 30 Hz")
-    yield ("estimator, mean per control step at 30 Hz", 1e6 * (0.97 * t_between + 0.03 * t_frame), "us/step",
-           "target <= 10 us")  # fmt: skip
+    return median_time(between, n), median_time(at_frame, n // 10)
+
+
+def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
+    """The estimator between camera and controller: per control step between frames, and at a frame, with the
+    default two-model fruit filter (``imm``) and with the one-model one (``cv``)."""
+    from harvestvs.estimation.estimator import EstimatorConfig
+    from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
+
+    cfg = EstimatorConfig()
+    filters = {
+        "imm": ImmFruitFilter(
+            615.0, 1000.0, (cfg.fruit_accel, cfg.swing_accel), 1 / 30, 0.2, 4.2, common_velocity=True
+        ),
+        "cv": FruitFilter(615.0, 1000.0, cfg.fruit_accel, 1 / 30, 0.2, 4.2, common_velocity=True),
+    }
+    for name, fruit in filters.items():
+        t_between, t_frame = _estimator_times(fruit, quick)
+        yield (f"estimator step between frames (predict, {name})", 1e6 * t_between, "us/step", "")
+        yield (f"estimator step at a frame ({name} update)", 1e6 * t_frame, "us/step", "30 of 1000 steps at 30 Hz")
+        yield (f"estimator, mean per control step at 30 Hz ({name})", 1e6 * (0.97 * t_between + 0.03 * t_frame),
+               "us/step", "target <= 10 us")  # fmt: skip

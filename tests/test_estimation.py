@@ -324,7 +324,8 @@ def test_imm_follows_a_fast_swing_without_losing_the_calm_case():
 
 
 def test_imm_mode_probabilities_say_which_model_fits():
-    """Averaged over the last second: a still fruit is the calm model's, a 1 Hz swing the swinging model's."""
+    """One mode for the fruit, averaged over the last second: a still fruit is the calm model's, a 1 Hz swing the
+    swinging model's."""
     still, swing = _imm(), _imm()
     rng = np.random.default_rng(2)
     mu_still, mu_swing = [], []
@@ -336,15 +337,27 @@ def test_imm_mode_probabilities_say_which_model_fits():
             mu_still.append(still.mu.copy())
             mu_swing.append(swing.mu.copy())
     calm, swinging = np.mean(mu_still, axis=0)[0], np.mean(mu_swing, axis=0)[1]
-    uv = np.ones(9, bool)
-    uv[2::3] = False  # depth: its 2.7 mm noise makes the two models harder to tell apart
-    assert np.all(calm > 0.8) and np.all(swinging[uv] > 0.6) and np.all(swinging[~uv] > 1.0 - calm[~uv]), (
-        calm,
-        swinging,
-    )
-    np.testing.assert_allclose(still.mu.sum(axis=0), 1.0)
+    assert still.mu.shape == (2,) and calm > 0.9 and swinging > 0.8, (calm, swinging)
+    np.testing.assert_allclose([still.mu.sum(), swing.mu.sum()], 1.0)
     pos, vel = swing.std
     assert np.all(np.isfinite(pos)) and np.all(vel > 0)
+
+
+def test_imm_keeps_stereo_depth_noise_out_of_a_calm_fruits_rate():
+    """The pixel coordinates decide the fruit's mode for its depth too: a still fruit seen with D435 noise (0.2 px,
+    2.7 mm at 0.8 m) gets a depth rate as quiet as the calm model's alone (each coordinate's own mode would let the
+    swinging model's noise in wherever 2.7 mm hides a swing)."""
+    sigma = np.array([0.2, 0.2, 4.18 * 0.8**2] * 3)
+    spread = {}
+    for name, f in (("cv", _filter(pixel_sigma=0.2, depth_coeff=4.18)), ("imm", _imm())):
+        rng = np.random.default_rng(8)
+        rates = []
+        for k in range(600):
+            f.update(k * T, Y0 + rng.normal(0, 1, 9) * sigma)
+            if k >= 90:
+                rates.append(f.output(k * T)[1])
+        spread[name] = np.std(np.array(rates)[:, 2::3])
+    assert spread["imm"] < 1.25 * spread["cv"], spread
 
 
 def test_imm_has_no_lag_on_a_constant_velocity_target_and_gates_like_the_single_model():
@@ -374,3 +387,6 @@ def test_imm_config_errors_are_clear():
         ImmFruitFilter(615.0, 1000.0, (0.1,), T, 0.2, 4.18)
     with pytest.raises(ValueError, match="fruit_model"):
         EstimatorConfig(fruit_model="pendulum")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"noise_adapt_s.*cv"):  # it would be silently dropped by the IMM
+        EstimatorConfig(noise_adapt_s=1.0)
+    assert EstimatorConfig(fruit_model="cv", noise_adapt_s=1.0).noise_adapt_s == 1.0

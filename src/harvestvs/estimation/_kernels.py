@@ -12,7 +12,17 @@ from numba import njit
 
 from harvestvs.servo._kernels import nearest
 
-__all__ = ["advance", "common_velocity", "kf_noise", "kf_position", "kf_predict", "kf_update", "nearest"]
+__all__ = [
+    "advance",
+    "common_velocity",
+    "imm_output",
+    "imm_update",
+    "kf_noise",
+    "kf_position",
+    "kf_predict",
+    "kf_update",
+    "nearest",
+]
 
 
 @njit(cache=True)
@@ -118,3 +128,102 @@ def kf_update(z, p, v, P, R, gate, rejected, ratio_state, q_scale, beta, q_lo, q
             P[c, 0, 1] = P[c, 1, 0] = (1 - k0) * p01
             P[c, 1, 1] = p11 - k1 * p01
     return p_new, v_new, accept, nis
+
+
+# ---------------------------------------------------------------- the two-model fruit filter (ImmFruitFilter)
+
+
+@njit(cache=True)
+def imm_update(z, p, v, P, mu, Pi, S1, acc2, R, h, gate, rejected):
+    """One frame of the interacting multiple models with one mode probability for the fruit, in place: mixing
+    ``mu_{i|j} = Pi_ij mu_i / c_j`` (``c_j = sum_i Pi_ij mu_i``), each model predicted by ``h`` [s] with process
+    density ``acc2_j S1`` (``S1``: :func:`kf_noise` at 1 m/s^2), gating of each point on the mixture's prediction,
+    the Kalman update of the accepted points and ``mu_j ∝ c_j N(nu_j; 0, S_j)`` over all accepted coordinates.
+
+    ``p``, ``v`` (M, 9); ``P`` (M, 9, 2, 2); ``mu`` (M,); ``rejected`` (3,) counts. Returns the accept flags (3,)
+    and the NIS (3,) of the mixture's prediction."""
+    m, n = p.shape
+    c = np.zeros(m)
+    for j in range(m):
+        for i in range(m):
+            c[j] += Pi[i, j] * mu[i]
+    # mixing: moment-matched initial condition of each model
+    p0, v0, P0 = np.empty_like(p), np.empty_like(v), np.empty_like(P)
+    for j in range(m):
+        for k in range(n):
+            pm = vm = 0.0
+            for i in range(m):
+                w = Pi[i, j] * mu[i] / c[j]
+                pm += w * p[i, k]
+                vm += w * v[i, k]
+            a00 = a01 = a11 = 0.0
+            for i in range(m):
+                w = Pi[i, j] * mu[i] / c[j]
+                dp, dv = p[i, k] - pm, v[i, k] - vm
+                a00 += w * (P[i, k, 0, 0] + dp * dp)
+                a01 += w * (P[i, k, 0, 1] + dp * dv)
+                a11 += w * (P[i, k, 1, 1] + dv * dv)
+            p0[j, k], v0[j, k] = pm, vm
+            P0[j, k, 0, 0], P0[j, k, 0, 1], P0[j, k, 1, 0], P0[j, k, 1, 1] = a00, a01, a01, a11
+    # prediction of each model
+    for j in range(m):
+        p[j, :] = kf_predict(p0[j], v0[j], P0[j], acc2[j] * S1, h)
+        v[j, :] = v0[j]
+        P[j] = P0[j]
+    # gating on the mixture's prediction
+    nis = np.zeros(n // 3)
+    for k in range(n):
+        pm = 0.0
+        for j in range(m):
+            pm += c[j] * p[j, k]
+        var = R[k]
+        for j in range(m):
+            d = p[j, k] - pm
+            var += c[j] * (P[j, k, 0, 0] + d * d)
+        nu = z[k] - pm
+        nis[k // 3] += nu * nu / var
+    accept = nis <= gate
+    loglik = np.zeros(m)
+    used = False
+    for i in range(n // 3):
+        rejected[i] = 0 if accept[i] else rejected[i] + 1
+        if not accept[i]:
+            continue
+        used = True
+        for k in range(3 * i, 3 * i + 3):
+            for j in range(m):
+                S = P[j, k, 0, 0] + R[k]
+                nu = z[k] - p[j, k]
+                loglik[j] += -0.5 * (nu * nu / S + np.log(S))
+                k0, k1 = P[j, k, 0, 0] / S, P[j, k, 1, 0] / S
+                p[j, k] += k0 * nu
+                v[j, k] += k1 * nu
+                p00, p01, p11 = P[j, k, 0, 0], P[j, k, 0, 1], P[j, k, 1, 1]
+                P[j, k, 0, 0] = (1 - k0) * p00
+                P[j, k, 0, 1] = P[j, k, 1, 0] = (1 - k0) * p01
+                P[j, k, 1, 1] = p11 - k1 * p01
+    if used:
+        top = loglik.max()
+        total = 0.0
+        for j in range(m):
+            mu[j] = c[j] * np.exp(loglik[j] - top)
+            total += mu[j]
+        for j in range(m):
+            mu[j] /= total
+    else:
+        mu[:] = c
+    return accept, nis
+
+
+@njit(cache=True)
+def imm_output(p, v, mu, common_first):
+    """The mixture's position and rate (9,) each: ``sum_j mu_j p_j``, ``sum_j mu_j v_j`` with the first (calm)
+    model's rate replaced by the points' mean rate if ``common_first``."""
+    m, n = p.shape
+    y, dy = np.zeros(n), np.zeros(n)
+    for j in range(m):
+        vj = common_velocity(v[j]) if (common_first and j == 0) else v[j]
+        for k in range(n):
+            y[k] += mu[j] * p[j, k]
+            dy[k] += mu[j] * vj[k]
+    return y, dy

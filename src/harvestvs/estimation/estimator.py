@@ -49,17 +49,18 @@ class EstimatorConfig:
     kind: Literal["predict", "zoh"] = "predict"
     """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
     with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
-    fruit_model: Literal["cv", "imm"] = "cv"
-    """Fruit filter: ``cv`` one constant-velocity model with ``fruit_accel``; ``imm`` a calm (``fruit_accel``)
-    and a swinging (``swing_accel``) model mixed by how well each predicts (:class:`ImmFruitFilter`): follows fast
-    swings with clean cameras, but passes stereo depth noise into ``y_f_dot`` (see docs/DECISIONS.md)."""
+    fruit_model: Literal["cv", "imm"] = "imm"
+    """Fruit filter: ``imm`` a calm (``fruit_accel``) and a swinging (``swing_accel``) constant-velocity model mixed
+    by how well each predicts, with one mode for the whole fruit (:class:`ImmFruitFilter`): follows a swing at 1 Hz
+    and keeps the stereo depth noise out of a calm fruit's rate; ``cv`` the calm model alone (docs/DECISIONS.md,
+    "One fruit filter for fast swings and stereo noise")."""
     fruit_accel: float = bounded(0.1, gt=0, le=100)
     """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
     peaks at 2 m/s^2)."""
     swing_accel: float = bounded(3.0, gt=0, le=100)
     """Typical acceleration of a swinging fruit [m/s^2] (the second model of ``fruit_model = "imm"``)."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
-    """Time constant [s] over which the fruit filter adapts its process noise to its innovations (0: fixed;
+    """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
     pixel_sigma: float | None = bounded(None, ge=0, le=50)
     """Pixel noise the filter assumes [px]; None: the sensor model's."""
@@ -76,11 +77,12 @@ class EstimatorConfig:
     settle_s: float = bounded(1.0, ge=0, le=60)
     """After the observation becomes valid (start, re-acquisition) it is not ``settled`` for this long [s]: the
     controller does not adapt its image laws while the fruit filter's velocity converges."""
-    common_velocity: bool = False
+    common_velocity: bool = True
     """Give the fixed camera's three points one rate, their mean per coordinate (u, v, d): the markers are on one
-    rigid apple, and their stereo depth noise is independent (:mod:`~harvestvs.estimation.fruit_filter`). With the
+    rigid apple, and their stereo depth noise is independent (:mod:`~harvestvs.estimation.fruit_filter`). With
+    ``imm`` it is the calm model's rate (a swinging apple turns, so the swinging model keeps each point's). With the
     RealSense preset it takes the hybrid's error from 3.2 to 2.4 px (circle) and keeps every 15 Hz run (README,
-    "Robustness"); off by default until the harvest results are measured with it."""
+    "Robustness")."""
     complete_markers: bool = False
     """Fill a marker one camera lost but the other saw, through the estimated calibration
     (:class:`~harvestvs.estimation.completion.MarkerCompletion`; only rendered frames lose single markers).
@@ -91,6 +93,10 @@ class EstimatorConfig:
             raise FieldError("EstimatorConfig", "kind", f"must be predict or zoh, got {self.kind!r}")
         if self.fruit_model not in ("cv", "imm"):
             raise FieldError("EstimatorConfig", "fruit_model", f"must be cv or imm, got {self.fruit_model!r}")
+        if self.noise_adapt_s > 0 and self.fruit_model != "cv":
+            raise FieldError(
+                "EstimatorConfig", "noise_adapt_s", "adapts the cv fruit filter only; set estimator.fruit_model = \"cv\""
+            )
         check_fields(self)
 
 

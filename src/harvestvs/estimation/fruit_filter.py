@@ -153,11 +153,19 @@ class ImmFruitFilter:
 
     A fruit on its stem is still, drifts with the base, or swings at 0.2-2 Hz: accelerations from ~0.05 to
     ~2 m/s^2. One constant-velocity model tuned for the calm case lags a swing; one tuned for the swing passes
-    stereo depth noise into ``y_f_dot``. The IMM runs one :class:`FruitFilter` per typical acceleration
-    (``accels`` [m/s^2]) and weighs them per coordinate by how well each predicted the last frames
-    (Bar-Shalom's IMM: mixing with the Markov matrix ``stay`` on the diagonal, model-conditioned Kalman
-    updates, mode probabilities from the innovation likelihoods, the estimate their mixture). Gating (chi^2 per
-    point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
+    stereo depth noise into ``y_f_dot``. The IMM runs one constant-velocity model per typical acceleration
+    (``accels`` [m/s^2], the first the calm one) and weighs them by how well each predicted the last frames
+    (Bar-Shalom's IMM: mixing with the Markov matrix ``stay`` on the diagonal, model-conditioned Kalman updates,
+    mode probabilities from the innovation likelihoods, the estimate their mixture; :func:`kernels.imm_update`).
+
+    **One mode for the fruit.** Whether the fruit swings is a property of the apple, not of a coordinate: the mode
+    probabilities ``mu`` (M,) are shared by the nine coordinates and their likelihood is the product over all
+    accepted coordinates. The pixel coordinates (0.2 px noise) then tell a calm fruit from a swinging one even
+    where the stereo depth noise (several mm at 1 m) cannot, and the depth rate follows their verdict.
+    ``common_velocity``: the calm model gives the three points one rate, their mean (a translating rigid apple,
+    as in :class:`FruitFilter`); the swinging model keeps each point's rate (a swinging apple turns).
+
+    Gating (chi^2 per point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
     """
 
     def __init__(
@@ -174,104 +182,66 @@ class ImmFruitFilter:
         stay: float = 0.98,
         common_velocity: bool = False,
     ) -> None:
-        self.common_velocity = bool(common_velocity)
         if len(accels) < 2 or not 0.0 < stay < 1.0:
             raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {accels}, {stay}")
-        self.models = [
-            FruitFilter(
-                focal_px, depth_scale, a, frame_period, pixel_sigma, depth_coeff, gate=np.inf,
-                reacquire_after=2**31, init_speed=init_speed, adapt_s=0.0,
-            )
-            for a in accels
-        ]  # fmt: skip
+        self.common_velocity = bool(common_velocity)
+        self._model = FruitFilter(
+            focal_px, depth_scale, 1.0, frame_period, pixel_sigma, depth_coeff, init_speed=init_speed
+        )
+        """Noise model (at 1 m/s^2) and initialization of one point; its own state is unused."""
         m = len(accels)
+        self.acc2 = np.asarray(accels, dtype=float) ** 2
         self.Pi = np.full((m, m), (1.0 - stay) / (m - 1))
         np.fill_diagonal(self.Pi, stay)
-        self.mu = np.full((m, 9), 1.0 / m)
-        """Mode probabilities per model and coordinate."""
+        self.mu = np.full(m, 1.0 / m)
+        """Mode probabilities of the fruit (M,): calm first."""
+        self.p, self.v, self.P = np.zeros((m, 9)), np.zeros((m, 9)), np.zeros((m, 9, 2, 2))
         self.gate = float(gate)
         self.reacquire_after = int(reacquire_after)
         self.rejected = np.zeros(3, dtype=int)
         self.last_nis = np.full(3, np.nan)
         self.initialized = False
         self.t = float("nan")
+        self._y, self._dy = np.zeros(9), np.zeros(9)
 
-    def _stack(self) -> tuple[Array, Array, Array]:
-        return (
-            np.array([f.p for f in self.models]),
-            np.array([f.v for f in self.models]),
-            np.array([f.P for f in self.models]),
-        )
-
-    def _mixture(self, w: Array, p: Array, v: Array, P: Array) -> tuple[Array, Array, Array]:
-        """Moment-matched mixture with weights ``w`` (M, 9) of states ``p, v`` (M, 9) and covariances (M, 9, 2, 2)."""
-        pm = np.sum(w * p, axis=0)
-        vm = np.sum(w * v, axis=0)
-        dp, dv = p - pm, v - vm
-        Pm = np.empty((9, 2, 2))
-        Pm[:, 0, 0] = np.sum(w * (P[:, :, 0, 0] + dp * dp), axis=0)
-        Pm[:, 0, 1] = Pm[:, 1, 0] = np.sum(w * (P[:, :, 0, 1] + dp * dv), axis=0)
-        Pm[:, 1, 1] = np.sum(w * (P[:, :, 1, 1] + dv * dv), axis=0)
-        return pm, vm, Pm
+    def _init(self, z: Array, idx: np.ndarray) -> None:
+        """Every model starts the coordinates ``idx`` afresh at the measurement ``z``."""
+        f = self._model
+        f.P[:] = 0.0
+        f._init(z, idx)
+        self.p[:, idx], self.v[:, idx], self.P[:, idx] = z[idx], 0.0, f.P[idx]
 
     def update(self, t: float, z: Array) -> Array:
         """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
-        z = np.asarray(z, dtype=float)
+        z = np.ascontiguousarray(z, dtype=float)
         if not self.initialized:
-            for f in self.models:
-                f.update(t, z)
+            self._init(z, np.arange(9))
             self.t, self.initialized = t, True
+            self._y, self._dy = kernels.imm_output(self.p, self.v, self.mu, self.common_velocity)
             return np.ones(3, dtype=bool)
-        # mixing: c_j = sum_i Pi_ij mu_i, mu_{i|j} = Pi_ij mu_i / c_j
-        c = self.Pi.T @ self.mu
-        p, v, P = self._stack()
-        for j, f in enumerate(self.models):
-            w = self.Pi[:, j][:, None] * self.mu / c[j]
-            f.p, f.v, f.P = self._mixture(w, p, v, P)
-        for f in self.models:
-            f.predict(t)
-        p, v, P = self._stack()
-        R, _ = self.models[0]._noise(z)
-        pm, _, Pm = self._mixture(c, p, v, P)
-        nu = z - pm
-        nis = (nu * nu / (Pm[:, 0, 0] + R)).reshape(3, 3).sum(axis=1)
-        self.last_nis = nis
-        accept = nis <= self.gate
-        self.rejected = np.where(accept, 0, self.rejected + 1)
-        use = np.repeat(accept, 3)
-        S = P[:, :, 0, 0] + R
-        nu_j = z - p
-        loglik = -0.5 * (nu_j * nu_j / S + np.log(S))
-        for f, p0, v0, P0 in zip(self.models, p, v, P, strict=True):
-            f.update(t, z)
-            f.p = np.where(use, f.p, p0)
-            f.v = np.where(use, f.v, v0)
-            f.P = np.where(use[:, None, None], f.P, P0)
-        post = c * np.exp(loglik - loglik.max(axis=0))
-        post /= post.sum(axis=0)
-        self.mu = np.where(use, post, c)
+        h = max(t - self.t, 0.0)  # a frame captured out of order is fused as if now
+        R, _ = self._model._noise(z)
+        _, S1 = self._model._noise(self._y)
+        accept, self.last_nis = kernels.imm_update(
+            z, self.p, self.v, self.P, self.mu, self.Pi, S1, self.acc2, R, h, self.gate, self.rejected
+        )
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: every model starts that point afresh
-            idx = np.flatnonzero(np.repeat(lost, 3))
-            for f in self.models:
-                f._init(z, idx)
-            self.mu[:, idx] = 1.0 / len(self.models)
+            self._init(z, np.flatnonzero(np.repeat(lost, 3)))
             self.rejected[lost] = 0
-        self.t = t
+        self.t = max(t, self.t)
+        self._y, self._dy = kernels.imm_output(self.p, self.v, self.mu, self.common_velocity)
         return accept
 
     def output(self, t: float) -> tuple[Array, Array]:
-        """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s]."""
-        p, v, _ = self._stack()
-        h = t - self.t
-        y, dy = np.sum(self.mu * (p + h * v), axis=0), np.sum(self.mu * v, axis=0)
-        if self.common_velocity:  # the mixture's position at the capture, moved on at the points' mean rate
-            common = kernels.common_velocity(dy)
-            return y + h * (common - dy), common
-        return y, dy
+        """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s] at its rate."""
+        return kernels.kf_position(self._y, self._dy, t - self.t), self._dy
 
     @property
     def std(self) -> tuple[Array, Array]:
         """Standard deviations of position and velocity (9,) each, of the mixture at the filter's time."""
-        _, _, Pm = self._mixture(self.mu, *self._stack())
-        return np.sqrt(Pm[:, 0, 0]), np.sqrt(Pm[:, 1, 1])
+        w = self.mu[:, None]
+        dp, dv = self.p - self._y, self.v - np.sum(w * self.v, axis=0)
+        var_p = np.sum(w * (self.P[:, :, 0, 0] + dp * dp), axis=0)
+        var_v = np.sum(w * (self.P[:, :, 1, 1] + dv * dv), axis=0)
+        return np.sqrt(var_p), np.sqrt(var_v)

@@ -96,11 +96,14 @@ class HarvestConfig:
     """Log one sample every this many control steps."""
     pick: PickConfig = field(default_factory=PickConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(fruit_accel=0.02, complete_markers=True))
-    """The camera estimator; its fruit filter expects a fruit that hangs still until touched (``fruit_accel``
-    0.02 m/s^2, not the 0.1 of the moving-fruit experiments), which averages the fixed camera's depth noise at
-    1.6-2 m; a marker one camera lost is filled from the other (``complete_markers``: from the 2.4 m stand the
-    fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
+    estimator: EstimatorConfig = field(
+        default_factory=lambda: EstimatorConfig(fruit_model="cv", fruit_accel=0.02, complete_markers=True)
+    )
+    """The camera estimator; its fruit filter expects a fruit that hangs still until touched (one calm model,
+    ``fruit_accel`` 0.02 m/s^2, not the 0.1 of the moving-fruit experiments, and its markers' one rate), which
+    averages the fixed camera's depth noise at 1.6-2 m (the two-model filter: 1.68 / 1.49 px approach error against
+    1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
+    2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
     gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
     """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
     ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""

@@ -116,14 +116,16 @@ class Command(NamedTuple):
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Gains and safeguards. Defaults are the spec's prototype gains (section 7)."""
+    """Gains and safeguards. Defaults are the spec's prototype gains (section 7) except the wrists' ``K2`` (8, not 4:
+    docs/DECISIONS.md, "Wrist damping")."""
 
     lam: float = bounded(3.0, gt=0, le=100)
     """Image error feedback [1/s]."""
     K1: float | tuple[float, ...] = bounded(2e-4, gt=0, le=1e3)
     """Image-error stiffness (scalar or 9 diagonal entries) [N m per (px*px/rad)]."""
-    K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 4.0, 4.0, 4.0), gt=0, le=1e4, integer=False)
-    """Sliding-vector gain [N m s/rad]."""
+    K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 8.0, 8.0, 8.0), gt=0, le=1e4, integer=False)
+    """Sliding-vector gain [N m s/rad]. The spec's prototype has 4 on the wrists; at 15 Hz with the RealSense preset
+    they chattered at ~50 Hz into saturation on 6 of 145 seeds (2 with 8)."""
     dt: float = bounded(1e-3, gt=0, le=0.01)
     """Control period [s]."""
     pinv_damping: float = bounded(1e-3, gt=0, lt=1)
