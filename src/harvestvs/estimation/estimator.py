@@ -95,7 +95,7 @@ class EstimatorConfig:
             raise FieldError("EstimatorConfig", "fruit_model", f"must be cv or imm, got {self.fruit_model!r}")
         if self.noise_adapt_s > 0 and self.fruit_model != "cv":
             raise FieldError(
-                "EstimatorConfig", "noise_adapt_s", "adapts the cv fruit filter only; set estimator.fruit_model = \"cv\""
+                "EstimatorConfig", "noise_adapt_s", 'adapts the cv fruit filter only; set estimator.fruit_model = "cv"'
             )
         check_fields(self)
 
