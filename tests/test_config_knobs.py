@@ -98,7 +98,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.ddq_r_tau": ({"gains.ddq_r_tau": 0.05}, {}, "series"),
     "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "series"),
     "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "series"),
-    "gains.deadzone_px": ({"gains.deadzone_px": 0.0}, {}, "series"),
+    "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "series"),  # above these runs' errors: no image steps
     "gains.adapt_on": ({"gains.adapt_on": "steps"}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.max_frame_gap_s": ({"gains.max_frame_gap_s": 0.01}, {"gains.deadzone_px": 0.0}, "series"),

@@ -81,30 +81,57 @@ def test_noise_is_reduced_in_position_and_velocity():
     assert np.all((reported_pos > 0.8 * pos) & (reported_pos < sigma)), (reported_pos, pos)
 
 
+CAM = (615.0, 615.0, 320.0, 240.0)
+MARKERS = np.array([[-0.02, 0.01, 0.80], [0.015, 0.02, 0.79], [0.0, -0.02, 0.805]])  # m, in the camera frame
+
+
+def _rigid(t: float, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The three markers of an apple translating at ``V`` [m/s], seen by CAM (mu = 1000 mm/m): (y, y_dot) (9,)."""
+    fu, fv, cu, cv = CAM
+    y, dy = np.empty(9), np.empty(9)
+    for i, P0 in enumerate(MARKERS):
+        X, Y, Z = P0 + V * t
+        y[3 * i : 3 * i + 3] = fu * X / Z + cu, fv * Y / Z + cv, 1000.0 * Z
+        dy[3 * i : 3 * i + 3] = (fu * V[0] * Z - fu * X * V[2]) / Z**2, (fv * V[1] * Z - fv * Y * V[2]) / Z**2, 1e3 * V[2]
+    return y, dy
+
+
+def test_one_velocity_for_the_fruit_is_exact_for_a_translation_whatever_the_camera_errors():
+    """``kernels.common_velocity``: the rigid translation's rates back-projected and re-projected through a camera
+    with 20 % focal, 30 px principal-point and 10 % depth-scale errors are the true rates; the markers' pixel rates
+    themselves differ by several percent (perspective), so their plain mean would not be."""
+    from harvestvs.estimation import _kernels as kernels
+
+    V = np.array([0.04, -0.03, 0.05])
+    y, dy = _rigid(0.3, V)
+    wrong = np.array([1.2 * CAM[0], 0.85 * CAM[1], CAM[2] + 30.0, CAM[3] - 20.0])
+    np.testing.assert_allclose(kernels.common_velocity(y, dy, wrong, 900.0), dy, rtol=1e-12, atol=1e-12)
+    assert np.ptp(dy[0::3]) > 0.03 * np.abs(dy[0::3]).max()  # not one pixel rate
+
+
 def test_one_velocity_for_the_fruit_cuts_the_rate_noise_by_root_three_without_lag():
-    """``common_velocity``: the three points of a translating fruit get one rate, the mean of theirs: no lag on a
-    constant-velocity target (latency predicted away as before) and the rate noise down by ~sqrt(3)."""
+    """``common_velocity``: the three points of a translating fruit get the rates of one rigid translation: no lag on
+    a constant-velocity target (latency predicted away as before) and the rate noise down by ~sqrt(3)."""
+    V = np.array([0.05, -0.02, 0.0])  # parallel to the image: the image moves at constant rates
     sigma = np.array([0.5, 0.5, 4.2 * 0.8**2] * 3)  # RealSense-like depth noise
     err = {False: [], True: []}
     for common in (False, True):
-        f = _filter(pixel_sigma=0.5, depth_coeff=4.2, common_velocity=common)
+        f = _filter(pixel_sigma=0.5, depth_coeff=4.2, common_velocity=common, camera=CAM)
         noise = np.random.default_rng(5)
         for k in range(900):
-            f.update(k * T, Y0 + V * k * T + noise.normal(0, 1, 9) * sigma)
+            y, dy_true = _rigid(k * T, V)
+            f.update(k * T, y + noise.normal(0, 1, 9) * sigma)
             if k > 60:
-                _, dy = f.output(k * T)
-                err[common].append(dy - V)
-        if common:  # one rate per coordinate for all three points
-            for c in range(3):
-                np.testing.assert_array_equal(dy[c::3], dy[c])
+                err[common].append(f.output(k * T)[1] - dy_true)
     ratio = np.std(np.array(err[True]), axis=0) / np.std(np.array(err[False]), axis=0)
     assert np.all((ratio > 0.45) & (ratio < 0.7)), ratio  # 1/sqrt(3) = 0.58
-    for g in (_filter(common_velocity=True), _imm(common_velocity=True)):
+    for g in (_filter(common_velocity=True, camera=CAM), _imm(common_velocity=True, camera=CAM)):
         for k in range(90):
-            g.update(k * T, Y0 + V * k * T)
+            g.update(k * T, _rigid(k * T, V)[0])
         y, dy = g.output(89 * T + 0.05)
-        np.testing.assert_allclose(y, Y0 + V * (89 * T + 0.05), atol=1e-3)
-        np.testing.assert_allclose(dy, V, atol=1e-3)
+        y_true, dy_true = _rigid(89 * T + 0.05, V)
+        np.testing.assert_allclose(y, y_true, atol=1e-3)
+        np.testing.assert_allclose(dy, dy_true, atol=1e-3)
 
 
 def test_normalized_innovation_squared_is_chi2_on_data_from_the_model():

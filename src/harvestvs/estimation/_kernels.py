@@ -73,13 +73,29 @@ def kf_position(p, v, h):
 
 
 @njit(cache=True)
-def common_velocity(v):
-    """The three points' mean rate per coordinate (u, v, d), for each point (9,): ``v_bar_c = (v_c + v_{3+c} +
-    v_{6+c}) / 3``."""
+def common_velocity(p, v, cam, mu):
+    """The three points' rates (9,) of the rigid translation that fits them best: each point's rate back-projected
+    through the camera ``cam = (f_u, f_v, c_u, c_v)`` and depth scale ``mu`` to a 3D velocity,
+
+        V_z = d_dot / mu,   V_x = (u_dot Z + (u - c_u) V_z) / f_u,   V_y = (v_dot Z + (v - c_v) V_z) / f_v,   Z = d / mu,
+
+    the mean of the three, projected back at each point: ``u_dot = (f_u V_x - (u - c_u) V_z) / Z`` etc. Exact for a
+    translating rigid body whatever the errors of ``cam`` and ``mu`` (they cancel between the two projections), with
+    1/sqrt(3) of the points' independent noise. ``p``, ``v``: the points' (u, v, d) positions and rates (9,)."""
+    fu, fv, cu, cv = cam[0], cam[1], cam[2], cam[3]
+    V = np.zeros(3)
+    Z = np.empty(3)
+    for i in range(3):
+        Z[i] = max(p[3 * i + 2] / mu, 1e-6)
+        vz = v[3 * i + 2] / mu
+        V[0] += (v[3 * i] * Z[i] + (p[3 * i] - cu) * vz) / fu / 3.0
+        V[1] += (v[3 * i + 1] * Z[i] + (p[3 * i + 1] - cv) * vz) / fv / 3.0
+        V[2] += vz / 3.0
     out = np.empty(9)
-    for c in range(3):
-        m = (v[c] + v[3 + c] + v[6 + c]) / 3.0
-        out[c] = out[3 + c] = out[6 + c] = m
+    for i in range(3):
+        out[3 * i] = (fu * V[0] - (p[3 * i] - cu) * V[2]) / Z[i]
+        out[3 * i + 1] = (fv * V[1] - (p[3 * i + 1] - cv) * V[2]) / Z[i]
+        out[3 * i + 2] = mu * V[2]
     return out
 
 
@@ -216,13 +232,13 @@ def imm_update(z, p, v, P, mu, Pi, S1, acc2, R, h, gate, rejected):
 
 
 @njit(cache=True)
-def imm_output(p, v, mu, common_first):
+def imm_output(p, v, mu, common_first, cam, depth_scale):
     """The mixture's position and rate (9,) each: ``sum_j mu_j p_j``, ``sum_j mu_j v_j`` with the first (calm)
-    model's rate replaced by the points' mean rate if ``common_first``."""
+    model's rate replaced by its rigid translation's (:func:`common_velocity`) if ``common_first``."""
     m, n = p.shape
     y, dy = np.zeros(n), np.zeros(n)
     for j in range(m):
-        vj = common_velocity(v[j]) if (common_first and j == 0) else v[j]
+        vj = common_velocity(p[j], v[j], cam, depth_scale) if (common_first and j == 0) else v[j]
         for k in range(n):
             y[k] += mu[j] * p[j, k]
             dy[k] += mu[j] * vj[k]

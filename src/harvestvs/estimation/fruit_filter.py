@@ -24,10 +24,11 @@ The filter runs at capture times; :meth:`FruitFilter.output` predicts it to any 
 compensates the frame latency.
 
 **One velocity for the fruit** (``common_velocity``): the three markers sit on one rigid apple a few cm apart at
-~0.8 m, so a translating apple moves them at the same image rate (to the perspective of the ~3 cm spread) while
-their depth noise is independent. The output then gives every point the mean of the three points' rates per
-coordinate (u, v, d), with 1/sqrt(3) of the noise, and predicts the positions with it; the filter itself stays
-per point. A swinging apple also turns, which moves the markers apart by its rotation rate times ~3 cm.
+~0.8 m, so a translating apple gives them one 3D velocity while their depth noise is independent. The output
+back-projects each point's rate to a 3D velocity through the (estimated) camera, takes the mean and projects it
+back at each point (:func:`kernels.common_velocity`: exact for a translation whatever the camera's errors, 1/sqrt(3)
+of the noise), and predicts the positions with it; the filter itself stays per point. A swinging apple also turns,
+which moves the markers apart by its rotation rate times ~3 cm.
 No MuJoCo here.
 """
 
@@ -47,8 +48,9 @@ class FruitFilter:
 
     ``focal_px``: the (estimated) focal length [px]; ``depth_scale`` [mm per m]; ``fruit_accel`` [m/s^2];
     ``frame_period`` [s]; ``pixel_sigma`` [px]; ``depth_coeff`` [mm per m^2]; ``init_speed``: prior standard
-    deviation of the velocity at initialization [px/s or mm/s]; ``common_velocity``: output the three points' mean
-    rate (module docstring).
+    deviation of the velocity at initialization [px/s or mm/s]; ``common_velocity``: output the three points' rates
+    of one rigid translation (module docstring), through ``camera = (f_u, f_v, c_u, c_v)`` [px] (the estimated
+    fixed camera; default ``focal_px`` and the principal point at the origin: still exact for a translation).
     """
 
     def __init__(
@@ -65,8 +67,10 @@ class FruitFilter:
         adapt_s: float = 1.0,
         q_range: tuple[float, float] = (1e-2, 1e3),
         common_velocity: bool = False,
+        camera: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.common_velocity = bool(common_velocity)
+        self.camera = np.array(camera if camera is not None else (focal_px, focal_px, 0.0, 0.0), dtype=float)
         self.focal_px = float(focal_px)
         self.depth_scale = float(depth_scale)
         self.fruit_accel = float(fruit_accel)
@@ -138,8 +142,8 @@ class FruitFilter:
 
     def output(self, t: float) -> tuple[Array, Array]:
         """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture; the
-        points' mean rate with ``common_velocity``)."""
-        v = kernels.common_velocity(self.v) if self.common_velocity else self.v
+        rigid translation's rates with ``common_velocity``)."""
+        v = kernels.common_velocity(self.p, self.v, self.camera, self.depth_scale) if self.common_velocity else self.v
         return kernels.kf_position(self.p, v, t - self.t), v
 
     @property
@@ -162,8 +166,8 @@ class ImmFruitFilter:
     probabilities ``mu`` (M,) are shared by the nine coordinates and their likelihood is the product over all
     accepted coordinates. The pixel coordinates (0.2 px noise) then tell a calm fruit from a swinging one even
     where the stereo depth noise (several mm at 1 m) cannot, and the depth rate follows their verdict.
-    ``common_velocity``: the calm model gives the three points one rate, their mean (a translating rigid apple,
-    as in :class:`FruitFilter`); the swinging model keeps each point's rate (a swinging apple turns).
+    ``common_velocity``: the calm model gives the three points the rates of one rigid translation (as in
+    :class:`FruitFilter`, through ``camera``); the swinging model keeps each point's rate (a swinging apple turns).
 
     Gating (chi^2 per point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
     """
@@ -181,6 +185,7 @@ class ImmFruitFilter:
         init_speed: float = 300.0,
         stay: float = 0.98,
         common_velocity: bool = False,
+        camera: tuple[float, float, float, float] | None = None,
     ) -> None:
         if len(accels) < 2 or not 0.0 < stay < 1.0:
             raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {accels}, {stay}")
@@ -217,7 +222,7 @@ class ImmFruitFilter:
         if not self.initialized:
             self._init(z, np.arange(9))
             self.t, self.initialized = t, True
-            self._y, self._dy = kernels.imm_output(self.p, self.v, self.mu, self.common_velocity)
+            self._y, self._dy = self._output()
             return np.ones(3, dtype=bool)
         h = max(t - self.t, 0.0)  # a frame captured out of order is fused as if now
         R, _ = self._model._noise(z)
@@ -230,8 +235,12 @@ class ImmFruitFilter:
             self._init(z, np.flatnonzero(np.repeat(lost, 3)))
             self.rejected[lost] = 0
         self.t = max(t, self.t)
-        self._y, self._dy = kernels.imm_output(self.p, self.v, self.mu, self.common_velocity)
+        self._y, self._dy = self._output()
         return accept
+
+    def _output(self) -> tuple[Array, Array]:
+        f = self._model
+        return kernels.imm_output(self.p, self.v, self.mu, self.common_velocity, f.camera, f.depth_scale)
 
     def output(self, t: float) -> tuple[Array, Array]:
         """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s] at its rate."""

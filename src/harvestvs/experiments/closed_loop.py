@@ -180,18 +180,19 @@ def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Ca
     pixel_noise, depth_noise = sensor.noise
     intr = cal.fixed.intrinsics
     focal, mu, period = 0.5 * (intr.fu + intr.fv), cal.fixed.depth_scale, 1.0 / sensor.rate_hz
+    camera = (intr.fu, intr.fv, intr.u0, intr.v0)
     pixel = pixel_noise if est.pixel_sigma is None else est.pixel_sigma
     depth = depth_noise if est.depth_coeff is None else est.depth_coeff
     fruit: FruitFilter | ImmFruitFilter
     if est.fruit_model == "imm":
         fruit = ImmFruitFilter(
             focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate,
-            common_velocity=est.common_velocity,
+            common_velocity=est.common_velocity, camera=camera,
         )  # fmt: skip
     else:
         fruit = FruitFilter(
             focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s,
-            common_velocity=est.common_velocity,
+            common_velocity=est.common_velocity, camera=camera,
         )  # fmt: skip
     return PredictingEstimator(est, fruit, dt, needs_fixed=kind == "hybrid", completion=completion)
 
