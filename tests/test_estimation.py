@@ -92,7 +92,11 @@ def _rigid(t: float, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for i, P0 in enumerate(MARKERS):
         X, Y, Z = P0 + V * t
         y[3 * i : 3 * i + 3] = fu * X / Z + cu, fv * Y / Z + cv, 1000.0 * Z
-        dy[3 * i : 3 * i + 3] = (fu * V[0] * Z - fu * X * V[2]) / Z**2, (fv * V[1] * Z - fv * Y * V[2]) / Z**2, 1e3 * V[2]
+        dy[3 * i : 3 * i + 3] = (
+            (fu * V[0] * Z - fu * X * V[2]) / Z**2,
+            (fv * V[1] * Z - fv * Y * V[2]) / Z**2,
+            1e3 * V[2],
+        )
     return y, dy
 
 
