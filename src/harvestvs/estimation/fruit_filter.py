@@ -90,6 +90,8 @@ class FruitFilter:
         self.P = np.zeros((9, 2, 2))
         self.t = float("nan")
         """Time [s] the state refers to (the last capture time)."""
+        self._rate: Array | None = None
+        """The rigid translation's rates of the current state (``common_velocity``), computed on first use."""
         self.initialized = False
         self.rejected = np.zeros(3, dtype=int)
         self.last_nis = np.full(3, np.nan)
@@ -105,6 +107,7 @@ class FruitFilter:
 
     def _init(self, z: Array, idx: np.ndarray) -> None:
         R, _ = self._noise(z)
+        self._rate = None
         self.p[idx] = z[idx]
         self.v[idx] = 0.0
         self.P[idx] = 0.0
@@ -118,7 +121,7 @@ class FruitFilter:
             return
         _, S = self._noise(self.p)
         self.p = kernels.kf_predict(self.p, self.v, self.P, S * self.q_scale, h)
-        self.t = t
+        self.t, self._rate = t, None
 
     def update(self, t: float, z: Array) -> Array:
         """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
@@ -134,6 +137,7 @@ class FruitFilter:
         self.p, self.v, accept, self.last_nis = kernels.kf_update(
             z, self.p, self.v, self.P, R, self.gate, self.rejected, self._ratio, self.q_scale, beta, *self.q_range
         )
+        self._rate = None
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: start that point afresh at the measurement
             self._init(z, np.flatnonzero(np.repeat(lost, 3)))
@@ -143,8 +147,11 @@ class FruitFilter:
     def output(self, t: float) -> tuple[Array, Array]:
         """``(y_f, y_f_dot)`` (9,) predicted to time ``t`` [s] (constant velocity from the last capture; the
         rigid translation's rates with ``common_velocity``)."""
-        v = kernels.common_velocity(self.p, self.v, self.camera, self.depth_scale) if self.common_velocity else self.v
-        return kernels.kf_position(self.p, v, t - self.t), v
+        if not self.common_velocity:
+            return kernels.kf_position(self.p, self.v, t - self.t), self.v
+        if self._rate is None:  # once per state, not at every control step
+            self._rate = kernels.common_velocity(self.p, self.v, self.camera, self.depth_scale)
+        return kernels.kf_position(self.p, self._rate, t - self.t), self._rate
 
     @property
     def std(self) -> tuple[Array, Array]:
