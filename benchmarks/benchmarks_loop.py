@@ -125,7 +125,14 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     cfg = EstimatorConfig()
     filters = {
         "imm": ImmFruitFilter(
-            615.0, 1000.0, (cfg.fruit_accel, cfg.swing_accel), 1 / 30, 0.2, 4.2, common_velocity=True
+            615.0,
+            1000.0,
+            (cfg.fruit_accel, cfg.swing_level),
+            1 / 30,
+            0.2,
+            4.2,
+            common_velocity=True,
+            orders=(1, cfg.swing_order),
         ),
         "cv": FruitFilter(615.0, 1000.0, cfg.fruit_accel, 1 / 30, 0.2, 4.2, common_velocity=True),
     }

@@ -85,6 +85,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
         {"sensor.pixel_noise": 0.5},
         "series",
     ),
+    "estimator.swing_hz": ({"estimator.swing_hz": 0.0}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),

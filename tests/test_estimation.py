@@ -324,7 +324,8 @@ def test_settled_only_after_settle_s_of_valid_observations_and_again_after_a_los
 def _imm(**kw):
     from harvestvs.estimation.fruit_filter import ImmFruitFilter
 
-    return ImmFruitFilter(615.0, 1000.0, (0.1, 1.0), T, 0.2, 4.18, **kw)
+    cfg = EstimatorConfig()  # the defaults: a calm constant-velocity and a swinging constant-acceleration model
+    return ImmFruitFilter(615.0, 1000.0, (cfg.fruit_accel, cfg.swing_level), T, 0.2, 4.18, **kw)
 
 
 def _swing_errors(make, f_hz: float, seed: int = 4) -> tuple[float, float]:
@@ -411,11 +412,87 @@ def test_imm_has_no_lag_on_a_constant_velocity_target_and_gates_like_the_single_
     np.testing.assert_allclose(g.output(32 * T)[0][:3], jump[:3], atol=1e-9)
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_the_models_discretization_is_van_loans(order):
+    """``ca_predict`` against the exact discretization of the continuous model (Van Loan: ``expm`` of
+    ``[[-A, G G^T S], [0, A^T]] h``): the white-noise-acceleration model for order 1 (its acceleration held at 0),
+    the white-noise-jerk model for order 2."""
+    from scipy.linalg import expm
+
+    from harvestvs.estimation._kernels import ca_predict
+
+    h, S = 0.033, 7.0
+    A = np.diag([1.0, 1.0], 1) if order == 2 else np.diag([1.0, 0.0], 1)
+    G = np.array([0.0, 0.0, 1.0]) if order == 2 else np.array([0.0, 1.0, 0.0])
+    M = np.zeros((6, 6))
+    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A, S * np.outer(G, G), A.T
+    E = expm(M * h)
+    F = E[3:, 3:].T
+    Q = F @ E[:3, 3:]
+    if order == 1:
+        F[2, 2] = 0.0  # a constant-velocity model's acceleration is 0, not held
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=3)
+    L = rng.normal(size=(3, 3))
+    P = L @ L.T
+    x1, P1 = x.copy(), P.copy()
+    ca_predict(x1, P1, S, h, order)
+    np.testing.assert_allclose(x1, F @ x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(P1, F @ P @ F.T + Q, rtol=1e-9, atol=1e-12)
+
+
+def test_imm_has_no_lag_on_a_constant_acceleration_target_and_holds_the_acceleration_two_frames():
+    """A fruit accelerating uniformly (the swinging model's case): its position and rate are predicted without lag,
+    and past two frame periods without a frame the output rate is held (no parabola through a dropout)."""
+    acc = np.array([300.0, -150.0, 120.0] * 3)  # px/s^2, mm/s^2
+    f = _imm()
+    for k in range(120):
+        t = k * T
+        f.update(t, Y0 + V * t + 0.5 * acc * t * t)
+    assert f.mu[1] > 0.99, f.mu
+    t_k = 119 * T
+    for tau in (0.0, 0.5 * T, 2 * T):
+        y, dy = f.output(t_k + tau)
+        t = t_k + tau
+        np.testing.assert_allclose(y, Y0 + V * t + 0.5 * acc * t * t, rtol=0, atol=0.05)
+        np.testing.assert_allclose(dy, V + acc * t, rtol=0, atol=0.5)
+    _, dy_2 = f.output(t_k + 2 * T)
+    y_4, dy_4 = f.output(t_k + 4 * T)
+    np.testing.assert_allclose(dy_4, dy_2, rtol=0, atol=1e-9)  # held
+    y_2, _ = f.output(t_k + 2 * T)
+    np.testing.assert_allclose(y_4, y_2 + 2 * T * dy_2, rtol=0, atol=1e-9)  # and integrated, continuous
+    cv = _imm(orders=(1, 1))  # both constant-velocity (estimator.swing_hz = 0): a rate that lags
+    for k in range(120):
+        cv.update(k * T, Y0 + V * k * T + 0.5 * acc * (k * T) ** 2)
+    lag = np.abs(cv.output(t_k + T)[1] - (V + acc * (t_k + T)))
+    assert np.max(lag[[0, 3, 6]]) > 5.0, lag
+
+
+def test_imm_accepts_a_point_any_model_predicted():
+    """Gating on the union of the models: after 2 s of a still fruit (calm mode ~1), a point 1 px off is outside the
+    mixture's gate but inside the swinging model's, and is taken (the fruit may have started to swing); 3 px off
+    is outside both and rejected."""
+    for d, taken in ((1.0, True), (3.0, False)):
+        f = _imm()
+        for k in range(60):
+            f.update(k * T, Y0)
+        assert f.mu[0] > 0.99
+        z = Y0.copy()
+        z[0:2] += d
+        accept = f.update(60 * T, z)
+        assert f.last_nis[0] > f.gate and accept[0] == taken and accept[1:].all(), (d, f.last_nis, accept)
+
+
 def test_imm_config_errors_are_clear():
     from harvestvs.estimation.fruit_filter import ImmFruitFilter
 
     with pytest.raises(ValueError, match="two models"):
         ImmFruitFilter(615.0, 1000.0, (0.1,), T, 0.2, 4.18)
+    with pytest.raises(ValueError, match="orders"):
+        ImmFruitFilter(615.0, 1000.0, (0.1, 10.0), T, 0.2, 4.18, orders=(1, 3))
+    with pytest.raises(ValueError, match="swing_hz"):
+        EstimatorConfig(swing_hz=-1.0)
+    assert EstimatorConfig(swing_hz=0.0).swing_order == 1 and EstimatorConfig().swing_order == 2
     with pytest.raises(ValueError, match="fruit_model"):
         EstimatorConfig(fruit_model="pendulum")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"noise_adapt_s.*cv"):  # it would be silently dropped by the IMM

@@ -14,6 +14,8 @@ from harvestvs.servo._kernels import nearest
 
 __all__ = [
     "advance",
+    "ca_position",
+    "ca_predict",
     "common_velocity",
     "imm_output",
     "imm_update",
@@ -150,55 +152,96 @@ def kf_update(z, p, v, P, R, gate, rejected, ratio_state, q_scale, beta, q_lo, q
 
 
 @njit(cache=True)
-def imm_update(z, p, v, P, mu, Pi, S1, acc2, R, h, gate, rejected):
-    """One frame of the interacting multiple models with one mode probability for the fruit, in place: mixing
-    ``mu_{i|j} = Pi_ij mu_i / c_j`` (``c_j = sum_i Pi_ij mu_i``), each model predicted by ``h`` [s] with process
-    density ``acc2_j S1`` (``S1``: :func:`kf_noise` at 1 m/s^2), gating of each point on the mixture's prediction,
-    the Kalman update of the accepted points and ``mu_j ∝ c_j N(nu_j; 0, S_j)`` over all accepted coordinates.
+def ca_predict(x, P, S, h, order):
+    """One coordinate's prediction by ``h`` [s], state ``x = (p, p_dot, p_ddot)`` (3,) and ``P`` (3, 3) in place.
+    ``order`` 1: constant velocity (white-noise acceleration of density ``S``; the acceleration is held at 0),
+    ``F = [[1, h, 0], [0, 1, 0], [0, 0, 0]]``, ``Q = S [[h^3/3, h^2/2, 0], [h^2/2, h, 0], [0, 0, 0]]``;
+    ``order`` 2: constant acceleration (white-noise jerk of density ``S``), ``F = [[1, h, h^2/2], [0, 1, h],
+    [0, 0, 1]]``, ``Q = S [[h^5/20, h^4/8, h^3/6], [h^4/8, h^3/3, h^2/2], [h^3/6, h^2/2, h]]``."""
+    if order == 2:
+        f02, f12, f22 = 0.5 * h * h, h, 1.0
+        q00, q01, q02, q11, q12, q22 = h**5 / 20, h**4 / 8, h**3 / 6, h**3 / 3, h * h / 2, h
+    else:
+        f02 = f12 = f22 = 0.0
+        q00, q01, q02, q11, q12, q22 = h**3 / 3, h * h / 2, 0.0, h, 0.0, 0.0
+    # A = F P (the rows of A's upper triangle that F P F^T needs), then P <- A F^T + S Q (symmetric)
+    a00 = P[0, 0] + h * P[1, 0] + f02 * P[2, 0]
+    a01 = P[0, 1] + h * P[1, 1] + f02 * P[2, 1]
+    a02 = P[0, 2] + h * P[1, 2] + f02 * P[2, 2]
+    a11 = P[1, 1] + f12 * P[2, 1]
+    a12 = P[1, 2] + f12 * P[2, 2]
+    a22 = f22 * P[2, 2]
+    p00 = a00 + h * a01 + f02 * a02 + S * q00
+    p01 = a01 + f12 * a02 + S * q01
+    p02 = f22 * a02 + S * q02
+    p11 = a11 + f12 * a12 + S * q11
+    p12 = f22 * a12 + S * q12
+    p22 = f22 * a22 + S * q22
+    P[0, 0], P[0, 1], P[0, 2] = p00, p01, p02
+    P[1, 0], P[1, 1], P[1, 2] = p01, p11, p12
+    P[2, 0], P[2, 1], P[2, 2] = p02, p12, p22
+    x0, x1, x2 = x[0], x[1], x[2]
+    x[0] = x0 + h * x1 + f02 * x2
+    x[1] = x1 + f12 * x2
+    x[2] = f22 * x2
 
-    ``p``, ``v`` (M, 9); ``P`` (M, 9, 2, 2); ``mu`` (M,); ``rejected`` (3,) counts. Returns the accept flags (3,)
-    and the NIS (3,) of the mixture's prediction."""
-    m, n = p.shape
+
+@njit(cache=True)
+def imm_update(z, x, P, mu, Pi, S1, level2, order, R, h, gate, rejected):
+    """One frame of the interacting multiple models with one mode probability for the fruit, in place: mixing
+    ``mu_{i|j} = Pi_ij mu_i / c_j`` (``c_j = sum_i Pi_ij mu_i``), each model predicted by ``h`` [s]
+    (:func:`ca_predict` of its ``order``, process density ``level2_j S1``; ``S1``: :func:`kf_noise` at 1 m/s^2),
+    gating of each point (accepted if any model's NIS is within ``gate``), the Kalman update of the accepted points and
+    ``mu_j ∝ c_j N(nu_j; 0, S_j)`` over all accepted coordinates.
+
+    ``x`` (M, 9, 3) each model's ``(p, p_dot, p_ddot)`` per coordinate; ``P`` (M, 9, 3, 3); ``mu`` (M,); ``order``
+    (M,) 1 or 2; ``rejected`` (3,) counts. Returns the accept flags (3,) and the NIS (3,) of the mixture's
+    prediction."""
+    m, n = x.shape[0], x.shape[1]
     c = np.zeros(m)
     for j in range(m):
         for i in range(m):
             c[j] += Pi[i, j] * mu[i]
-    # mixing: moment-matched initial condition of each model
-    p0, v0, P0 = np.empty_like(p), np.empty_like(v), np.empty_like(P)
+    # mixing: moment-matched initial condition of each model, then its prediction
+    x0, P0 = np.zeros((m, n, 3)), np.zeros((m, n, 3, 3))
     for j in range(m):
         for k in range(n):
-            pm = vm = 0.0
             for i in range(m):
                 w = Pi[i, j] * mu[i] / c[j]
-                pm += w * p[i, k]
-                vm += w * v[i, k]
-            a00 = a01 = a11 = 0.0
+                for a in range(3):
+                    x0[j, k, a] += w * x[i, k, a]
             for i in range(m):
                 w = Pi[i, j] * mu[i] / c[j]
-                dp, dv = p[i, k] - pm, v[i, k] - vm
-                a00 += w * (P[i, k, 0, 0] + dp * dp)
-                a01 += w * (P[i, k, 0, 1] + dp * dv)
-                a11 += w * (P[i, k, 1, 1] + dv * dv)
-            p0[j, k], v0[j, k] = pm, vm
-            P0[j, k, 0, 0], P0[j, k, 0, 1], P0[j, k, 1, 0], P0[j, k, 1, 1] = a00, a01, a01, a11
-    # prediction of each model
+                for a in range(3):
+                    da = x[i, k, a] - x0[j, k, a]
+                    for b in range(3):
+                        P0[j, k, a, b] += w * (P[i, k, a, b] + da * (x[i, k, b] - x0[j, k, b]))
     for j in range(m):
-        p[j, :] = kf_predict(p0[j], v0[j], P0[j], acc2[j] * S1, h)
-        v[j, :] = v0[j]
-        P[j] = P0[j]
-    # gating on the mixture's prediction
+        for k in range(n):
+            ca_predict(x0[j, k], P0[j, k], level2[j] * S1[k], h, order[j])
+    x[:] = x0
+    P[:] = P0
+    # gating: a point is accepted if any model predicted it within the gate (the fruit may have just changed mode);
+    # the NIS reported is the mixture's
     nis = np.zeros(n // 3)
+    nis_j = np.zeros((m, n // 3))
     for k in range(n):
         pm = 0.0
         for j in range(m):
-            pm += c[j] * p[j, k]
+            pm += c[j] * x[j, k, 0]
+            nu_j = z[k] - x[j, k, 0]
+            nis_j[j, k // 3] += nu_j * nu_j / (P[j, k, 0, 0] + R[k])
         var = R[k]
         for j in range(m):
-            d = p[j, k] - pm
+            d = x[j, k, 0] - pm
             var += c[j] * (P[j, k, 0, 0] + d * d)
         nu = z[k] - pm
         nis[k // 3] += nu * nu / var
-    accept = nis <= gate
+    accept = np.zeros(n // 3, dtype=np.bool_)
+    for i in range(n // 3):
+        for j in range(m):
+            if nis_j[j, i] <= gate:
+                accept[i] = True
     loglik = np.zeros(m)
     used = False
     for i in range(n // 3):
@@ -209,15 +252,22 @@ def imm_update(z, p, v, P, mu, Pi, S1, acc2, R, h, gate, rejected):
         for k in range(3 * i, 3 * i + 3):
             for j in range(m):
                 S = P[j, k, 0, 0] + R[k]
-                nu = z[k] - p[j, k]
+                nu = z[k] - x[j, k, 0]
                 loglik[j] += -0.5 * (nu * nu / S + np.log(S))
-                k0, k1 = P[j, k, 0, 0] / S, P[j, k, 1, 0] / S
-                p[j, k] += k0 * nu
-                v[j, k] += k1 * nu
-                p00, p01, p11 = P[j, k, 0, 0], P[j, k, 0, 1], P[j, k, 1, 1]
-                P[j, k, 0, 0] = (1 - k0) * p00
-                P[j, k, 0, 1] = P[j, k, 1, 0] = (1 - k0) * p01
-                P[j, k, 1, 1] = p11 - k1 * p01
+                g0, g1, g2 = P[j, k, 0, 0] / S, P[j, k, 1, 0] / S, P[j, k, 2, 0] / S  # K = P H^T / S, H = (1, 0, 0)
+                x[j, k, 0] += g0 * nu
+                x[j, k, 1] += g1 * nu
+                x[j, k, 2] += g2 * nu
+                r0, r1, r2 = P[j, k, 0, 0], P[j, k, 0, 1], P[j, k, 0, 2]  # P <- (I - K H) P = P - K P[0, :]
+                P[j, k, 0, 0] -= g0 * r0
+                P[j, k, 0, 1] -= g0 * r1
+                P[j, k, 0, 2] -= g0 * r2
+                P[j, k, 1, 0] -= g1 * r0
+                P[j, k, 1, 1] -= g1 * r1
+                P[j, k, 1, 2] -= g1 * r2
+                P[j, k, 2, 0] -= g2 * r0
+                P[j, k, 2, 1] -= g2 * r1
+                P[j, k, 2, 2] -= g2 * r2
     if used:
         top = loglik.max()
         total = 0.0
@@ -232,14 +282,32 @@ def imm_update(z, p, v, P, mu, Pi, S1, acc2, R, h, gate, rejected):
 
 
 @njit(cache=True)
-def imm_output(p, v, mu, common_first, cam, depth_scale):
-    """The mixture's position and rate (9,) each: ``sum_j mu_j p_j``, ``sum_j mu_j v_j`` with the first (calm)
-    model's rate replaced by its rigid translation's (:func:`common_velocity`) if ``common_first``."""
-    m, n = p.shape
-    y, dy = np.zeros(n), np.zeros(n)
+def imm_output(x, mu, common_first, cam, depth_scale):
+    """The mixture's position, rate and acceleration (9,) each: ``sum_j mu_j x_j`` with the first (calm) model's
+    rate replaced by its rigid translation's (:func:`common_velocity`) if ``common_first``."""
+    m, n = x.shape[0], x.shape[1]
+    y, dy, ddy = np.zeros(n), np.zeros(n), np.zeros(n)
     for j in range(m):
-        vj = common_velocity(p[j], v[j], cam, depth_scale) if (common_first and j == 0) else v[j]
+        vj = x[j, :, 1].copy()
+        if common_first and j == 0:
+            vj = common_velocity(x[j, :, 0].copy(), vj, cam, depth_scale)
         for k in range(n):
-            y[k] += mu[j] * p[j, k]
+            y[k] += mu[j] * x[j, k, 0]
             dy[k] += mu[j] * vj[k]
-    return y, dy
+            ddy[k] += mu[j] * x[j, k, 2]
+    return y, dy, ddy
+
+
+@njit(cache=True)
+def ca_position(y, dy, ddy, tau, tau_max):
+    """``(y + tau dy + ddy (s tau - s^2 / 2), dy + s ddy)`` with ``s = min(tau, tau_max)``: the constant-acceleration
+    prediction by ``tau`` [s], its acceleration held for at most ``tau_max`` (continuous in ``tau``)."""
+    s = min(tau, tau_max)
+    if s < 0.0:
+        s = 0.0
+    n = y.shape[0]
+    p, v = np.empty(n), np.empty(n)
+    for k in range(n):
+        p[k] = y[k] + tau * dy[k] + ddy[k] * (s * tau - 0.5 * s * s)
+        v[k] = dy[k] + s * ddy[k]
+    return p, v

@@ -27,6 +27,7 @@ no fruit term). No MuJoCo here.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -50,15 +51,19 @@ class EstimatorConfig:
     """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
     with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
     fruit_model: Literal["cv", "imm"] = "imm"
-    """Fruit filter: ``imm`` a calm (``fruit_accel``) and a swinging (``swing_accel``) constant-velocity model mixed
-    by how well each predicts, with one mode for the whole fruit (:class:`ImmFruitFilter`): follows a swing at 1 Hz
-    and keeps the stereo depth noise out of a calm fruit's rate; ``cv`` the calm model alone (docs/DECISIONS.md,
-    "One fruit filter for fast swings and stereo noise")."""
+    """Fruit filter: ``imm`` a calm constant-velocity model (``fruit_accel``) and a swinging constant-acceleration one
+    (``swing_accel``, ``swing_hz``) mixed by how well each predicts, with one mode for the whole fruit
+    (:class:`ImmFruitFilter`): follows a swing at 1 Hz and keeps the stereo depth noise out of a calm fruit's rate;
+    ``cv`` the calm model alone (docs/DECISIONS.md, "One fruit filter for fast swings and stereo noise")."""
     fruit_accel: float = bounded(0.1, gt=0, le=100)
     """Typical acceleration of the fruit [m/s^2] (process noise of the fruit filter; a 5 cm swing at 1 Hz
     peaks at 2 m/s^2)."""
     swing_accel: float = bounded(3.0, gt=0, le=100)
     """Typical acceleration of a swinging fruit [m/s^2] (the second model of ``fruit_model = "imm"``)."""
+    swing_hz: float = bounded(1.0, ge=0, le=20)
+    """Typical frequency of that swing [Hz]: the swinging model is a constant-acceleration one with a typical jerk
+    ``2 pi swing_hz swing_accel`` [m/s^3]; 0: a constant-velocity one with a typical acceleration ``swing_accel``
+    (the default until 2026-12-16)."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
     """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
@@ -87,6 +92,16 @@ class EstimatorConfig:
     """Fill a marker one camera lost but the other saw, through the estimated calibration
     (:class:`~harvestvs.estimation.completion.MarkerCompletion`; only rendered frames lose single markers).
     Off by default (the tracking results are without it); a harvest turns it on."""
+
+    @property
+    def swing_order(self) -> int:
+        """The swinging model's order: 2 (constant acceleration) or 1 (constant velocity, ``swing_hz = 0``)."""
+        return 2 if self.swing_hz > 0 else 1
+
+    @property
+    def swing_level(self) -> float:
+        """The swinging model's typical jerk [m/s^3] (order 2) or acceleration [m/s^2] (order 1)."""
+        return 2 * math.pi * self.swing_hz * self.swing_accel if self.swing_hz > 0 else self.swing_accel
 
     def __post_init__(self) -> None:
         if self.kind not in ("predict", "zoh"):

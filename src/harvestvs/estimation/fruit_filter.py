@@ -164,10 +164,15 @@ class ImmFruitFilter:
 
     A fruit on its stem is still, drifts with the base, or swings at 0.2-2 Hz: accelerations from ~0.05 to
     ~2 m/s^2. One constant-velocity model tuned for the calm case lags a swing; one tuned for the swing passes
-    stereo depth noise into ``y_f_dot``. The IMM runs one constant-velocity model per typical acceleration
-    (``accels`` [m/s^2], the first the calm one) and weighs them by how well each predicted the last frames
-    (Bar-Shalom's IMM: mixing with the Markov matrix ``stay`` on the diagonal, model-conditioned Kalman updates,
-    mode probabilities from the innovation likelihoods, the estimate their mixture; :func:`kernels.imm_update`).
+    stereo depth noise into ``y_f_dot``. The IMM runs one model per kind of motion and weighs them by how well each
+    predicted the last frames (Bar-Shalom's IMM: mixing with the Markov matrix ``stay`` on the diagonal,
+    model-conditioned Kalman updates, mode probabilities from the innovation likelihoods, the estimate their
+    mixture; :func:`kernels.imm_update`). Model ``j`` is of ``orders[j]``: 1 a constant-velocity model with
+    ``levels[j]`` its typical acceleration [m/s^2], 2 a constant-acceleration model with ``levels[j]`` its typical
+    jerk [m/s^3] (a 5 cm swing at 1 Hz: 2 m/s^2, 12 m/s^3); the first model is the calm one. Default: a calm
+    constant-velocity model and a swinging constant-acceleration one — a constant-velocity model of a swing lags
+    its rate by about half a frame and its acceleration by a whole swing, which a 1 kHz controller between 30 Hz
+    frames feels as a rate that jumps at every frame.
 
     **One mode for the fruit.** Whether the fruit swings is a property of the apple, not of a coordinate: the mode
     probabilities ``mu`` (M,) are shared by the nine coordinates and their likelihood is the product over all
@@ -176,6 +181,8 @@ class ImmFruitFilter:
     ``common_velocity``: the calm model gives the three points the rates of one rigid translation (as in
     :class:`FruitFilter`, through ``camera``); the swinging model keeps each point's rate (a swinging apple turns).
 
+    **Output** at ``t = t_k + tau``: the mixture's ``y + tau y_dot + tau^2/2 y_ddot`` and ``y_dot + tau y_ddot``,
+    the acceleration held for at most two frame periods (a dropped frame does not extrapolate a parabola).
     Gating (chi^2 per point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
     """
 
@@ -183,45 +190,64 @@ class ImmFruitFilter:
         self,
         focal_px: float,
         depth_scale: float,
-        accels: tuple[float, ...],
+        levels: tuple[float, ...],
         frame_period: float,
         pixel_sigma: float,
         depth_coeff: float,
         gate: float = CHI2_3DOF_999,
         reacquire_after: int = 3,
         init_speed: float = 300.0,
-        stay: float = 0.98,
+        stay: float = 0.999,
         common_velocity: bool = False,
         camera: tuple[float, float, float, float] | None = None,
+        orders: tuple[int, ...] | None = None,
     ) -> None:
-        if len(accels) < 2 or not 0.0 < stay < 1.0:
-            raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {accels}, {stay}")
+        m = len(levels)
+        order = (1,) + (2,) * (m - 1) if orders is None else tuple(int(o) for o in orders)
+        if m < 2 or not 0.0 < stay < 1.0:
+            raise ValueError(f"an IMM needs at least two models and 0 < stay < 1, got {levels}, {stay}")
+        if len(order) != m or any(o not in (1, 2) for o in order):
+            raise ValueError(
+                f"orders must give 1 (constant velocity) or 2 (constant acceleration) per model, got {orders}"
+            )
         self.common_velocity = bool(common_velocity)
         self._model = FruitFilter(
-            focal_px, depth_scale, 1.0, frame_period, pixel_sigma, depth_coeff, init_speed=init_speed
-        )
-        """Noise model (at 1 m/s^2) and initialization of one point; its own state is unused."""
-        m = len(accels)
-        self.acc2 = np.asarray(accels, dtype=float) ** 2
+            focal_px, depth_scale, 1.0, frame_period, pixel_sigma, depth_coeff, init_speed=init_speed,
+            camera=camera,
+        )  # fmt: skip
+        """Noise model (at 1 m/s^2 or m/s^3) and camera; its own state is unused."""
+        self.order = np.asarray(order, dtype=np.int64)
+        self.level2 = np.asarray(levels, dtype=float) ** 2
         self.Pi = np.full((m, m), (1.0 - stay) / (m - 1))
         np.fill_diagonal(self.Pi, stay)
         self.mu = np.full(m, 1.0 / m)
         """Mode probabilities of the fruit (M,): calm first."""
-        self.p, self.v, self.P = np.zeros((m, 9)), np.zeros((m, 9)), np.zeros((m, 9, 2, 2))
+        self.x, self.P = np.zeros((m, 9, 3)), np.zeros((m, 9, 3, 3))
+        """Each model's ``(p, p_dot, p_ddot)`` per coordinate (M, 9, 3) and their covariances (M, 9, 3, 3)."""
         self.gate = float(gate)
         self.reacquire_after = int(reacquire_after)
+        self.init_speed = float(init_speed)
+        self.hold_accel_s = 2.0 * float(frame_period)
+        """The output's acceleration is held for at most this long after a frame [s]."""
         self.rejected = np.zeros(3, dtype=int)
         self.last_nis = np.full(3, np.nan)
         self.initialized = False
         self.t = float("nan")
-        self._y, self._dy = np.zeros(9), np.zeros(9)
+        self._y, self._dy, self._ddy = np.zeros(9), np.zeros(9), np.zeros(9)
 
     def _init(self, z: Array, idx: np.ndarray) -> None:
-        """Every model starts the coordinates ``idx`` afresh at the measurement ``z``."""
-        f = self._model
-        f.P[:] = 0.0
-        f._init(z, idx)
-        self.p[:, idx], self.v[:, idx], self.P[:, idx] = z[idx], 0.0, f.P[idx]
+        """Every model starts the coordinates ``idx`` afresh at the measurement ``z``: at rest, the position's
+        variance the measurement's, the velocity's ``init_speed^2``, no acceleration (a constant-acceleration
+        model's acceleration learns from the next frames: its variance is the one a second of its jerk gives)."""
+        R, S1 = self._model._noise(z)
+        self.x[:, idx] = 0.0
+        self.x[:, idx, 0] = z[idx]
+        self.P[:, idx] = 0.0
+        self.P[:, idx, 0, 0] = R[idx]
+        self.P[:, idx, 1, 1] = self.init_speed**2
+        period = self._model.frame_period
+        for j in np.flatnonzero(self.order == 2):
+            self.P[j, idx, 2, 2] = self.level2[j] * S1[idx] / period
 
     def update(self, t: float, z: Array) -> Array:
         """Fuse the measurement ``z`` (9,) captured at ``t`` [s]; returns the per-point accept flags (3,)."""
@@ -229,35 +255,35 @@ class ImmFruitFilter:
         if not self.initialized:
             self._init(z, np.arange(9))
             self.t, self.initialized = t, True
-            self._y, self._dy = self._output()
+            self._y, self._dy, self._ddy = self._output()
             return np.ones(3, dtype=bool)
         h = max(t - self.t, 0.0)  # a frame captured out of order is fused as if now
         R, _ = self._model._noise(z)
         _, S1 = self._model._noise(self._y)
         accept, self.last_nis = kernels.imm_update(
-            z, self.p, self.v, self.P, self.mu, self.Pi, S1, self.acc2, R, h, self.gate, self.rejected
+            z, self.x, self.P, self.mu, self.Pi, S1, self.level2, self.order, R, h, self.gate, self.rejected
         )
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: every model starts that point afresh
             self._init(z, np.flatnonzero(np.repeat(lost, 3)))
             self.rejected[lost] = 0
         self.t = max(t, self.t)
-        self._y, self._dy = self._output()
+        self._y, self._dy, self._ddy = self._output()
         return accept
 
-    def _output(self) -> tuple[Array, Array]:
+    def _output(self) -> tuple[Array, Array, Array]:
         f = self._model
-        return kernels.imm_output(self.p, self.v, self.mu, self.common_velocity, f.camera, f.depth_scale)
+        return kernels.imm_output(self.x, self.mu, self.common_velocity, f.camera, f.depth_scale)
 
     def output(self, t: float) -> tuple[Array, Array]:
-        """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s] at its rate."""
-        return kernels.kf_position(self._y, self._dy, t - self.t), self._dy
+        """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s] (class docstring, "Output")."""
+        return kernels.ca_position(self._y, self._dy, self._ddy, t - self.t, self.hold_accel_s)
 
     @property
     def std(self) -> tuple[Array, Array]:
         """Standard deviations of position and velocity (9,) each, of the mixture at the filter's time."""
         w = self.mu[:, None]
-        dp, dv = self.p - self._y, self.v - np.sum(w * self.v, axis=0)
+        dp, dv = self.x[:, :, 0] - self._y, self.x[:, :, 1] - np.sum(w * self.x[:, :, 1], axis=0)
         var_p = np.sum(w * (self.P[:, :, 0, 0] + dp * dp), axis=0)
         var_v = np.sum(w * (self.P[:, :, 1, 1] + dv * dv), axis=0)
         return np.sqrt(var_p), np.sqrt(var_v)

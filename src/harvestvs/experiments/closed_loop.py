@@ -186,8 +186,8 @@ def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Ca
     fruit: FruitFilter | ImmFruitFilter
     if est.fruit_model == "imm":
         fruit = ImmFruitFilter(
-            focal, mu, (est.fruit_accel, est.swing_accel), period, pixel, depth, gate=est.gate,
-            common_velocity=est.common_velocity, camera=camera,
+            focal, mu, (est.fruit_accel, est.swing_level), period, pixel, depth, gate=est.gate,
+            common_velocity=est.common_velocity, camera=camera, orders=(1, est.swing_order),
         )  # fmt: skip
     else:
         fruit = FruitFilter(
