@@ -60,10 +60,12 @@ class EstimatorConfig:
     peaks at 2 m/s^2)."""
     swing_accel: float = bounded(3.0, gt=0, le=100)
     """Typical acceleration of a swinging fruit [m/s^2] (the second model of ``fruit_model = "imm"``)."""
-    swing_hz: float = bounded(1.0, ge=0, le=20)
+    swing_hz: float = bounded(2.0, ge=0, le=20)
     """Typical frequency of that swing [Hz]: the swinging model is a constant-acceleration one with a typical jerk
-    ``2 pi swing_hz swing_accel`` [m/s^3]; 0: a constant-velocity one with a typical acceleration ``swing_accel``
-    (the default until 2026-12-16)."""
+    ``2 pi swing_hz swing_accel`` [m/s^3] (default 38 m/s^3). 2 Hz is an apple's own pendulum frequency on a 5-10 cm
+    stem, ``sqrt(g / L) / 2 pi`` = 1.6-2.2 Hz, which it rings at when its stem is shaken, whatever moves the stem;
+    1 Hz lost 1 of 70 seeds of a 1 Hz circle, 0.7 Hz was worse (docs/DECISIONS.md). 0: a constant-velocity
+    swinging model with a typical acceleration ``swing_accel`` (the default until 2026-12-15)."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
     """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
