@@ -183,7 +183,9 @@ class ImmFruitFilter:
 
     **Output** at ``t = t_k + tau``: the mixture's ``y + tau y_dot + tau^2/2 y_ddot`` and ``y_dot + tau y_ddot``,
     the acceleration held for at most two frame periods (a dropped frame does not extrapolate a parabola).
-    Gating (chi^2 per point on the mixture's prediction) and re-acquisition as in :class:`FruitFilter`.
+    Gating: chi^2 per point, a point accepted if any model predicted it within the gate (a fruit that has just
+    started to swing is the swinging model's before the mixture knows it; ``last_nis`` is the mixture's);
+    re-acquisition as in :class:`FruitFilter`.
     """
 
     def __init__(
@@ -226,7 +228,6 @@ class ImmFruitFilter:
         """Each model's ``(p, p_dot, p_ddot)`` per coordinate (M, 9, 3) and their covariances (M, 9, 3, 3)."""
         self.gate = float(gate)
         self.reacquire_after = int(reacquire_after)
-        self.init_speed = float(init_speed)
         self.hold_accel_s = 2.0 * float(frame_period)
         """The output's acceleration is held for at most this long after a frame [s]."""
         self.rejected = np.zeros(3, dtype=int)
@@ -244,7 +245,7 @@ class ImmFruitFilter:
         self.x[:, idx, 0] = z[idx]
         self.P[:, idx] = 0.0
         self.P[:, idx, 0, 0] = R[idx]
-        self.P[:, idx, 1, 1] = self.init_speed**2
+        self.P[:, idx, 1, 1] = self._model.init_speed**2
         period = self._model.frame_period
         for j in np.flatnonzero(self.order == 2):
             self.P[j, idx, 2, 2] = self.level2[j] * S1[idx] / period
