@@ -356,3 +356,30 @@ def test_a_logged_truth_projects_later_to_what_the_sensor_saw_then(small):
     np.testing.assert_array_equal(later[0], then[0])
     np.testing.assert_array_equal(later[1], then[1])
     assert later[2] == then[2]
+
+
+def test_the_first_image_is_the_first_look_with_all_three_markers():
+    """A lost frame or a depth hole in the first look is noise (the RealSense preset: 5 of seeds 0-149): the run
+    starts from the next complete look; only when none of ``START_LOOKS`` is complete is the target out of view."""
+    from harvestvs.experiments.closed_loop import START_LOOKS, first_look
+
+    class Looks:
+        def __init__(self, looks):
+            self.looks, self.n = list(looks), 0
+
+        def snapshot(self, data):
+            self.n += 1
+            return self.looks.pop(0), None
+
+    y = np.arange(9.0)
+    s = Looks([None, None, y, None])
+    assert first_look(s, None) is y and s.n == 3  # type: ignore[arg-type]
+    s = Looks([None] * (START_LOOKS + 5))
+    assert first_look(s, None) is None and s.n == START_LOOKS  # type: ignore[arg-type]
+    # a camera that loses a marker's depth in a third of its looks still starts every one of these runs
+    holes = SensorConfig(depth_holes=0.3)
+    for seed in range(4):
+        run = run_closed_loop(RunConfig(duration=0.3, steady_from=0.1, seed=seed, sensor=holes))
+        assert run.metrics["sim_time_s"] > 0.29
+    with pytest.raises(ValueError, match=f"in none of {START_LOOKS} looks"):
+        run_closed_loop(RunConfig(duration=0.3, steady_from=0.1, sensor=SensorConfig(depth_holes=0.99)))

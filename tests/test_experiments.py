@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from harvestvs import cli
-from harvestvs.experiments import batch, closed_loop
+from harvestvs.experiments import batch, closed_loop, rundir
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.config import ConfigError, apply_overrides, dump_toml, from_dict, read_toml, to_dict
 from harvestvs.experiments.sweep import SweepSpec, run_sweep
@@ -241,3 +241,80 @@ def test_a_nested_table_keeps_its_parents_defaults():
     h = from_dict(HarvestConfig, apply_overrides({}, ["scene.detach_force=30", "gains.lam=2.5"]))
     assert h.scene.detach_force == 30.0 and h.scene.n_trees == harvest_scene().n_trees
     assert h.gains.lam == 2.5 and h.gains.K1 == HarvestConfig().gains.K1
+
+
+def _stand_in(job, out):
+    """A stand-in run for the batch's failure channel: job "b" raises deep inside, the others finish."""
+    if job.name == "b":
+        raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
+    rundir.write_json(out / "metrics.json", {"job": job.name})
+    return {"job": job.name}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failed_run_does_not_stop_the_batch_and_says_why(tmp_path, monkeypatch, workers):
+    monkeypatch.setattr(batch, "_execute", _stand_in)  # forked pool workers inherit it
+    jobs = [batch.Job(n, RunConfig()) for n in ("a", "b", "c")]
+    done, failed = [], []
+    with pytest.raises(batch.BatchFailed) as err:
+        batch.run_jobs(jobs, tmp_path, workers=workers, on_done=lambda n, m: done.append(n),
+                       on_failed=lambda n, why: failed.append((n, why)))  # fmt: skip
+    assert err.value.results == {"a": {"job": "a"}, "c": {"job": "c"}} and sorted(done) == ["a", "c"]
+    assert set(err.value.failures) == {"b"} and err.value.failures["b"].startswith("ValueError: the eye-in-hand")
+    assert failed == [("b", err.value.failures["b"])]
+    assert "1 of 3 runs failed" in str(err.value) and str(tmp_path / "b" / batch.ERROR_FILE) in str(err.value)
+    text = (tmp_path / "b" / batch.ERROR_FILE).read_text()
+    assert text.startswith(err.value.failures["b"] + "\n\n") and "Traceback" in text and "_stand_in" in text
+    assert not (tmp_path / "b" / "metrics.json").exists()
+    # a rerun retries only the failed run; once it succeeds its error.txt is gone
+    monkeypatch.setattr(batch, "_execute", lambda job, out: {"job": job.name, "retried": True})
+    assert batch.run_jobs(jobs, tmp_path, workers=workers) == {
+        "a": {"job": "a"}, "b": {"job": "b", "retried": True}, "c": {"job": "c"},
+    }  # fmt: skip
+    assert not (tmp_path / "b" / batch.ERROR_FILE).exists()
+
+
+def test_a_sweep_lists_a_failed_trial_with_its_reason(tmp_path, monkeypatch):
+    def trial(job, out):
+        if job.config.seed == 1:
+            raise RuntimeError("boom")
+        return {"steady_rms_px": 1.0, "stable": True}
+
+    monkeypatch.setattr(batch, "_execute", trial)
+    spec = SweepSpec(grid={"seed": [0, 1, 2]})
+    with pytest.raises(batch.BatchFailed) as err:
+        run_sweep(_base(), spec, tmp_path / "sw", workers=1)
+    assert len(err.value.results) == 2 and list(err.value.failures.values()) == ["RuntimeError: boom"]
+    with open(tmp_path / "sw" / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["seed"] for r in rows] == ["0", "1", "2"]
+    assert [r["error"] for r in rows] == ["", "RuntimeError: boom", ""]
+    assert [r["steady_rms_px"] for r in rows] == ["1.0", "", "1.0"]
+
+
+@pytest.mark.slow
+def test_reproduce_with_a_failing_run_summarizes_the_others_and_retries_it(tmp_path, monkeypatch, capsys):
+    real = closed_loop.run_closed_loop
+
+    def failing(cfg, *a, **k):
+        if cfg.seed == 1 and cfg.controller == "hybrid" and cfg.motion.kind == "circle":
+            raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
+        return real(cfg, *a, **k)
+
+    monkeypatch.setattr(batch, "run_closed_loop", failing)
+    cfg = _tiny_toml(tmp_path, "[reproduce]\nseeds = 2\nworkers = 1\n")
+    out = tmp_path / "rep"
+    assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == cli.EXIT_FAILED_RUNS
+    err = capsys.readouterr().err
+    assert "1 of 8 runs failed" in err and "circle_hybrid_s1: ValueError: the eye-in-hand camera" in err
+    rows = {(r["motion"], r["controller"]): r for r in json.loads((out / "summary.json").read_text())}
+    assert rows["circle", "hybrid"]["seeds"] == 1 and rows["circle", "hybrid"]["seeds_planned"] == 2
+    assert all(r["seeds"] == 2 for k, r in rows.items() if k != ("circle", "hybrid"))
+    md = (out / "summary.md").read_text()
+    assert "Partial: 7 of 8" in md and "- circle_hybrid_s1: ValueError" in md
+    assert (out / "figures" / "circle_trajectories.png").is_file()  # seed 0 of both controllers finished
+    assert (out / "runs" / "circle_hybrid_s1" / batch.ERROR_FILE).is_file()
+    ran = []
+    monkeypatch.setattr(batch, "run_closed_loop", lambda cfg, *a, **k: ran.append(cfg.seed) or real(cfg, *a, **k))
+    assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert ran == [1] and "Failed" not in (out / "summary.md").read_text()

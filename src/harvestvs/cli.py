@@ -25,6 +25,8 @@ import harvestvs
 
 log = logging.getLogger("harvestvs")
 
+EXIT_FAILED_RUNS = 1
+"""Some runs of a batch failed (each has ``error.txt``); the others finished and are summarized."""
 EXIT_USAGE = 2
 """Bad input: a config key, a flag, a path. One line on stderr."""
 EXIT_RENDER = 3
@@ -299,13 +301,28 @@ def _interrupted(what: str, done: int, out: Path) -> int:
     return EXIT_INTERRUPTED
 
 
+def _failed(what: str, err: Any) -> int:
+    """A batch whose runs partly failed: one line per failed run (at most 10), then where the rest is."""
+    lines = [f"harvestvs {what}: {len(err.failures)} of {len(err.results) + len(err.failures)} runs failed:"]
+    items = sorted(err.failures.items())
+    lines += [f"  {name}: {why}" for name, why in items[:10]]
+    if len(items) > 10:
+        lines.append(f"  ... and {len(items) - 10} more")
+    lines.append(
+        f"  reasons and tracebacks in {err.root}/NAME/error.txt; the finished runs are summarized; "
+        "the same command retries the failed ones"
+    )
+    print("\n".join(lines), file=sys.stderr)
+    return EXIT_FAILED_RUNS
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Both motions x both controllers x N seeds, figures, summary.json and summary.md."""
     import dataclasses
 
     from tqdm import tqdm
 
-    from harvestvs.experiments.batch import BatchInterrupted
+    from harvestvs.experiments.batch import BatchFailed, BatchInterrupted
     from harvestvs.experiments.closed_loop import RunConfig
     from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
     from harvestvs.experiments.reproduce import ReproduceConfig, markdown_table, reproduce
@@ -337,10 +354,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             bar.update(1)
 
         try:
-            rows = reproduce(rep_cfg, out, on_done=done)
+            rows = reproduce(rep_cfg, out, on_done=done, on_failed=lambda name, why: bar.update(1))
         except BatchInterrupted as stop:
             bar.close()
             return _interrupted("reproduce", len(stop.results), out)
+        except BatchFailed as err:
+            bar.close()
+            print((out / "summary.md").read_text())
+            return _failed("reproduce", err)
     print(markdown_table(rows))
     print(f"wrote {out}/summary.json, summary.md, figures/ and runs/")
     return 0
@@ -349,7 +370,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from harvestvs.experiments.batch import BatchInterrupted
+    from harvestvs.experiments.batch import BatchFailed, BatchInterrupted
     from harvestvs.experiments.config import ConfigError, read_toml
     from harvestvs.experiments.sweep import SweepSpec, parse_grid, parse_ranges, run_sweep
 
@@ -371,10 +392,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with tqdm(total=len(trials), desc="sweep", unit="trial", disable=args.quiet) as bar:
         try:
             rows = run_sweep(base, spec, Path(args.out), where, args.backend, args.address, args.workers,
-                             on_done=lambda n, m: bar.update(1))  # fmt: skip
+                             on_done=lambda n, m: bar.update(1), on_failed=lambda n, why: bar.update(1))  # fmt: skip
         except BatchInterrupted as stop:
             bar.close()
             return _interrupted("sweep", len(stop.results), Path(args.out))
+        except BatchFailed as err:
+            bar.close()
+            print(f"{len(err.results)} finished and {len(err.failures)} failed trials in {args.out}/results.csv")
+            return _failed("sweep", err)
     print(f"{len(rows)} trials in {args.out}/results.csv")
     return 0
 

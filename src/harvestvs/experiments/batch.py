@@ -4,6 +4,11 @@ resumable.
 A run whose ``metrics.json`` exists is finished and is not run again; ``metrics.json`` is
 written last and atomically, so an interrupted run simply runs again.
 
+A run that raises (a scene whose target starts out of view, a bug) does not stop the others: its directory gets
+``error.txt`` (the reason, then the traceback), the batch goes on, and at the end :class:`BatchFailed` carries
+the finished results and the reasons, so the caller writes its summary of what finished and says which failed.
+A rerun retries the failed runs (they have no ``metrics.json``).
+
 Interruption: Ctrl-C (SIGINT to the process group) reaches only the parent; workers ignore it. The
 parent terminates the workers (in-flight runs are discarded, queued ones never start) and raises
 :class:`BatchInterrupted` with what finished, so the caller can write a partial summary. Workers
@@ -14,11 +19,13 @@ from __future__ import annotations
 
 import ctypes
 import json
+import logging
 import multiprocessing as mp
 import os
 import signal
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,14 +34,48 @@ from typing import Any
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
 from harvestvs.experiments.harvest import HarvestConfig
 from harvestvs.experiments.rundir import locked, prepare, write_config, write_result
+from harvestvs.io import atomic_write_bytes
+
+log = logging.getLogger(__name__)
 
 OnDone = Callable[[str, dict[str, Any]], None]
+OnFailed = Callable[[str, str], None]
+ERROR_FILE = "error.txt"
+"""Written into a run directory whose run raised: the one-line reason, a blank line, the traceback."""
 
 
 @dataclass(frozen=True)
 class Job:
     name: str
     config: RunConfig | HarvestConfig
+
+
+@dataclass(frozen=True)
+class RunFailure:
+    """What a worker returns for a job that raised: the one-line reason (the traceback is in ``error.txt``)."""
+
+    error: str
+
+
+class BatchFailed(RuntimeError):
+    """Every job ran but some raised: ``results`` holds the metrics of the finished ones, ``failures`` the
+    one-line reason of each failed one by job name, ``root`` where their run directories (with ``error.txt``) are."""
+
+    def __init__(self, results: dict[str, dict[str, Any]], failures: dict[str, str], root: Path) -> None:
+        first = next(iter(failures))
+        more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+        super().__init__(
+            f"{len(failures)} of {len(results) + len(failures)} runs failed; {first}: {failures[first]}{more}; "
+            f"see {Path(root) / first / ERROR_FILE}. The others finished and are summarized; a rerun retries the failed"
+        )
+        self.results = results
+        self.failures = failures
+        self.root = Path(root)
+
+
+def one_line(err: BaseException) -> str:
+    """``Type: message`` on one line."""
+    return " ".join(f"{type(err).__name__}: {err}".split())
 
 
 class BatchInterrupted(KeyboardInterrupt):
@@ -45,26 +86,37 @@ class BatchInterrupted(KeyboardInterrupt):
         self.results = results
 
 
-def _run_one(job: Job, root: str) -> tuple[str, dict[str, Any]]:
+def _run_one(job: Job, root: str) -> tuple[str, dict[str, Any] | RunFailure]:
+    """Run ``job`` in ``root/<name>``: its metrics, or a :class:`RunFailure` (and ``error.txt``) if it raised."""
     import harvestvs  # noqa: F401  (GL backend choice in the worker)
 
     with locked(Path(root) / job.name) as out:
         prepare(out)
-        if isinstance(job.config, HarvestConfig):  # a harvest episode's run directory (harvest_dir.py)
-            from harvestvs.experiments import harvest_dir
-            from harvestvs.experiments.harvest import run_harvest
-
-            harvest_dir.write_config(out, job.config, None)
-            episode = run_harvest(job.config)
-            harvest_dir.write_result(out, episode)
-            return job.name, episode.metrics
-        write_config(out, job.config)
-        result = run_closed_loop(job.config)
-        write_result(out, result)
-    return job.name, result.metrics
+        (out / ERROR_FILE).unlink(missing_ok=True)
+        try:
+            return job.name, _execute(job, out)
+        except Exception as err:  # one failed run must not take the batch with it
+            reason = one_line(err)
+            atomic_write_bytes(out / ERROR_FILE, f"{reason}\n\n{traceback.format_exc()}".encode())
+            return job.name, RunFailure(reason)
 
 
-def _run_star(args: tuple[Job, str]) -> tuple[str, dict[str, Any]]:
+def _execute(job: Job, out: Path) -> dict[str, Any]:
+    if isinstance(job.config, HarvestConfig):  # a harvest episode's run directory (harvest_dir.py)
+        from harvestvs.experiments import harvest_dir
+        from harvestvs.experiments.harvest import run_harvest
+
+        harvest_dir.write_config(out, job.config, None)
+        episode = run_harvest(job.config)
+        harvest_dir.write_result(out, episode)
+        return episode.metrics
+    write_config(out, job.config)
+    result = run_closed_loop(job.config)
+    write_result(out, result)
+    return result.metrics
+
+
+def _run_star(args: tuple[Job, str]) -> tuple[str, dict[str, Any] | RunFailure]:
     return _run_one(*args)
 
 
@@ -107,10 +159,13 @@ def run_jobs(
     root: Path,
     workers: int | None = None,
     on_done: OnDone | None = None,
+    on_failed: OnFailed | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every job not finished yet under ``root``; returns metrics by job name (finished ones included).
 
-    Raises :class:`BatchInterrupted` (with the finished results) on Ctrl-C.
+    ``on_done(name, metrics)`` after each finished run, ``on_failed(name, reason)`` after each failed one.
+    Raises :class:`BatchInterrupted` (with the finished results) on Ctrl-C, and :class:`BatchFailed` after the
+    last job when some raised.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -126,10 +181,18 @@ def run_jobs(
             todo.append(job)
     n = workers or min(len(todo), os.cpu_count() or 1) or 1
 
-    def record(name: str, metrics: dict[str, Any]) -> None:
-        results[name] = metrics
+    failures: dict[str, str] = {}
+
+    def record(name: str, outcome: dict[str, Any] | RunFailure) -> None:
+        if isinstance(outcome, RunFailure):
+            failures[name] = outcome.error
+            log.warning("run %s failed: %s (%s)", name, outcome.error, root / name / ERROR_FILE)
+            if on_failed:
+                on_failed(name, outcome.error)
+            return
+        results[name] = outcome
         if on_done:
-            on_done(name, metrics)
+            on_done(name, outcome)
 
     if n <= 1 or len(todo) <= 1:
         try:
@@ -137,7 +200,7 @@ def run_jobs(
                 record(*_run_one(job, str(root)))
         except KeyboardInterrupt:
             raise BatchInterrupted(results) from None
-        return results
+        return _outcome(results, failures, root)
     pool = mp.get_context().Pool(processes=min(n, len(todo)), initializer=_init_worker, initargs=(os.getpid(),))
     try:
         for name, metrics in pool.imap_unordered(_run_star, [(job, str(root)) for job in todo]):
@@ -156,4 +219,10 @@ def run_jobs(
         raise
     finally:
         pool.join()
+    return _outcome(results, failures, root)
+
+
+def _outcome(results: dict[str, dict[str, Any]], failures: dict[str, str], root: Path) -> dict[str, dict[str, Any]]:
+    if failures:
+        raise BatchFailed(results, failures, root)
     return results

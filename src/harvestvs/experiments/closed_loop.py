@@ -214,6 +214,21 @@ def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[T
     return TabulatedTrajectory.sample(traj, cfg.gains.dt, cfg.duration), approach_end
 
 
+START_LOOKS = 10
+"""Looks the eye-in-hand camera takes at the start, while the arm holds, for a first image of all three markers:
+a real camera's frame may be lost or have a depth hole on a marker (the RealSense preset: 5 of seeds 0-149 in the
+first look), a lab takes the next frame; in none of 10 the markers are not in view."""
+
+
+def first_look(sensor: FeatureSensor, data: mujoco.MjData, looks: int = START_LOOKS) -> Array | None:
+    """The first of up to ``looks`` noisy eye-in-hand images with all three markers (9,), or None."""
+    for _ in range(looks):
+        y0, _ = sensor.snapshot(data)
+        if y0 is not None:
+            return y0
+    return None
+
+
 def build(cfg: RunConfig) -> Rig:
     """Build the orchard, the controller from perturbed estimates, the sensor, the estimator and the desired image."""
     orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
@@ -231,10 +246,13 @@ def build(cfg: RunConfig) -> Rig:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
         ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
     sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
-    y0, _ = sensor.snapshot(data)
+    y0 = first_look(sensor, data)
     if y0 is None:
         sensor.close()
-        raise ValueError("the eye-in-hand camera does not see the target's three markers at the start")
+        raise ValueError(
+            f"the eye-in-hand camera does not see the target's three markers at the start (in none of {START_LOOKS} "
+            "looks: out of view or hidden behind leaves; set scene.arm_q0 or scene.approach_distance, or pick another scene seed)"
+        )
     _, yf_true, _ = sensor.true_projection(data)  # a set-up check of the scene's geometry (not the robot's loop)
     if kind == "hybrid" and not np.all(sensor.fixed.in_image(yf_true.reshape(3, 3))):
         sensor.close()

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from harvestvs.experiments.batch import BatchInterrupted, Job, run_jobs
+from harvestvs.experiments.batch import ERROR_FILE, BatchFailed, BatchInterrupted, Job, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.plots import comparison_figures
 from harvestvs.experiments.results import SUMMARY, aggregate, summary_columns
@@ -92,36 +92,54 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_summary(cfg: ReproduceConfig, out: Path, results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """``summary.json`` and ``summary.md`` of what finished (partial when runs are missing)."""
+def write_summary(
+    cfg: ReproduceConfig, out: Path, results: dict[str, dict[str, Any]], failures: dict[str, str] | None = None
+) -> list[dict[str, Any]]:
+    """``summary.json`` and ``summary.md`` of what finished (partial when runs are missing; ``failures``, the reason
+    of each run that raised by name, listed in ``summary.md``)."""
     rows = summarize(cfg, results)
     write_json(out / "summary.json", rows)
     done, planned = sum(r["seeds"] for r in rows), sum(r["seeds_planned"] for r in rows)
     note = (
         "" if done == planned else f"\nPartial: {done} of {planned} runs finished; rerun the same command to resume.\n"
     )
+    if failures:
+        note += f"\nFailed ({len(failures)}; reasons and tracebacks in runs/NAME/{ERROR_FILE}):\n\n"
+        note += "".join(f"- {name}: {why}\n" for name, why in sorted(failures.items()))
     atomic_write_bytes(out / "summary.md", (markdown_table(rows) + note).encode())
     return rows
 
 
 def reproduce(
-    cfg: ReproduceConfig, out: Path, on_done: Callable[[str, dict[str, Any]], None] | None = None
+    cfg: ReproduceConfig,
+    out: Path,
+    on_done: Callable[[str, dict[str, Any]], None] | None = None,
+    on_failed: Callable[[str, str], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or resume) every job, then write figures, ``summary.json`` and ``summary.md``.
 
-    On Ctrl-C the summary of the finished runs is written before :class:`BatchInterrupted` propagates.
+    On Ctrl-C the summary of the finished runs is written before :class:`BatchInterrupted` propagates; when runs
+    failed, figures and summary of the others are written before :class:`BatchFailed` propagates.
     """
     out = Path(out)
     with locked(out):
+        failed: BatchFailed | None = None
         try:
-            results = run_jobs(cfg.jobs(), out / "runs", workers=cfg.workers or None, on_done=on_done)
+            results = run_jobs(
+                cfg.jobs(), out / "runs", workers=cfg.workers or None, on_done=on_done, on_failed=on_failed
+            )
         except BatchInterrupted as stop:
             write_summary(cfg, out, stop.results)
             raise
+        except BatchFailed as err:
+            results, failed = err.results, err
         s0 = cfg.first_seed
         for motion in cfg.motions:
-            if "hybrid" in cfg.controllers and "reference" in cfg.controllers:
-                prop = load_series(out / "runs" / f"{motion}_hybrid_s{s0}")
-                ref = load_series(out / "runs" / f"{motion}_reference_s{s0}")
+            names = (f"{motion}_hybrid_s{s0}", f"{motion}_reference_s{s0}")
+            if all(n in results for n in names):  # both controllers asked for and finished
+                prop, ref = (load_series(out / "runs" / n) for n in names)
                 comparison_figures(prop, ref, motion, out / "figures")
-        return write_summary(cfg, out, results)
+        rows = write_summary(cfg, out, results, failed.failures if failed else None)
+        if failed is not None:
+            raise failed
+        return rows

@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from harvestvs.experiments.batch import BatchInterrupted, Job, finished, run_jobs
+from harvestvs.experiments.batch import BatchFailed, BatchInterrupted, Job, RunFailure, finished, run_jobs
 from harvestvs.experiments.closed_loop import RunConfig
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
 from harvestvs.experiments.harvest import HARVEST_METRICS, HarvestConfig, is_harvest
@@ -165,15 +165,23 @@ def trial_config(base: dict[str, Any], trial: Trial, where: str) -> RunConfig | 
     return from_dict(cls, apply_overrides(base, sets), f"{where} (trial {trial.index}: {trial.overrides})")
 
 
-def _rows(trials: list[Trial], results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def _rows(
+    trials: list[Trial], results: dict[str, dict[str, Any]], failures: dict[str, str] | None = None
+) -> list[dict[str, Any]]:
+    """One row per finished trial (its overrides and metrics) and per failed one (its overrides and ``error``,
+    the one-line reason; no metrics), in trial order; unfinished trials have none."""
     rows = []
+    failures = failures or {}
     for tr in trials:
         m = results.get(tr.name)
-        if m is None:
+        if m is None and tr.name not in failures:
             continue
         row: dict[str, Any] = {"trial": tr.index, "name": tr.name}
         row.update(tr.overrides)
-        row.update({k: m.get(k) for k in (HARVEST_METRICS if "apples_harvested" in m else METRIC_COLUMNS)})
+        if m is None:
+            row["error"] = failures[tr.name]
+        else:
+            row.update({k: m.get(k) for k in (HARVEST_METRICS if "apples_harvested" in m else METRIC_COLUMNS)})
         rows.append(row)
     return rows
 
@@ -229,6 +237,7 @@ def _run_ray(
     address: str | None,
     on_done: Callable[[str, dict[str, Any]], None] | None,
     earlier: dict[str, dict[str, Any]] | None = None,
+    on_failed: Callable[[str, str], None] | None = None,
 ) -> dict[str, dict[str, Any]]:
     try:
         import ray
@@ -246,19 +255,27 @@ def _run_ray(
         remote = ray.remote(_run_one)
         pending = {remote.remote(job, str(root)): job.name for job in jobs}
         results: dict[str, dict[str, Any]] = {}
+        failures: dict[str, str] = {}
         try:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    name, metrics = ray.get(ref)
+                    name, outcome = ray.get(ref)
                     pending.pop(ref)
-                    results[name] = metrics
+                    if isinstance(outcome, RunFailure):
+                        failures[name] = outcome.error
+                        if on_failed:
+                            on_failed(name, outcome.error)
+                        continue
+                    results[name] = outcome
                     if on_done:
-                        on_done(name, metrics)
+                        on_done(name, outcome)
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise BatchInterrupted({**(earlier or {}), **results}) from None
+        if failures:
+            raise BatchFailed({**(earlier or {}), **results}, failures, root)
         return results
     finally:
         if started:
@@ -274,10 +291,12 @@ def run_sweep(
     address: str | None = None,
     workers: int | None = None,
     on_done: Callable[[str, dict[str, Any]], None] | None = None,
+    on_failed: Callable[[str, str], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every unfinished trial, then aggregate all finished ones into the results table.
 
-    On Ctrl-C the table of the finished trials is written before :class:`BatchInterrupted` propagates.
+    On Ctrl-C the table of the finished trials is written before :class:`BatchInterrupted` propagates; when
+    trials failed, the table (their rows with ``error``) is written before :class:`BatchFailed` propagates.
     """
     out = Path(out)
     if backend not in ("local", "ray"):
@@ -296,7 +315,7 @@ def run_sweep(
         root = out / "trials"
         try:
             if backend == "local":
-                results = run_jobs(jobs, root, workers=workers, on_done=on_done)
+                results = run_jobs(jobs, root, workers=workers, on_done=on_done, on_failed=on_failed)
             else:
                 results = {}
                 todo = []
@@ -307,9 +326,12 @@ def run_sweep(
                     else:
                         todo.append(job)
                 root.mkdir(parents=True, exist_ok=True)
-                results.update(_run_ray(todo, root, address, on_done, results))
+                results.update(_run_ray(todo, root, address, on_done, results, on_failed))
         except BatchInterrupted as stop:
             write_table(_rows(trials, stop.results), out)
+            raise
+        except BatchFailed as failed:
+            write_table(_rows(trials, failed.results, failed.failures), out)
             raise
         rows = _rows(trials, results)
         write_table(rows, out)
