@@ -119,22 +119,20 @@ def _estimator_times(fruit: Any, quick: bool) -> tuple[float, float]:
 def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     """The estimator between camera and controller: per control step between frames, and at a frame, with the
     default two-model fruit filter (``imm``) and with the one-model one (``cv``)."""
-    from harvestvs.estimation.estimator import EstimatorConfig
-    from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
+    import dataclasses
 
-    cfg = EstimatorConfig()
+    from harvestvs.camera import Intrinsics, RGBDCamera
+    from harvestvs.estimation.estimator import EstimatorConfig
+    from harvestvs.experiments.closed_loop import fruit_filter_for
+    from harvestvs.sim.sensors import MM_PER_M, SensorConfig
+
+    # the filters of a RealSense-preset run (its noise, common velocity) on a nominal fixed camera
+    sensor, camera = SensorConfig(preset="realsense_d435"), RGBDCamera(Intrinsics(), MM_PER_M)
     filters = {
-        "imm": ImmFruitFilter(
-            615.0,
-            1000.0,
-            (cfg.fruit_accel, cfg.swing_level),
-            1 / 30,
-            0.2,
-            4.2,
-            common_velocity=True,
-            orders=(1, cfg.swing_order),
-        ),
-        "cv": FruitFilter(615.0, 1000.0, cfg.fruit_accel, 1 / 30, 0.2, 4.2, common_velocity=True),
+        name: fruit_filter_for(
+            dataclasses.replace(EstimatorConfig(), fruit_model=name, common_velocity=True), sensor, camera
+        )
+        for name in ("imm", "cv")
     }
     for name, fruit in filters.items():
         t_between, t_frame = _estimator_times(fruit, quick)
