@@ -123,14 +123,17 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
 
     from harvestvs.camera import Intrinsics, RGBDCamera
     from harvestvs.estimation.estimator import EstimatorConfig
-    from harvestvs.experiments.closed_loop import fruit_filter_for
+    from harvestvs.estimation.factory import fruit_filter_for
     from harvestvs.sim.sensors import MM_PER_M, SensorConfig
 
     # the filters of a RealSense-preset run (its noise, common velocity) on a nominal fixed camera
     sensor, camera = SensorConfig(preset="realsense_d435"), RGBDCamera(Intrinsics(), MM_PER_M)
     filters = {
         name: fruit_filter_for(
-            dataclasses.replace(EstimatorConfig(), fruit_model=name, common_velocity=True), sensor, camera
+            dataclasses.replace(EstimatorConfig(), fruit_model=name, common_velocity=True),
+            camera,
+            sensor.rate_hz,
+            *sensor.noise,
         )
         for name in ("imm", "cv")
     }

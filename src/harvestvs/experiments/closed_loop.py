@@ -19,9 +19,8 @@ import mujoco
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
-from harvestvs.estimation.completion import MarkerCompletion
-from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
-from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
+from harvestvs.estimation.estimator import Estimator, EstimatorConfig
+from harvestvs.estimation.factory import make_estimator as build_estimator
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
 from harvestvs.servo._kernels import all_finite
@@ -173,33 +172,12 @@ def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
 
 
 def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Calibration, kind: str) -> Estimator:
-    """:func:`make_estimator` from its parts: estimator and sensor configs, control period ``dt`` [s]."""
-    completion = MarkerCompletion(cal.eih, cal.fixed, cal.params) if est.complete_markers else None
-    if est.kind == "zoh":
-        return ZohEstimator(sensor.dyf_tau, est.settle_s, dt, est.history_s, completion)
-    return PredictingEstimator(est, fruit_filter_for(est, sensor, cal.fixed), dt, needs_fixed=kind == "hybrid",
-                               completion=completion)  # fmt: skip
-
-
-def fruit_filter_for(est: EstimatorConfig, sensor: SensorConfig, fixed: RGBDCamera) -> FruitFilter | ImmFruitFilter:
-    """The fixed camera's fruit filter of ``est`` (``fruit_model``), tuned from the estimated fixed camera ``fixed``
-    (focal length, principal point, depth scale) and the sensor's noise and frame rate (``est.pixel_sigma`` and
-    ``est.depth_coeff`` override the sensor's noise where set)."""
-    pixel_noise, depth_noise = sensor.noise
-    intr = fixed.intrinsics
-    focal, mu, period = 0.5 * (intr.fu + intr.fv), fixed.depth_scale, 1.0 / sensor.rate_hz
-    camera = (intr.fu, intr.fv, intr.u0, intr.v0)
-    pixel = pixel_noise if est.pixel_sigma is None else est.pixel_sigma
-    depth = depth_noise if est.depth_coeff is None else est.depth_coeff
-    if est.fruit_model == "imm":
-        return ImmFruitFilter(
-            focal, mu, (est.fruit_accel, est.swing_level), period, pixel, depth, gate=est.gate,
-            common_velocity=est.common_velocity, camera=camera, orders=(1, est.swing_order),
-        )  # fmt: skip
-    return FruitFilter(
-        focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s,
-        common_velocity=est.common_velocity, camera=camera,
-    )  # fmt: skip
+    """:func:`make_estimator` from its parts: estimator and sensor configs, control period ``dt`` [s] (the
+    sensor's frame rate and the noise of the features it delivers, ``SensorConfig.noise``)."""
+    pixel_sigma, depth_coeff = sensor.noise
+    return build_estimator(
+        est, cal, dt, sensor.rate_hz, pixel_sigma, depth_coeff, needs_fixed=kind == "hybrid", dyf_tau=sensor.dyf_tau
+    )
 
 
 def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[TabulatedTrajectory, float | None]:

@@ -1,0 +1,49 @@
+"""The controller side drives an arm without MuJoCo: no module of it imports MuJoCo, and
+``examples/drive_your_arm.py`` (a rigid UR5 and pinhole cameras standing in for a lab's arm and detector) servos."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "drive_your_arm.py"
+CONTROLLER_SIDE = (
+    "harvestvs.camera", "harvestvs.transforms", "harvestvs.robot.kinematics", "harvestvs.robot.dynamics",
+    "harvestvs.robot.fast", "harvestvs.servo.controller", "harvestvs.servo.estimates", "harvestvs.servo.trajectories",
+    "harvestvs.estimation.estimator", "harvestvs.estimation.factory", "harvestvs.estimation.completion",
+    "harvestvs.perception.pipeline", "harvestvs.harvest.agent", "harvestvs.harvest.planner",
+)  # fmt: skip
+
+
+def test_the_controller_side_never_imports_mujoco():
+    code = f"import sys\nfor m in {CONTROLLER_SIDE!r}: __import__(m)\nprint(sorted(k for k in sys.modules if k.startswith('mujoco')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("drive_your_arm", EXAMPLE)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_example_servos_a_rigid_arm_and_beats_the_reference():
+    ex = _example()
+    hybrid, reference = (ex.run(8.0, seed=11, controller=c) for c in ("hybrid", "reference"))
+    assert hybrid["steps"] == reference["steps"] == 8000  # nothing diverged
+    assert hybrid["rms_px"] < 3.0 and hybrid["last_second_px"] < 3.0
+    assert reference["rms_px"] > 2.0 * hybrid["rms_px"]
+    assert hybrid["peak_torque_nm"] < 150.0  # the UR5's shoulder limit
+
+
+def test_the_example_runs_as_a_script_without_mujoco():
+    out = subprocess.run([sys.executable, str(EXAMPLE), "--duration", "4"], capture_output=True, text=True,
+                         timeout=300, check=True)  # fmt: skip
+    assert "hybrid: true image error" in out.stdout and "MuJoCo imported: no" in out.stdout
+    bad = subprocess.run([sys.executable, str(EXAMPLE), "--duration", "1"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "at least 4 s" in bad.stderr
