@@ -29,7 +29,7 @@ def _check_camera(rate_hz: float, pixel_sigma: float, depth_coeff: float) -> Non
     ):
         if not ok or v != v or v == float("inf"):
             raise FieldError(
-                "estimator camera", key, f"must be finite and {'> 0' if key == 'rate_hz' else '>= 0'}, got {v}"
+                "fruit_filter_for", key, f"must be finite and {'> 0' if key == 'rate_hz' else '>= 0'}, got {v}"
             )
 
 
