@@ -383,3 +383,15 @@ def test_the_first_image_is_the_first_look_with_all_three_markers():
         assert run.metrics["sim_time_s"] > 0.29
     with pytest.raises(ValueError, match=f"in none of {START_LOOKS} looks"):
         run_closed_loop(RunConfig(duration=0.3, steady_from=0.1, sensor=SensorConfig(depth_holes=0.99)))
+
+
+@pytest.mark.slow
+def test_the_innovation_option_keeps_a_fast_swing_seen_with_latency():
+    """A 1 Hz swing with one frame of latency: the tracking-error image laws drift theta_k until the apple is lost
+    (0 of 10 stable on seeds 0-9, README "Known limitations"); stepped on the estimator's innovation
+    (``gains.image_error = "innovation"``) they keep it near the oracle (6.3 against 6.2 px on seeds 0-9)."""
+    gains = dataclasses.replace(RunConfig().gains, image_error="innovation")
+    cfg = RunConfig(duration=12.0, steady_from=5.0, seed=13, gains=gains, motion=MotionConfig(frequency=1.0),
+                    sensor=SensorConfig(latency_frames=1))  # fmt: skip
+    m = run_closed_loop(cfg).metrics
+    assert m["stable"] and m["steady_rms_px"] < 12.0, m["steady_rms_px"]

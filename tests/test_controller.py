@@ -255,6 +255,45 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
     np.testing.assert_allclose(ctrl.theta_m.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12)
 
 
+@pytest.mark.parametrize("fused", [True, False])
+def test_the_innovation_option_steps_the_laws_on_the_estimators_innovation(rng, fused):
+    """image_error="innovation": a frame steps theta_k / theta_m exactly as the tracking law but with
+    ``innovation_gain * Measurement.innovation`` for ``y_c - y_d(t_c)``; a frame without one does not step."""
+    from harvestvs.robot.fast import FastKinematics
+    from harvestvs.servo import parameterization as par
+    from harvestvs.servo.controller import Measurement
+
+    setup, ctrl, y, y_f = _frames_setup(rng, image_error="innovation", innovation_gain=2.0)
+    ctrl.fused = fused
+    dt = ctrl.cfg.dt
+    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
+    ref = TrajectorySample(y + 3.0, np.zeros(9), np.zeros(9))
+    inn = np.tile([0.7, -0.4, 1.5], 3)
+    frames = {
+        20: Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9), None),  # starts the clock
+        53: Measurement(0.043, q_c, dq_c, y + 1.0, y_f, np.zeros(9), None),  # no innovation: no step
+        86: Measurement(0.076, q_c, dq_c, y + 1.0, y_f, np.zeros(9), inn),
+    }
+    th_k0 = th_m0 = None
+    for k in range(90):
+        if k == 86:
+            assert ctrl.frames_used == 0
+            th_k0, th_m0 = ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy()
+        ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), ref)
+    assert ctrl.frames_used == 1 and th_k0 is not None and th_m0 is not None
+    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
+    dk, dm = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * (2.0 * inn))
+    h = (0.076 - 0.043) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
+    p, pm = ctrl.theta_k, ctrl.theta_m
+    np.testing.assert_allclose(p.theta, np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pm.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12, atol=1e-15)
+    assert not np.allclose(p.theta, th_k0)
+    with pytest.raises(ValueError, match='innovation needs adapt_on = "frames"'):
+        ControllerConfig(image_error="innovation", adapt_on="steps")
+    with pytest.raises(ValueError, match="image_error must be tracking or innovation"):
+        ControllerConfig(image_error="innov")  # type: ignore[arg-type]
+
+
 def test_frames_law_waits_for_settling_and_skips_gaps(rng):
     from harvestvs.servo.controller import Measurement
 

@@ -498,3 +498,28 @@ def test_imm_config_errors_are_clear():
     with pytest.raises(ValueError, match=r"noise_adapt_s.*cv"):  # it would be silently dropped by the IMM
         EstimatorConfig(noise_adapt_s=1.0)
     assert EstimatorConfig(fruit_model="cv", noise_adapt_s=1.0).noise_adapt_s == 1.0
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.066])
+def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(latency):
+    """``Measurement.innovation``: None on the first frame; then the carried-forward frame minus the prediction. With
+    the controller's rate off by ``delta`` the prediction drifts ``delta`` per second, so each frame's innovation
+    is ``-delta`` times the time between captures, the same for any latency (latency compensation)."""
+    est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
+    delta = np.linspace(-30.0, 30.0, 9)  # px/s (and mm/s) the controller's image rate is off
+    innovations = []
+    for k in range(400):
+        t = k * DT
+        frame = None
+        if k >= 70 and (k - 70) % 33 == 0:
+            tc = t - latency
+            frame = _frame(tc, t, Y0 + V * tc)
+        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V + delta)
+        if obs.measurement is not None:
+            innovations.append(obs.measurement.innovation)
+    assert innovations[0] is None and len(innovations) == 10
+    for inn in innovations[1:]:
+        np.testing.assert_allclose(inn, -delta * 33 * DT, atol=1e-9)
+    zoh = ZohEstimator(0.05, 0.0, DT, 0.5)
+    m = zoh.update(0.0, np.zeros(6), np.zeros(6), _frame(0.0, 0.0, Y0), None).measurement
+    assert m is not None and m.innovation is None

@@ -281,8 +281,9 @@ class PredictingEstimator:
             assert frame.y is not None
             i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
             carried = frame.y + (self._I - self._hist.I[i_c])
+            innovation = None
             if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
-                self.innovation = carried - self.y_hat
+                innovation = self.innovation = carried - self.y_hat
                 self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
             else:
                 self.y_hat = carried  # first frame, or re-acquired after a loss
@@ -291,5 +292,5 @@ class PredictingEstimator:
                 yf_c, dyf_c = self.fruit.output(frame.t_capture)
             else:
                 yf_c, dyf_c = None, None
-            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c)
+            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c, innovation)
         return measurement

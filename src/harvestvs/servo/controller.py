@@ -52,7 +52,9 @@ from harvestvs.validation import FieldError, bounded, check_fields
 class Measurement(NamedTuple):
     """One eye-in-hand frame as the image laws use it: features ``y`` (9,) [px, px, mm] measured at capture
     time ``t`` [s], the joint state ``q`` [rad], ``dq`` [rad/s] (6,) at that time, and the fixed camera's
-    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use)."""
+    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use). ``innovation`` (9,): how far the
+    estimator's prediction was off, the measurement carried forward to now minus the prediction of now
+    (``~ y(t_c) - y_hat(t_c)``; None without a prediction to compare, e.g. the first frame after a loss)."""
 
     t: float
     q: Array
@@ -60,6 +62,7 @@ class Measurement(NamedTuple):
     y: Array
     y_f: Array | None = None
     dy_f: Array | None = None
+    innovation: Array | None = None
 
 
 class Observation(NamedTuple):
@@ -148,6 +151,14 @@ class ControllerConfig:
     image at every control step (the paper's continuous law; under sensor noise the prediction's errors
     correlate with the arm's own motion and drift the estimates, see docs/DECISIONS.md). A measured
     observation (``predicted`` False) drives them at every step either way."""
+    image_error: Literal["tracking", "innovation"] = "tracking"
+    """The error that steps the image laws on a frame (``adapt_on = "frames"``): ``tracking`` the frame's
+    ``y(t_c) - y_d(t_c)`` (the paper's law); ``innovation`` ``innovation_gain`` times the estimator's innovation
+    (``Measurement.innovation``: measurement minus prediction at the same time, so the camera's latency does
+    not bias it; an option, docs/DECISIONS.md "Fast fruit with latency"). The dead-zone still reads the tracking
+    error; a frame without an innovation does not step the laws."""
+    innovation_gain: float = bounded(1.0, gt=0, le=100)
+    """Scale of the innovation when ``image_error = "innovation"`` (1: the innovation as measured)."""
     normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
     """Normalized gradient for the image laws: their step is divided by ``1 + (||q_dot|| / normalize_speed)^2``
     [rad/s], so a jolt of the arm (a large regressor) cannot throw the estimates (``inf``: the plain law)."""
@@ -173,6 +184,16 @@ class ControllerConfig:
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
         if self.adapt_on not in ("frames", "steps"):
             raise FieldError("ControllerConfig", "adapt_on", f"must be frames or steps, got {self.adapt_on!r}")
+        if self.image_error not in ("tracking", "innovation"):
+            raise FieldError(
+                "ControllerConfig", "image_error", f"must be tracking or innovation, got {self.image_error!r}"
+            )
+        if self.image_error == "innovation" and self.adapt_on != "frames":
+            raise FieldError(
+                "ControllerConfig",
+                "image_error",
+                'innovation needs adapt_on = "frames" (an innovation comes with a frame)',
+            )
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
                 raise FieldError(
@@ -318,6 +339,10 @@ class _ServoBase:
         e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
         if kernels.pixel_sq(e_c) <= 6.0 * cfg.deadzone_px**2:
             return None
+        if cfg.image_error == "innovation":  # measurement minus prediction, both at the same time
+            if m.innovation is None or not _finite9(m.innovation):
+                return None
+            e_c = cfg.innovation_gain * np.asarray(m.innovation, float)
         return e_c, (m.t - prev) / self._norm(np.asarray(m.dq, float))
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
