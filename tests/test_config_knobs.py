@@ -102,7 +102,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "series"),  # above these runs' errors: no image steps
     "gains.adapt_on": ({"gains.adapt_on": "steps"}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.image_error": ({"gains.image_error": "innovation"}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.image_error": ({"gains.image_error": "both"}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.innovation_gain": (
         {"gains.innovation_gain": 5.0},
         {"gains.deadzone_px": 0.0, "gains.image_error": "innovation"},

@@ -290,8 +290,44 @@ def test_the_innovation_option_steps_the_laws_on_the_estimators_innovation(rng, 
     assert not np.allclose(p.theta, th_k0)
     with pytest.raises(ValueError, match='innovation needs adapt_on = "frames"'):
         ControllerConfig(image_error="innovation", adapt_on="steps")
-    with pytest.raises(ValueError, match="image_error must be tracking or innovation"):
+    with pytest.raises(ValueError, match="image_error must be tracking, innovation or both"):
         ControllerConfig(image_error="innov")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match='both needs adapt_on = "frames"'):
+        ControllerConfig(image_error="both", adapt_on="steps")
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_both_steps_the_laws_on_the_tracking_error_plus_the_innovation(rng, fused):
+    """image_error="both": ``e = (y_c - y_d(t_c)) + innovation_gain * innovation``; a frame without an innovation
+    steps on the tracking error alone."""
+    from harvestvs.robot.fast import FastKinematics
+    from harvestvs.servo import parameterization as par
+    from harvestvs.servo.controller import Measurement
+
+    setup, ctrl, y, y_f = _frames_setup(rng, image_error="both", innovation_gain=2.0)
+    ctrl.fused = fused
+    dt = ctrl.cfg.dt
+    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
+    refs = {k: TrajectorySample(y + 3.0 + 0.1 * k, np.zeros(9), np.zeros(9)) for k in range(90)}
+    inn = np.tile([0.7, -0.4, 1.5], 3)
+    frames = {
+        20: Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9), None),  # starts the clock
+        53: Measurement(0.043, q_c, dq_c, y + 1.0, y_f, np.zeros(9), None),  # tracking error alone
+        86: Measurement(0.076, q_c, dq_c, y + 1.0, y_f, np.zeros(9), inn),
+    }
+    th_k0 = None
+    for k in range(90):
+        if k == 86:
+            assert ctrl.frames_used == 1
+            th_k0 = ctrl.theta_k.theta.copy()
+        ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), refs[k])
+    assert ctrl.frames_used == 2 and th_k0 is not None
+    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
+    e = (y + 1.0 - refs[76].y) + 2.0 * inn  # y_d at the capture time 0.076 s = step 76
+    dk, _ = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * e)
+    h = (0.076 - 0.043) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
+    p = ctrl.theta_k
+    np.testing.assert_allclose(p.theta, np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi), rtol=1e-12, atol=1e-15)
 
 
 def test_frames_law_waits_for_settling_and_skips_gaps(rng):

@@ -151,14 +151,15 @@ class ControllerConfig:
     image at every control step (the paper's continuous law; under sensor noise the prediction's errors
     correlate with the arm's own motion and drift the estimates, see docs/DECISIONS.md). A measured
     observation (``predicted`` False) drives them at every step either way."""
-    image_error: Literal["tracking", "innovation"] = "tracking"
+    image_error: Literal["tracking", "innovation", "both"] = "tracking"
     """The error that steps the image laws on a frame (``adapt_on = "frames"``): ``tracking`` the frame's
     ``y(t_c) - y_d(t_c)`` (the paper's law); ``innovation`` ``innovation_gain`` times the estimator's innovation
     (``Measurement.innovation``: measurement minus prediction at the same time, so the camera's latency does
-    not bias it; an option, docs/DECISIONS.md "Fast fruit with latency"). The dead-zone still reads the tracking
-    error; a frame without an innovation does not step the laws."""
+    not bias it; a frame without one does not step the laws); ``both`` their sum (a frame without an innovation
+    steps on the tracking error). The dead-zone reads the tracking error. Options, docs/DECISIONS.md "Fast fruit
+    with latency": ``innovation`` keeps a fast swing seen with latency, ``both`` (gain 2) is better on slow fruit."""
     innovation_gain: float = bounded(1.0, gt=0, le=100)
-    """Scale of the innovation when ``image_error = "innovation"`` (1: the innovation as measured)."""
+    """Scale of the innovation when ``image_error`` is ``innovation`` or ``both`` (1: the innovation as measured)."""
     normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
     """Normalized gradient for the image laws: their step is divided by ``1 + (||q_dot|| / normalize_speed)^2``
     [rad/s], so a jolt of the arm (a large regressor) cannot throw the estimates (``inf``: the plain law)."""
@@ -184,15 +185,15 @@ class ControllerConfig:
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
         if self.adapt_on not in ("frames", "steps"):
             raise FieldError("ControllerConfig", "adapt_on", f"must be frames or steps, got {self.adapt_on!r}")
-        if self.image_error not in ("tracking", "innovation"):
+        if self.image_error not in ("tracking", "innovation", "both"):
             raise FieldError(
-                "ControllerConfig", "image_error", f"must be tracking or innovation, got {self.image_error!r}"
+                "ControllerConfig", "image_error", f"must be tracking, innovation or both, got {self.image_error!r}"
             )
-        if self.image_error == "innovation" and self.adapt_on != "frames":
+        if self.image_error != "tracking" and self.adapt_on != "frames":
             raise FieldError(
                 "ControllerConfig",
                 "image_error",
-                'innovation needs adapt_on = "frames" (an innovation comes with a frame)',
+                f'{self.image_error} needs adapt_on = "frames" (an innovation comes with a frame)',
             )
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
@@ -339,10 +340,12 @@ class _ServoBase:
         e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
         if kernels.pixel_sq(e_c) <= 6.0 * cfg.deadzone_px**2:
             return None
-        if cfg.image_error == "innovation":  # measurement minus prediction, both at the same time
-            if m.innovation is None or not _finite9(m.innovation):
+        if cfg.image_error != "tracking":  # measurement minus prediction, both at the same time
+            if m.innovation is not None and _finite9(m.innovation):
+                inn = cfg.innovation_gain * np.asarray(m.innovation, float)
+                e_c = inn if cfg.image_error == "innovation" else e_c + inn
+            elif cfg.image_error == "innovation":
                 return None
-            e_c = cfg.innovation_gain * np.asarray(m.innovation, float)
         return e_c, (m.t - prev) / self._norm(np.asarray(m.dq, float))
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
