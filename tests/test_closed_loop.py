@@ -155,6 +155,12 @@ def test_run_config_errors_are_clear():
         RunConfig(seed=-3)
     with pytest.raises(ValueError, match="duration"):
         dataclasses.replace(RunConfig(), duration=-1.0)
+    from harvestvs.estimation.estimator import EstimatorConfig
+
+    for mode in ("innovation", "both"):  # the zoh estimator makes no prediction: no innovation to step on
+        with pytest.raises(ValueError, match=f"'{mode}' needs estimator.kind = \"predict\""):
+            RunConfig(gains=dataclasses.replace(RunConfig().gains, image_error=mode),
+                      estimator=EstimatorConfig(kind="zoh"))  # fmt: skip
 
 
 def test_realsense_preset_numbers_and_overrides():

@@ -110,6 +110,13 @@ class RunConfig:
                 f"must be before the end of the run (duration {self.duration:g} s), got {self.steady_from:g}; "
                 "set it too (e.g. --set steady_from=0.5)",
             )
+        if self.gains.image_error != "tracking" and self.estimator.kind != "predict":
+            raise FieldError(
+                "RunConfig",
+                "gains.image_error",
+                f'{self.gains.image_error!r} needs estimator.kind = "predict" (the zoh estimator makes no prediction '
+                "to compare a frame with, so there is no innovation)",
+            )
         if self.log_every * self.gains.dt > self.duration:
             raise FieldError(
                 "RunConfig", "log_every", f"logs less than one sample in {self.duration:g} s, got {self.log_every}"

@@ -329,7 +329,8 @@ class _ServoBase:
     def _frame_gate(self, m: Measurement, adapt: bool) -> tuple[Array, float] | None:
         """Whether a frame steps the image laws: valid, its desired image remembered, ``adapt``, within
         ``max_frame_gap_s`` of the previous frame (whose time it notes) and above the dead-zone. Returns its error
-        ``e_c = y(t_c) - y_d(t_c)`` and the step [s] (time since the previous frame over the speed normalization)."""
+        ``e_c = y(t_c) - y_d(t_c)`` (with ``image_error``: the innovation instead, or added) and the step [s] (time
+        since the previous frame over the speed normalization)."""
         cfg = self.cfg
         if not self._measurement_ok(m):
             return None
