@@ -13,6 +13,8 @@ same way, from an :class:`~harvestvs.estimation.estimator.EstimatorConfig`, the 
 
 from __future__ import annotations
 
+import math
+
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
@@ -22,15 +24,13 @@ from harvestvs.validation import FieldError
 
 
 def _check_camera(rate_hz: float, pixel_sigma: float, depth_coeff: float) -> None:
-    for key, v, ok in (
-        ("rate_hz", rate_hz, rate_hz > 0),
-        ("pixel_sigma", pixel_sigma, pixel_sigma >= 0),
-        ("depth_coeff", depth_coeff, depth_coeff >= 0),
+    for key, v, lo in (
+        ("rate_hz", rate_hz, "> 0"),
+        ("pixel_sigma", pixel_sigma, ">= 0"),
+        ("depth_coeff", depth_coeff, ">= 0"),
     ):
-        if not ok or v != v or v == float("inf"):
-            raise FieldError(
-                "fruit_filter_for", key, f"must be finite and {'> 0' if key == 'rate_hz' else '>= 0'}, got {v}"
-            )
+        if not math.isfinite(v) or v < 0 or (v == 0 and lo == "> 0"):
+            raise FieldError("fruit_filter_for", key, f"must be finite and {lo}, got {v}")
 
 
 def fruit_filter_for(
