@@ -118,25 +118,21 @@ def _estimator_times(fruit: Any, quick: bool) -> tuple[float, float]:
 
 def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     """The estimator between camera and controller: per control step between frames, and at a frame, with the
-    default two-model fruit filter (``imm``) and with the one-model one (``cv``)."""
-    import dataclasses
-
+    default two-model fruit filter (``imm``), with the one-model one (``cv``) and with a bank of harmonic models
+    (``estimator.swing_bank_hz``, ``configs/realsense_swing.toml``)."""
     from harvestvs.camera import Intrinsics, RGBDCamera
-    from harvestvs.estimation.estimator import EstimatorConfig
+    from harvestvs.estimation.estimator import SWING_BANK_HZ, EstimatorConfig
     from harvestvs.estimation.factory import fruit_filter_for
     from harvestvs.sim.sensors import MM_PER_M, SensorConfig
 
     # the filters of a RealSense-preset run (its noise, common velocity) on a nominal fixed camera
     sensor, camera = SensorConfig(preset="realsense_d435"), RGBDCamera(Intrinsics(), MM_PER_M)
-    filters = {
-        name: fruit_filter_for(
-            dataclasses.replace(EstimatorConfig(), fruit_model=name, common_velocity=True),
-            camera,
-            sensor.rate_hz,
-            *sensor.noise,
-        )
-        for name in ("imm", "cv")
+    configs = {
+        "imm": EstimatorConfig(fruit_model="imm", common_velocity=True),
+        "cv": EstimatorConfig(fruit_model="cv", common_velocity=True),
+        f"imm + {len(SWING_BANK_HZ)} harmonic": EstimatorConfig(swing_bank_hz=SWING_BANK_HZ, common_velocity=True),
     }
+    filters = {name: fruit_filter_for(est, camera, sensor.rate_hz, *sensor.noise) for name, est in configs.items()}
     for name, fruit in filters.items():
         t_between, t_frame = _estimator_times(fruit, quick)
         yield (f"estimator step between frames (predict, {name})", 1e6 * t_between, "us/step", "")

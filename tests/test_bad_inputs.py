@@ -60,7 +60,7 @@ def _leaf_values(leaf: Leaf) -> list[str]:
     if tp is bool:
         return ["3", '"yes"', "[true]"]
     if typing.get_origin(tp) is tuple:
-        n = len(leaf.default) if isinstance(leaf.default, tuple) else 6
+        n = max(1, len(leaf.default)) if isinstance(leaf.default, tuple) else 6  # an empty default: one bad entry
         args = typing.get_args(tp)
         fixed = not (len(args) == 2 and args[1] is Ellipsis)
         vals = ["5", '["a"]', "[" + ", ".join(["nan"] * n) + "]", "[" + ", ".join(["1e300"] * n) + "]"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -401,3 +402,21 @@ def test_the_innovation_option_keeps_a_fast_swing_seen_with_latency():
                     sensor=SensorConfig(latency_frames=1))  # fmt: skip
     m = run_closed_loop(cfg).metrics
     assert m["stable"] and m["steady_rms_px"] < 12.0, m["steady_rms_px"]
+
+
+@pytest.mark.slow
+def test_the_harmonic_bank_keeps_a_half_hertz_swing_seen_through_a_realsense():
+    """A 0.5 Hz circle through the RealSense preset (``configs/reproduce_realsense.toml``): the default fruit filter
+    passes the fixed camera's stereo depth noise into the fruit's rate (17 px on this seed; 63 px and 2 of 10 lost on
+    seeds 0-9); the harmonic bank (``estimator.swing_bank_hz``) keeps it near 3 px (2.8 px on seeds 0-9)."""
+    from harvestvs.estimation.estimator import SWING_BANK_HZ
+    from harvestvs.experiments.config import from_dict, read_toml
+
+    base = read_toml(Path(__file__).resolve().parents[1] / "configs" / "reproduce_realsense.toml")
+    base.pop("reproduce")
+    base.update(duration=12.0, steady_from=5.0, seed=13, motion={"kind": "circle", "frequency": 0.5})
+    default = run_closed_loop(from_dict(RunConfig, base)).metrics
+    base["estimator"] = {"swing_bank_hz": list(SWING_BANK_HZ)}
+    bank = run_closed_loop(from_dict(RunConfig, base)).metrics
+    assert bank["stable"] and bank["steady_rms_px"] < 4.0, bank["steady_rms_px"]
+    assert bank["steady_rms_px"] < 0.3 * default["steady_rms_px"], (bank["steady_rms_px"], default["steady_rms_px"])

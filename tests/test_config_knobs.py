@@ -86,6 +86,12 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
         "series",
     ),
     "estimator.swing_hz": ({"estimator.swing_hz": 0.0}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.swing_bank_hz": ({"estimator.swing_bank_hz": [0.5, 1.0]}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.swing_bank_noise": (
+        {"estimator.swing_bank_noise": 5.0},
+        {"estimator.swing_bank_hz": [0.5], "sensor.pixel_noise": 0.5},
+        "series",
+    ),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),

@@ -523,3 +523,123 @@ def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(lat
     zoh = ZohEstimator(0.05, 0.0, DT, 0.5)
     m = zoh.update(0.0, np.zeros(6), np.zeros(6), _frame(0.0, 0.0, Y0), None).measurement
     assert m is not None and m.innovation is None
+
+
+@pytest.mark.parametrize(("f_hz", "h"), [(0.5, 0.033), (2.0, 0.033), (1.0, 0.7), (0.01, 0.033)])
+def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
+    """``harmonic_fq`` (the swinging model of ``estimator.swing_bank_hz``: ``d^3p/dt^3 = -w^2 dp/dt`` + white jerk)
+    against Van Loan's ``expm`` of the continuous model, over one frame and over a 0.7 s gap (several quadrature
+    panels), and ``fq_predict`` against ``F x``, ``F P F^T + S Q``; at 0.01 Hz it is the constant-acceleration model."""
+    from scipy.linalg import expm
+
+    from harvestvs.estimation._kernels import ca_predict, fq_predict, harmonic_fq
+
+    w, S = 2 * np.pi * f_hz, 7.0
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -w * w, 0.0]])
+    G = np.array([0.0, 0.0, 1.0])
+    M = np.zeros((6, 6))
+    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A, np.outer(G, G), A.T
+    E = expm(M * h)
+    F_ref = E[3:, 3:].T
+    Q_ref = F_ref @ E[:3, 3:]
+    F, Q = harmonic_fq(h, w)
+    np.testing.assert_allclose(F, expm(A * h), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Q, Q_ref, rtol=1e-9, atol=1e-15)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=3)
+    L = rng.normal(size=(3, 3))
+    P = L @ L.T
+    x1, P1 = x.copy(), P.copy()
+    fq_predict(x1, P1, F, Q, S)
+    np.testing.assert_allclose(x1, F @ x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(P1, F @ P @ F.T + S * Q, rtol=1e-12, atol=1e-12)
+    if f_hz < 0.1:
+        x2, P2 = x.copy(), P.copy()
+        ca_predict(x2, P2, S, h, 2)
+        np.testing.assert_allclose(x1, x2, rtol=0, atol=2 * w * w * h * np.abs(x).max())  # differs by O(w^2 h)
+        np.testing.assert_allclose(P1, P2, rtol=0, atol=4 * w * w * h * np.abs(P).max())
+
+
+def _banked(bank_hz: tuple[float, ...], noise: float = 0.1):
+    """The default IMM with harmonic models at ``bank_hz`` (as ``estimator.swing_bank_hz`` builds it)."""
+    from harvestvs.estimation.fruit_filter import ImmFruitFilter
+
+    cfg = EstimatorConfig(swing_bank_hz=bank_hz, swing_bank_noise=noise)
+    n = len(bank_hz)
+    return ImmFruitFilter(
+        615.0, 1000.0, (cfg.fruit_accel, *cfg.bank_levels, cfg.swing_level), T, 0.2, 4.18,
+        orders=(1, *(2,) * n, cfg.swing_order), omegas=(0.0, *(2 * np.pi * f for f in bank_hz), 0.0),
+        common_velocity=True,
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_bank_of_harmonic_models_keeps_stereo_noise_out_of_a_swinging_fruits_rate():
+    """A 5 cm swing seen with D435 noise (0.2 px, 4.18 mm z^2), the rate one frame ahead: with the harmonic models of
+    ``SWING_BANK_HZ`` (0.25-2 Hz) it is at most a third as wrong as the two-model IMM's between 0.35 and 1 Hz, on and
+    between the bank's frequencies, and the image rate no worse (10 %) where the calm model rules (0.1, 0.2 Hz); the
+    depth rate of so slow a fruit is what it costs (up to 2x, docs/DECISIONS.md)."""
+    from harvestvs.estimation.estimator import SWING_BANK_HZ
+
+    for f_hz, ratio in ((0.1, 1.1), (0.2, 1.1), (0.35, 0.33), (0.5, 0.33), (0.6, 0.33), (0.85, 0.33), (1.0, 0.33)):
+        (cu, cd) = _swing_errors(lambda: _imm(common_velocity=True), f_hz)
+        (bu, bd) = _swing_errors(lambda: _banked(SWING_BANK_HZ), f_hz)
+        assert bu < ratio * cu and bd < max(ratio, 2.0) * cd and (ratio > 1 or bd < ratio * cd), (f_hz, cu, cd, bu, bd)
+
+
+def test_a_harmonic_model_predicts_a_noise_free_swing_and_wins_the_mode():
+    """A noise-free 0.5 Hz swing (60 px about a centre): after 4 s the 0.5 Hz harmonic model holds most of the mode
+    probability and the rate one frame ahead is within 1 % of the swing's peak rate."""
+    f = _banked((0.25, 0.5, 1.0))
+    w, A = 2 * np.pi * 0.5, 60.0
+    err = []
+    for k in range(150):
+        t = k * T
+        f.update(t, Y0 + A * np.sin(w * t))
+        if k >= 120:
+            err.append(np.max(np.abs(f.output(t + T)[1] - A * w * np.cos(w * (t + T)))))
+    assert f.mu[2] > 0.5 and np.argmax(f.mu) == 2, f.mu
+    assert max(err) < 0.01 * A * w, (max(err), A * w)
+
+
+def test_harmonic_bank_errors_are_clear():
+    from harvestvs.estimation.fruit_filter import ImmFruitFilter
+
+    with pytest.raises(ValueError, match="omegas"):
+        ImmFruitFilter(615.0, 1000.0, (0.1, 1.0, 10.0), T, 0.2, 4.18, orders=(1, 2, 2), omegas=(0.0, -1.0, 0.0))
+    with pytest.raises(ValueError, match="omegas"):
+        ImmFruitFilter(615.0, 1000.0, (0.1, 1.0, 10.0), T, 0.2, 4.18, orders=(1, 2, 2), omegas=(0.0, 3.0))
+    with pytest.raises(ValueError, match="harmonic"):
+        ImmFruitFilter(615.0, 1000.0, (0.1, 10.0), T, 0.2, 4.18, orders=(1, 2), omegas=(3.0, 0.0))
+    with pytest.raises(ValueError, match=r"swing_bank_hz\[1\]"):
+        EstimatorConfig(swing_bank_hz=(0.5, -1.0))
+    with pytest.raises(ValueError, match=r"swing_bank_hz.*imm"):
+        EstimatorConfig(fruit_model="cv", swing_bank_hz=(0.5,))
+    with pytest.raises(ValueError, match="swing_bank_noise"):
+        EstimatorConfig(swing_bank_noise=0.0)
+    assert EstimatorConfig(fruit_model="cv", swing_bank_hz=()).swing_bank_hz == ()
+    levels = EstimatorConfig(swing_bank_hz=(0.5, 1.0)).bank_levels
+    np.testing.assert_allclose(levels, [0.1 * np.pi**3 * 0.05, 0.1 * (2 * np.pi) ** 3 * 0.05])
+
+
+def test_a_harmonic_models_depth_rates_shrink_to_one_where_they_differ_by_noise():
+    """``imm_output`` with ``common = 2``: three depth rates that differ by about their noise become their mean; rates
+    that differ by 30 sigma (a turning apple) keep 99.8 % of their differences; the image rates are untouched."""
+    from harvestvs.estimation._kernels import imm_output
+
+    x = np.zeros((1, 9, 3))
+    P = np.zeros((1, 9, 3, 3))
+    P[0, :, 1, 1] = 4.0  # rate variance: sigma = 2 mm/s
+    x[0, :, 1] = [5.0, -3.0, 10.0, 5.0, -3.0, 12.0, 5.0, -3.0, 11.0]
+    cam, mu = np.array([615.0, 615.0, 320.0, 240.0]), 1000.0
+    _, dy, _ = imm_output(x, P, np.ones(1), np.array([2]), cam, mu)
+    np.testing.assert_allclose(dy[[2, 5, 8]], 11.0)
+    np.testing.assert_allclose(dy[[0, 1, 3, 4, 6, 7]], x[0, [0, 1, 3, 4, 6, 7], 1])
+    x[0, [2, 5, 8], 1] = [11.0 - 60.0, 11.0, 11.0 + 60.0]
+    _, dy, _ = imm_output(x, P, np.ones(1), np.array([2]), cam, mu)
+    w = 1.0 - 2.0 * 4.0 / (2 * 60.0**2)
+    np.testing.assert_allclose(dy[[2, 5, 8]], [11.0 - 60.0 * w, 11.0, 11.0 + 60.0 * w])
+    assert w > 0.998
+    _, own, _ = imm_output(x, P, np.ones(1), np.array([0]), cam, mu)
+    np.testing.assert_allclose(own, x[0, :, 1])

@@ -318,3 +318,23 @@ def test_reproduce_with_a_failing_run_summarizes_the_others_and_retries_it(tmp_p
     monkeypatch.setattr(batch, "run_closed_loop", lambda cfg, *a, **k: ran.append(cfg.seed) or real(cfg, *a, **k))
     assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == 0
     assert ran == [1] and "Failed" not in (out / "summary.md").read_text()
+
+
+def test_the_robustness_figure_draws_a_line_per_grid_value_but_the_seed(tmp_path):
+    """A sweep whose grid crosses the controller with another axis (``configs/swing_realsense.toml``: the fruit
+    filter's harmonic bank) gets one line per controller and value, the seed as the band."""
+    from harvestvs.experiments.plots import line_keys
+    from harvestvs.experiments.sweep import write_table
+
+    grid = {"seed": [0, 1], "estimator.swing_bank_hz": [[], [0.5, 1.0, 1.5, 2.0]], "controller": ["hybrid", "oracle"]}
+    spec = SweepSpec(grid=grid, oat={"motion.frequency": [0.2, 0.5]})
+    assert line_keys(spec.grid) == ("controller", "estimator.swing_bank_hz")
+    assert line_keys({"controller": ["hybrid"], "seed": [0]}) == ("controller",)
+    assert line_keys({"seed": [0]}) == ("controller",)
+    out = tmp_path / "sw"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"oat": spec.oat, "grid": spec.grid, "trials": []}))
+    rows = [dict(t.overrides, steady_rms_px=1.0 + i, stable=True) for i, t in enumerate(spec.trials())]
+    write_table(rows, out)
+    assert cli.main(["plot", str(out)]) == 0
+    assert (out / "figures" / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -277,7 +277,7 @@ def _sweep_figure(root: Path) -> Path:
     """The robustness figure of a one-at-a-time sweep, from its results.csv (no re-simulation)."""
     import csv
 
-    from harvestvs.experiments.plots import robustness
+    from harvestvs.experiments.plots import line_keys, robustness
     from harvestvs.experiments.rundir import RunDirError
 
     try:
@@ -289,7 +289,10 @@ def _sweep_figure(root: Path) -> Path:
     oat = spec.get("oat") if isinstance(spec, dict) else None
     if not oat:
         raise RunDirError(f"{root}/sweep.json: not a one-at-a-time sweep (no 'oat' axes) - nothing to draw")
-    return robustness(rows, oat, root / "figures" / "robustness.png")
+    grid = spec.get("grid")
+    return robustness(
+        rows, oat, root / "figures" / "robustness.png", lines=line_keys(grid if isinstance(grid, dict) else {})
+    )
 
 
 def _interrupted(what: str, done: int, out: Path) -> int:

@@ -17,6 +17,8 @@ __all__ = [
     "ca_position",
     "ca_predict",
     "common_velocity",
+    "fq_predict",
+    "harmonic_fq",
     "imm_output",
     "imm_update",
     "kf_noise",
@@ -25,6 +27,11 @@ __all__ = [
     "kf_update",
     "nearest",
 ]
+
+
+_GL_X = np.array([-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831, 0.9061798459386640])
+_GL_W = np.array([0.2369268850561891, 0.4786286704993665, 0.5688888888888889, 0.4786286704993665, 0.2369268850561891])
+"""5-point Gauss-Legendre nodes and weights on [-1, 1] (:func:`harmonic_fq`)."""
 
 
 @njit(cache=True)
@@ -187,7 +194,58 @@ def ca_predict(x, P, S, h, order):
 
 
 @njit(cache=True)
-def imm_update(z, x, P, mu, Pi, S1, level2, order, R, h, gate, rejected):
+def harmonic_fq(h, w):
+    """Transition ``F`` (3, 3) and unit-density process noise ``Q`` (3, 3) of the harmonic (swinging) model over ``h``
+    [s]: ``d^3p/dt^3 = -w^2 dp/dt + j``, ``j`` white jerk, i.e. ``p = c + a cos(w t) + b sin(w t)`` about a fixed
+    centre ``c`` (``w`` [rad/s] > 0; ``w -> 0`` is the constant-acceleration model).
+    ``F = [[1, s/w, (1 - c)/w^2], [0, c, s/w], [0, -w s, c]]`` (``c, s = cos, sin(w h)``) and
+    ``Q = int_0^h g g^T`` with ``g(t) = ((1 - cos w t)/w^2, sin(w t)/w, cos w t)``, by 5-point Gauss-Legendre on
+    panels of ``w t <= 0.5`` (relative error below 1e-10)."""
+    c, s = np.cos(w * h), np.sin(w * h)
+    F = np.zeros((3, 3))
+    F[0, 0], F[0, 1], F[0, 2] = 1.0, s / w, (1.0 - c) / (w * w)
+    F[1, 1], F[1, 2] = c, s / w
+    F[2, 1], F[2, 2] = -w * s, c
+    Q = np.zeros((3, 3))
+    if h <= 0.0:
+        return F, Q
+    panels = int(np.ceil(w * h / 0.5))
+    width = h / panels
+    for i in range(panels):
+        for k in range(5):
+            t = (i + 0.5 + 0.5 * _GL_X[k]) * width
+            ct, st = np.cos(w * t), np.sin(w * t)
+            g0, g1, g2 = (1.0 - ct) / (w * w), st / w, ct
+            wk = 0.5 * width * _GL_W[k]
+            Q[0, 0] += wk * g0 * g0
+            Q[0, 1] += wk * g0 * g1
+            Q[0, 2] += wk * g0 * g2
+            Q[1, 1] += wk * g1 * g1
+            Q[1, 2] += wk * g1 * g2
+            Q[2, 2] += wk * g2 * g2
+    Q[1, 0], Q[2, 0], Q[2, 1] = Q[0, 1], Q[0, 2], Q[1, 2]
+    return F, Q
+
+
+@njit(cache=True)
+def fq_predict(x, P, F, Q, S):
+    """One coordinate's prediction with a general transition, in place: ``x <- F x``, ``P <- F P F^T + S Q``."""
+    A = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            A[a, b] = F[a, 0] * P[0, b] + F[a, 1] * P[1, b] + F[a, 2] * P[2, b]
+    for a in range(3):
+        for b in range(a, 3):
+            v = A[a, 0] * F[b, 0] + A[a, 1] * F[b, 1] + A[a, 2] * F[b, 2] + S * Q[a, b]
+            P[a, b] = v
+            P[b, a] = v
+    x0, x1, x2 = x[0], x[1], x[2]
+    for a in range(3):
+        x[a] = F[a, 0] * x0 + F[a, 1] * x1 + F[a, 2] * x2
+
+
+@njit(cache=True)
+def imm_update(z, x, P, mu, Pi, S1, level2, order, omega, R, h, gate, rejected):
     """One frame of the interacting multiple models with one mode probability for the fruit, in place: mixing
     ``mu_{i|j} = Pi_ij mu_i / c_j`` (``c_j = sum_i Pi_ij mu_i``), each model predicted by ``h`` [s]
     (:func:`ca_predict` of its ``order``, process density ``level2_j S1``; ``S1``: :func:`kf_noise` at 1 m/s^2),
@@ -195,7 +253,8 @@ def imm_update(z, x, P, mu, Pi, S1, level2, order, R, h, gate, rejected):
     ``mu_j ∝ c_j N(nu_j; 0, S_j)`` over all accepted coordinates.
 
     ``x`` (M, 9, 3) each model's ``(p, p_dot, p_ddot)`` per coordinate; ``P`` (M, 9, 3, 3); ``mu`` (M,); ``order``
-    (M,) 1 or 2; ``rejected`` (3,) counts. Returns the accept flags (3,) and the NIS (3,) of the mixture's
+    (M,) 1 or 2; ``omega`` (M,) [rad/s]: > 0 makes model ``j`` the harmonic one of :func:`harmonic_fq` (order 2);
+    ``rejected`` (3,) counts. Returns the accept flags (3,) and the NIS (3,) of the mixture's
     prediction."""
     m, n = x.shape[0], x.shape[1]
     c = np.zeros(m)
@@ -217,8 +276,13 @@ def imm_update(z, x, P, mu, Pi, S1, level2, order, R, h, gate, rejected):
                     for b in range(3):
                         P0[j, k, a, b] += w * (P[i, k, a, b] + da * (x[i, k, b] - x0[j, k, b]))
     for j in range(m):
-        for k in range(n):
-            ca_predict(x0[j, k], P0[j, k], level2[j] * S1[k], h, order[j])
+        if omega[j] > 0.0:  # a harmonic model: one transition for the nine coordinates
+            F, Q = harmonic_fq(h, omega[j])
+            for k in range(n):
+                fq_predict(x0[j, k], P0[j, k], F, Q, level2[j] * S1[k])
+        else:
+            for k in range(n):
+                ca_predict(x0[j, k], P0[j, k], level2[j] * S1[k], h, order[j])
     x[:] = x0
     P[:] = P0
     # gating: a point is accepted if any model predicted it within the gate (the fruit may have just changed mode);
@@ -282,15 +346,26 @@ def imm_update(z, x, P, mu, Pi, S1, level2, order, R, h, gate, rejected):
 
 
 @njit(cache=True)
-def imm_output(x, mu, common_first, cam, depth_scale):
-    """The mixture's position, rate and acceleration (9,) each: ``sum_j mu_j x_j`` with the first (calm) model's
-    rate replaced by its rigid translation's (:func:`common_velocity`) if ``common_first``."""
+def imm_output(x, P, mu, common, cam, depth_scale):
+    """The mixture's position, rate and acceleration (9,) each: ``sum_j mu_j x_j``, with model ``j``'s rates replaced
+    by its rigid translation's (:func:`common_velocity`) where ``common[j] == 1``; where ``common[j] == 2`` its depth
+    rates shrunk toward their mean by how far they stand out of their noise (positive-part James-Stein): with
+    ``dev_i = d_dot_i - mean`` and ``sigma^2`` the mean variance of the three depth rates (``P``),
+    ``d_dot_i <- mean + max(0, 1 - 2 sigma^2 / sum_i dev_i^2) dev_i`` (one depth rate for a fruit whose points' rates
+    differ by noise, each point's own where they really differ: a turning apple)."""
     m, n = x.shape[0], x.shape[1]
     y, dy, ddy = np.zeros(n), np.zeros(n), np.zeros(n)
     for j in range(m):
         vj = x[j, :, 1].copy()
-        if common_first and j == 0:
+        if common[j] == 1:
             vj = common_velocity(x[j, :, 0].copy(), vj, cam, depth_scale)
+        elif common[j] == 2:
+            vd = (vj[2] + vj[5] + vj[8]) / 3.0
+            spread = (vj[2] - vd) ** 2 + (vj[5] - vd) ** 2 + (vj[8] - vd) ** 2
+            var = (P[j, 2, 1, 1] + P[j, 5, 1, 1] + P[j, 8, 1, 1]) / 3.0
+            w = max(0.0, 1.0 - 2.0 * var / spread) if spread > 0.0 else 0.0
+            for k in (2, 5, 8):
+                vj[k] = vd + w * (vj[k] - vd)
         for k in range(n):
             y[k] += mu[j] * x[j, k, 0]
             dy[k] += mu[j] * vj[k]

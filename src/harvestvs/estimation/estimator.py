@@ -42,6 +42,12 @@ from harvestvs.servo.controller import Measurement, Observation
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
+SWING_AMPLITUDE_M = 0.05
+"""The swing whose jerk scales the harmonic models' process noise [m] (``EstimatorConfig.swing_bank_noise``)."""
+SWING_BANK_HZ = tuple(round(0.25 * 2 ** (k / 4), 3) for k in range(13))
+"""Harmonic models from 0.25 to 2 Hz a quarter octave apart (``EstimatorConfig.swing_bank_hz``): a fruit driven or
+swinging between a slow breeze and an apple's own pendulum frequency on its stem (1.6-2.2 Hz)."""
+
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -66,6 +72,14 @@ class EstimatorConfig:
     stem, ``sqrt(g / L) / 2 pi`` = 1.6-2.2 Hz, which it rings at when its stem is shaken, whatever moves the stem;
     1 Hz lost 1 of 70 seeds of a 1 Hz circle, 0.7 Hz was worse (docs/DECISIONS.md). 0: a constant-velocity
     swinging model with a typical acceleration ``swing_accel`` (the default until 2026-12-15)."""
+    swing_bank_hz: tuple[float, ...] = bounded((), gt=0, le=20, integer=False)
+    """Harmonic models added to ``imm``, one per frequency [Hz]: a fruit swinging or driven round a circle about
+    a centre, ``p = c + a cos(2 pi f t) + b sin(2 pi f t)`` (:func:`~harvestvs.estimation._kernels.harmonic_fq`),
+    each with a typical jerk ``swing_bank_noise (2 pi f)^3 0.05 m``. A model that knows the swing predicts the
+    acceleration from the position, so the fixed camera's stereo depth noise stays out of ``y_f_dot`` where a
+    constant-acceleration model passes it (docs/DECISIONS.md, "A fruit that swings is an oscillator"). Empty: none."""
+    swing_bank_noise: float = bounded(0.1, gt=0, le=100)
+    """Typical jerk of each harmonic model as a fraction of a 5 cm swing's at its frequency."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
     """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
@@ -114,7 +128,18 @@ class EstimatorConfig:
             raise FieldError(
                 "EstimatorConfig", "noise_adapt_s", 'adapts the cv fruit filter only; set estimator.fruit_model = "cv"'
             )
+        if self.swing_bank_hz and self.fruit_model != "imm":
+            raise FieldError(
+                "EstimatorConfig",
+                "swing_bank_hz",
+                'adds models to the imm fruit filter; set estimator.fruit_model = "imm"',
+            )
         check_fields(self)
+
+    @property
+    def bank_levels(self) -> tuple[float, ...]:
+        """Typical jerk of each harmonic model [m/s^3] (``swing_bank_noise (2 pi f)^3 0.05 m``)."""
+        return tuple(self.swing_bank_noise * (2 * math.pi * f) ** 3 * SWING_AMPLITUDE_M for f in self.swing_bank_hz)
 
 
 class Estimator(Protocol):

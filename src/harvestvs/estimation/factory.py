@@ -45,9 +45,11 @@ def fruit_filter_for(
     pixel = pixel_sigma if est.pixel_sigma is None else est.pixel_sigma
     depth = depth_coeff if est.depth_coeff is None else est.depth_coeff
     if est.fruit_model == "imm":
+        bank = len(est.swing_bank_hz)
         return ImmFruitFilter(
-            focal, mu, (est.fruit_accel, est.swing_level), period, pixel, depth, gate=est.gate,
-            common_velocity=est.common_velocity, camera=camera, orders=(1, est.swing_order),
+            focal, mu, (est.fruit_accel, *est.bank_levels, est.swing_level), period, pixel, depth, gate=est.gate,
+            common_velocity=est.common_velocity, camera=camera, orders=(1, *(2,) * bank, est.swing_order),
+            omegas=(0.0, *(2 * math.pi * f for f in est.swing_bank_hz), 0.0),
         )  # fmt: skip
     return FruitFilter(
         focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s,

@@ -174,6 +174,14 @@ class ImmFruitFilter:
     its rate by about half a frame and its acceleration by a whole swing, which a 1 kHz controller between 30 Hz
     frames feels as a rate that jumps at every frame.
 
+    **Harmonic models** (``omegas[j] > 0``, order 2): the fruit swings about a centre at ``omegas[j]`` [rad/s],
+    ``d^3p/dt^3 = -w^2 dp/dt`` + white jerk of typical size ``levels[j]`` (:func:`kernels.harmonic_fq`). Knowing
+    the swing, such a model predicts the acceleration from the position instead of learning it from frame
+    differences, so far less measurement noise reaches ``y_f_dot``; a bank of them over the frequencies a fruit
+    swings at (``EstimatorConfig.swing_bank_hz``) lets the mode probabilities pick the frequency. With
+    ``common_velocity`` they give the three points one depth rate (their mean: the stereo depth noise is independent
+    per point) and keep each point's image rates (a swinging apple turns, which the eye-in-hand camera sees close up).
+
     **One mode for the fruit.** Whether the fruit swings is a property of the apple, not of a coordinate: the mode
     probabilities ``mu`` (M,) are shared by the nine coordinates and their likelihood is the product over all
     accepted coordinates. The pixel coordinates (0.2 px noise) then tell a calm fruit from a swinging one even
@@ -203,6 +211,7 @@ class ImmFruitFilter:
         common_velocity: bool = False,
         camera: tuple[float, float, float, float] | None = None,
         orders: tuple[int, ...] | None = None,
+        omegas: tuple[float, ...] | None = None,
     ) -> None:
         m = len(levels)
         order = (1,) + (2,) * (m - 1) if orders is None else tuple(int(o) for o in orders)
@@ -218,7 +227,20 @@ class ImmFruitFilter:
             camera=camera,
         )  # fmt: skip
         """Noise model (at 1 m/s^2 or m/s^3) and camera; its own state is unused."""
+        omega = np.zeros(m) if omegas is None else np.asarray(omegas, dtype=float)
+        if omega.shape != (m,) or not np.all(np.isfinite(omega)) or np.any(omega < 0):
+            raise ValueError(f"omegas must give a finite frequency >= 0 [rad/s] per model, got {omegas}")
+        if np.any((omega > 0) & (np.asarray(order) != 2)):
+            raise ValueError(f"a harmonic model (omega > 0) is of order 2, got orders {order} and omegas {omegas}")
+        self.omega = omega
+        """Per model [rad/s]: 0 a constant-velocity / -acceleration model, > 0 a harmonic one (class docstring)."""
         self.order = np.asarray(order, dtype=np.int64)
+        self._common = np.zeros(m, dtype=np.int64)
+        if self.common_velocity:
+            self._common[0] = 1
+            self._common[omega > 0] = 2
+        """How each model's rates are output (:func:`kernels.imm_output`): 1 the rigid translation's (the calm model),
+        2 one depth rate for the fruit (harmonic models), 0 each point's own (``common_velocity`` False)."""
         self.level2 = np.asarray(levels, dtype=float) ** 2
         self.Pi = np.full((m, m), (1.0 - stay) / (m - 1))
         np.fill_diagonal(self.Pi, stay)
@@ -262,7 +284,19 @@ class ImmFruitFilter:
         R, _ = self._model._noise(z)
         _, S1 = self._model._noise(self._y)
         accept, self.last_nis = kernels.imm_update(
-            z, self.x, self.P, self.mu, self.Pi, S1, self.level2, self.order, R, h, self.gate, self.rejected
+            z,
+            self.x,
+            self.P,
+            self.mu,
+            self.Pi,
+            S1,
+            self.level2,
+            self.order,
+            self.omega,
+            R,
+            h,
+            self.gate,
+            self.rejected,
         )
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: every model starts that point afresh
@@ -274,7 +308,7 @@ class ImmFruitFilter:
 
     def _output(self) -> tuple[Array, Array, Array]:
         f = self._model
-        return kernels.imm_output(self.x, self.mu, self.common_velocity, f.camera, f.depth_scale)
+        return kernels.imm_output(self.x, self.P, self.mu, self._common, f.camera, f.depth_scale)
 
     def output(self, t: float) -> tuple[Array, Array]:
         """``(y_f, y_f_dot)`` (9,): the mixture predicted to time ``t`` [s] (class docstring, "Output")."""

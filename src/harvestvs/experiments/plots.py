@@ -8,6 +8,7 @@ reference controller side by side, per motion.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -207,22 +208,51 @@ AXIS_LABELS = {
 }
 
 
+def _short(v: object) -> str:
+    """A grid value as a legend entry (a long list as its length and ends)."""
+    if isinstance(v, str) and v.startswith("["):
+        try:
+            v = json.loads(v)
+        except ValueError:
+            return str(v)
+    if isinstance(v, list):
+        return "[]" if not v else f"{len(v)} values, {v[0]}-{v[-1]}" if len(v) > 3 else str(v)
+    return str(v)
+
+
+def line_keys(grid: Mapping[str, object]) -> tuple[str, ...]:
+    """The grid axes a robustness figure draws one line per value of: every one but ``seed`` (the band), the
+    controller first."""
+    keys = [k for k in grid if k != "seed"]
+    return tuple(sorted(keys, key=lambda k: k != "controller")) or ("controller",)
+
+
 def robustness(
-    rows: Sequence[Mapping[str, object]], axes: Mapping[str, list[object]], path: Path, cap_px: float = 50.0
+    rows: Sequence[Mapping[str, object]],
+    axes: Mapping[str, list[object]],
+    path: Path,
+    cap_px: float = 50.0,
+    lines: Sequence[str] = ("controller",),
 ) -> Path:
-    """One panel per one-at-a-time axis: steady RMS image error vs the axis value, one line per controller
-    (median over seeds), the band from the best to the worst seed; unstable runs drawn at ``cap_px``."""
+    """One panel per one-at-a-time axis: steady RMS image error vs the axis value, one line per combination of the
+    ``lines`` keys' values (the controller, and any other grid axis but the seed; median over seeds), the band from
+    the best to the worst seed; unstable runs drawn at ``cap_px``."""
     keys = list(axes)
-    fig, panels = plt.subplots(1, len(keys), figsize=(3.3 * len(keys), 3.2), squeeze=False)
-    controllers = sorted({str(r.get("controller", "run")) for r in rows})
+    fig, panels = plt.subplots(1, len(keys), figsize=(max(5.5, 3.3 * len(keys)), 3.4), squeeze=False)
+
+    def line_of(r: Mapping[str, object]) -> tuple[str, ...]:
+        return tuple(str(r.get(k, "run" if k == "controller" else "")) for k in lines)
+
+    combos = sorted({line_of(r) for r in rows})
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
     for ax, key in zip(panels[0], keys, strict=True):
-        for ci, ctrl in enumerate(controllers):
+        for ci, combo in enumerate(combos):
             xs, med, lo, hi = [], [], [], []
             for v in axes[key]:
                 vals = []
                 for r in rows:
-                    if str(r.get("controller", "run")) != ctrl or r.get(key) in (None, ""):
-                        continue  # another controller, or a trial that varied another key
+                    if line_of(r) != combo or r.get(key) in (None, ""):
+                        continue  # another line, or a trial that varied another key
                     if float(str(r[key])) != float(str(v)):
                         continue
                     rms = r.get("steady_rms_px")
@@ -233,16 +263,20 @@ def robustness(
                     med.append(float(np.median(vals)))
                     lo.append(float(np.min(vals)))
                     hi.append(float(np.max(vals)))
-            color = ("tab:blue", "tab:orange", "tab:green")[ci % 3]
-            ax.plot(xs, med, "o-", color=color, label=ctrl)
+            color = colors[ci % len(colors)]
+            label = ", ".join(
+                c if k == "controller" else f"{k.rsplit('.', 1)[-1]} {_short(c)}"
+                for k, c in zip(lines, combo, strict=True)
+            )
+            ax.plot(xs, med, "o-", color=color, label=label)
             ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
         ax.set_yscale("log")
         ax.axhline(cap_px, color="k", lw=0.6, ls=":")
         ax.set_xlabel(AXIS_LABELS.get(key, key))
         ax.grid(alpha=0.3, which="both")
     panels[0][0].set_ylabel(f"steady RMS image error [px] (unstable = {cap_px:g})")
-    panels[0][0].legend(fontsize=8)
-    fig.suptitle("Robustness: one sensor or motion parameter at a time (median, band = best to worst seed)")
+    panels[0][0].legend(fontsize=7)
+    fig.suptitle("Robustness: one sensor or motion parameter at a time (median, band = best to worst seed)", fontsize=9)
     return _save(fig, path)
 
 
