@@ -324,7 +324,7 @@ def test_settled_only_after_settle_s_of_valid_observations_and_again_after_a_los
 def _imm(**kw):
     from harvestvs.estimation.fruit_filter import ImmFruitFilter
 
-    cfg = EstimatorConfig()  # the defaults: a calm constant-velocity and a swinging constant-acceleration model
+    cfg = EstimatorConfig()  # the defaults' calm constant-velocity and swinging constant-acceleration models alone
     return ImmFruitFilter(615.0, 1000.0, (cfg.fruit_accel, cfg.swing_level), T, 0.2, 4.18, **kw)
 
 
@@ -561,16 +561,18 @@ def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
         np.testing.assert_allclose(P1, P2, rtol=0, atol=4 * w * w * h * np.abs(P).max())
 
 
-def _banked(bank_hz: tuple[float, ...], noise: float = 0.1):
-    """The default IMM with harmonic models at ``bank_hz`` (as ``estimator.swing_bank_hz`` builds it)."""
+def _banked(bank_hz: tuple[float, ...], noise: float | None = None, common: bool = True):
+    """The IMM with harmonic models at ``bank_hz`` (as ``estimator.swing_bank_hz`` builds it; the configured noise
+    unless ``noise``)."""
     from harvestvs.estimation.fruit_filter import ImmFruitFilter
 
-    cfg = EstimatorConfig(swing_bank_hz=bank_hz, swing_bank_noise=noise)
+    cfg = EstimatorConfig(swing_bank_hz=bank_hz)
+    cfg = cfg if noise is None else EstimatorConfig(swing_bank_hz=bank_hz, swing_bank_noise=noise)
     n = len(bank_hz)
     return ImmFruitFilter(
         615.0, 1000.0, (cfg.fruit_accel, *cfg.bank_levels, cfg.swing_level), T, 0.2, 4.18,
         orders=(1, *(2,) * n, cfg.swing_order), omegas=(0.0, *(2 * np.pi * f for f in bank_hz), 0.0),
-        common_velocity=True,
+        common_velocity=common,
     )  # fmt: skip
 
 
@@ -591,7 +593,7 @@ def test_a_bank_of_harmonic_models_keeps_stereo_noise_out_of_a_swinging_fruits_r
 def test_a_harmonic_model_predicts_a_noise_free_swing_and_wins_the_mode():
     """A noise-free 0.5 Hz swing (60 px about a centre): after 4 s the 0.5 Hz harmonic model holds most of the mode
     probability and the rate one frame ahead is within 1 % of the swing's peak rate."""
-    f = _banked((0.25, 0.5, 1.0))
+    f = _banked((0.25, 0.5, 1.0), common=False)  # the same 60 px on every coordinate is no rigid translation
     w, A = 2 * np.pi * 0.5, 60.0
     err = []
     for k in range(150):
@@ -614,32 +616,37 @@ def test_harmonic_bank_errors_are_clear():
         ImmFruitFilter(615.0, 1000.0, (0.1, 10.0), T, 0.2, 4.18, orders=(1, 2), omegas=(3.0, 0.0))
     with pytest.raises(ValueError, match=r"swing_bank_hz\[1\]"):
         EstimatorConfig(swing_bank_hz=(0.5, -1.0))
-    with pytest.raises(ValueError, match=r"swing_bank_hz.*imm"):
-        EstimatorConfig(fruit_model="cv", swing_bank_hz=(0.5,))
     with pytest.raises(ValueError, match="swing_bank_noise"):
         EstimatorConfig(swing_bank_noise=0.0)
-    assert EstimatorConfig(fruit_model="cv", swing_bank_hz=()).swing_bank_hz == ()
-    levels = EstimatorConfig(swing_bank_hz=(0.5, 1.0)).bank_levels
+    levels = EstimatorConfig(swing_bank_hz=(0.5, 1.0), swing_bank_noise=0.1).bank_levels
     np.testing.assert_allclose(levels, [0.1 * np.pi**3 * 0.05, 0.1 * (2 * np.pi) ** 3 * 0.05])
 
 
-def test_a_harmonic_models_depth_rates_shrink_to_one_where_they_differ_by_noise():
-    """``imm_output`` with ``common = 2``: three depth rates that differ by about their noise become their mean; rates
-    that differ by 30 sigma (a turning apple) keep 99.8 % of their differences; the image rates are untouched."""
-    from harvestvs.estimation._kernels import imm_output
+def test_a_harmonic_models_rates_shrink_to_one_translation_where_they_differ_by_noise():
+    """``imm_output`` with ``common = 2``: three points' rates that differ from one rigid translation's by about their
+    noise become the translation's; rates that differ by 30 sigma (a turning apple) keep all but ``6 / chi^2`` of
+    their differences (positive-part James-Stein); ``common = 0`` keeps them, ``common = 1`` is the translation."""
+    from harvestvs.estimation._kernels import common_velocity, imm_output
 
-    x = np.zeros((1, 9, 3))
-    P = np.zeros((1, 9, 3, 3))
-    P[0, :, 1, 1] = 4.0  # rate variance: sigma = 2 mm/s
-    x[0, :, 1] = [5.0, -3.0, 10.0, 5.0, -3.0, 12.0, 5.0, -3.0, 11.0]
+    rng = np.random.default_rng(3)
     cam, mu = np.array([615.0, 615.0, 320.0, 240.0]), 1000.0
+    x = np.zeros((1, 9, 3))
+    x[0, :, 0] = [300.0, 250.0, 800.0, 330.0, 240.0, 810.0, 310.0, 270.0, 790.0]
+    vt = common_velocity(x[0, :, 0].copy(), np.tile([20.0, -5.0, 30.0], 3), cam, mu)  # a translation's rates
+    P = np.zeros((1, 9, 3, 3))
+    P[0, :, 1, 1] = 4.0  # rate variance: sigma = 2 px/s or mm/s
+    x[0, :, 1] = vt + rng.normal(0.0, 0.3, 9)  # well within the noise
     _, dy, _ = imm_output(x, P, np.ones(1), np.array([2]), cam, mu)
-    np.testing.assert_allclose(dy[[2, 5, 8]], 11.0)
-    np.testing.assert_allclose(dy[[0, 1, 3, 4, 6, 7]], x[0, [0, 1, 3, 4, 6, 7], 1])
-    x[0, [2, 5, 8], 1] = [11.0 - 60.0, 11.0, 11.0 + 60.0]
+    np.testing.assert_allclose(dy, common_velocity(x[0, :, 0].copy(), x[0, :, 1].copy(), cam, mu), atol=1e-12)
+    turn = np.array([0.0, 60.0, 0.0, 0.0, -60.0, 0.0, 60.0, 0.0, 0.0])  # the points move apart: not a translation
+    x[0, :, 1] = vt + turn
+    v1 = common_velocity(x[0, :, 0].copy(), x[0, :, 1].copy(), cam, mu)
+    dev = x[0, :, 1] - v1
+    w = 1.0 - 6.0 / np.sum(dev**2 / 4.0)
     _, dy, _ = imm_output(x, P, np.ones(1), np.array([2]), cam, mu)
-    w = 1.0 - 2.0 * 4.0 / (2 * 60.0**2)
-    np.testing.assert_allclose(dy[[2, 5, 8]], [11.0 - 60.0 * w, 11.0, 11.0 + 60.0 * w])
-    assert w > 0.998
+    np.testing.assert_allclose(dy, v1 + w * dev, atol=1e-9)
+    assert w > 0.99
     _, own, _ = imm_output(x, P, np.ones(1), np.array([0]), cam, mu)
     np.testing.assert_allclose(own, x[0, :, 1])
+    _, one, _ = imm_output(x, P, np.ones(1), np.array([1]), cam, mu)
+    np.testing.assert_allclose(one, v1)

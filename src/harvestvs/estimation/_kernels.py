@@ -348,11 +348,11 @@ def imm_update(z, x, P, mu, Pi, S1, level2, order, omega, R, h, gate, rejected):
 @njit(cache=True)
 def imm_output(x, P, mu, common, cam, depth_scale):
     """The mixture's position, rate and acceleration (9,) each: ``sum_j mu_j x_j``, with model ``j``'s rates replaced
-    by its rigid translation's (:func:`common_velocity`) where ``common[j] == 1``; where ``common[j] == 2`` its depth
-    rates shrunk toward their mean by how far they stand out of their noise (positive-part James-Stein): with
-    ``dev_i = d_dot_i - mean`` and ``sigma^2`` the mean variance of the three depth rates (``P``),
-    ``d_dot_i <- mean + max(0, 1 - 2 sigma^2 / sum_i dev_i^2) dev_i`` (one depth rate for a fruit whose points' rates
-    differ by noise, each point's own where they really differ: a turning apple)."""
+    by its rigid translation's ``v_t`` (:func:`common_velocity`) where ``common[j] == 1``, and shrunk toward them by
+    how far they stand out of their noise where ``common[j] == 2`` (positive-part James-Stein in the whitened rates,
+    6 degrees of freedom left by the translation's 3): ``v <- v_t + max(0, 1 - 6 / chi2) (v - v_t)``,
+    ``chi2 = sum_k (v_k - v_t,k)^2 / P_k,11`` — one translation where the points differ by noise, each point's own
+    rate where they really differ (a turning apple)."""
     m, n = x.shape[0], x.shape[1]
     y, dy, ddy = np.zeros(n), np.zeros(n), np.zeros(n)
     for j in range(m):
@@ -360,12 +360,13 @@ def imm_output(x, P, mu, common, cam, depth_scale):
         if common[j] == 1:
             vj = common_velocity(x[j, :, 0].copy(), vj, cam, depth_scale)
         elif common[j] == 2:
-            vd = (vj[2] + vj[5] + vj[8]) / 3.0
-            spread = (vj[2] - vd) ** 2 + (vj[5] - vd) ** 2 + (vj[8] - vd) ** 2
-            var = (P[j, 2, 1, 1] + P[j, 5, 1, 1] + P[j, 8, 1, 1]) / 3.0
-            w = max(0.0, 1.0 - 2.0 * var / spread) if spread > 0.0 else 0.0
-            for k in (2, 5, 8):
-                vj[k] = vd + w * (vj[k] - vd)
+            vt = common_velocity(x[j, :, 0].copy(), vj, cam, depth_scale)
+            chi2 = 0.0
+            for k in range(n):
+                chi2 += (vj[k] - vt[k]) ** 2 / max(P[j, k, 1, 1], 1e-12)
+            w = max(0.0, 1.0 - 6.0 / chi2) if chi2 > 0.0 else 0.0
+            for k in range(n):
+                vj[k] = vt[k] + w * (vj[k] - vt[k])
         for k in range(n):
             y[k] += mu[j] * x[j, k, 0]
             dy[k] += mu[j] * vj[k]

@@ -57,8 +57,8 @@ class EstimatorConfig:
     """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
     with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
     fruit_model: Literal["cv", "imm"] = "imm"
-    """Fruit filter: ``imm`` a calm constant-velocity model (``fruit_accel``) and a swinging constant-acceleration one
-    (``swing_accel``, ``swing_hz``) mixed by how well each predicts, with one mode for the whole fruit
+    """Fruit filter: ``imm`` a calm constant-velocity model (``fruit_accel``), harmonic ones (``swing_bank_hz``) and a
+    swinging constant-acceleration one (``swing_accel``, ``swing_hz``) mixed by how well each predicts, with one mode for the whole fruit
     (:class:`ImmFruitFilter`): follows a swing at 1 Hz and keeps the stereo depth noise out of a calm fruit's rate;
     ``cv`` the calm model alone (docs/DECISIONS.md, "One fruit filter for fast swings and stereo noise")."""
     fruit_accel: float = bounded(0.1, gt=0, le=100)
@@ -72,14 +72,17 @@ class EstimatorConfig:
     stem, ``sqrt(g / L) / 2 pi`` = 1.6-2.2 Hz, which it rings at when its stem is shaken, whatever moves the stem;
     1 Hz lost 1 of 70 seeds of a 1 Hz circle, 0.7 Hz was worse (docs/DECISIONS.md). 0: a constant-velocity
     swinging model with a typical acceleration ``swing_accel`` (the default until 2026-12-15)."""
-    swing_bank_hz: tuple[float, ...] = bounded((), gt=0, le=20, integer=False)
+    swing_bank_hz: tuple[float, ...] = bounded(SWING_BANK_HZ, gt=0, le=20, integer=False)
     """Harmonic models added to ``imm``, one per frequency [Hz]: a fruit swinging or driven round a circle about
     a centre, ``p = c + a cos(2 pi f t) + b sin(2 pi f t)`` (:func:`~harvestvs.estimation._kernels.harmonic_fq`),
     each with a typical jerk ``swing_bank_noise (2 pi f)^3 0.05 m``. A model that knows the swing predicts the
     acceleration from the position, so the fixed camera's stereo depth noise stays out of ``y_f_dot`` where a
-    constant-acceleration model passes it (docs/DECISIONS.md, "A fruit that swings is an oscillator"). Empty: none."""
-    swing_bank_noise: float = bounded(0.1, gt=0, le=100)
-    """Typical jerk of each harmonic model as a fraction of a 5 cm swing's at its frequency."""
+    constant-acceleration model passes it (docs/DECISIONS.md, "A fruit that swings is an oscillator"). Default
+    :data:`SWING_BANK_HZ` (0.25-2 Hz); empty: the calm and swinging models alone (the default until 2026-12-15).
+    ``imm`` only (``cv`` is one model), like ``swing_hz``."""
+    swing_bank_noise: float = bounded(0.3, gt=0, le=100)
+    """Typical jerk of each harmonic model as a fraction of a 5 cm swing's at its frequency (0.1 left the RealSense
+    preset at 15 Hz at 4.8 px, 0.3 at 3.5; docs/DECISIONS.md)."""
     noise_adapt_s: float = bounded(0.0, ge=0, le=100)
     """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
     0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
@@ -101,7 +104,8 @@ class EstimatorConfig:
     common_velocity: bool = True
     """Give the fixed camera's three points one rate, their mean per coordinate (u, v, d): the markers are on one
     rigid apple, and their stereo depth noise is independent (:mod:`~harvestvs.estimation.fruit_filter`). With
-    ``imm`` it is the calm model's rate (a swinging apple turns, so the swinging model keeps each point's). With the
+    ``imm`` it is the calm model's rate; the harmonic models' rates are shrunk toward it by how far they stand out of
+    their noise, and the swinging model keeps each point's (a swinging apple turns). With the
     RealSense preset it takes the hybrid's error from 3.2 to 2.4 px (circle) and keeps every 15 Hz run (README,
     "Robustness")."""
     complete_markers: bool = False
@@ -127,12 +131,6 @@ class EstimatorConfig:
         if self.noise_adapt_s > 0 and self.fruit_model != "cv":
             raise FieldError(
                 "EstimatorConfig", "noise_adapt_s", 'adapts the cv fruit filter only; set estimator.fruit_model = "cv"'
-            )
-        if self.swing_bank_hz and self.fruit_model != "imm":
-            raise FieldError(
-                "EstimatorConfig",
-                "swing_bank_hz",
-                'adds models to the imm fruit filter; set estimator.fruit_model = "imm"',
             )
         check_fields(self)
 

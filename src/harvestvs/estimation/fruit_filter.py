@@ -179,8 +179,10 @@ class ImmFruitFilter:
     the swing, such a model predicts the acceleration from the position instead of learning it from frame
     differences, so far less measurement noise reaches ``y_f_dot``; a bank of them over the frequencies a fruit
     swings at (``EstimatorConfig.swing_bank_hz``) lets the mode probabilities pick the frequency. With
-    ``common_velocity`` they give the three points one depth rate (their mean: the stereo depth noise is independent
-    per point) and keep each point's image rates (a swinging apple turns, which the eye-in-hand camera sees close up).
+    ``common_velocity`` their points' rates are shrunk toward the rigid translation's by how far they stand out of
+    their noise (:func:`kernels.imm_output`): one translation where the points differ by noise (the stereo depth
+    noise is independent per point), each point's own where the apple turns (which the eye-in-hand camera sees
+    close up).
 
     **One mode for the fruit.** Whether the fruit swings is a property of the apple, not of a coordinate: the mode
     probabilities ``mu`` (M,) are shared by the nine coordinates and their likelihood is the product over all
@@ -240,7 +242,7 @@ class ImmFruitFilter:
             self._common[0] = 1
             self._common[omega > 0] = 2
         """How each model's rates are output (:func:`kernels.imm_output`): 1 the rigid translation's (the calm model),
-        2 one depth rate for the fruit (harmonic models), 0 each point's own (``common_velocity`` False)."""
+        2 shrunk toward the translation's (harmonic models), 0 each point's own (``common_velocity`` False)."""
         self.level2 = np.asarray(levels, dtype=float) ** 2
         self.Pi = np.full((m, m), (1.0 - stay) / (m - 1))
         np.fill_diagonal(self.Pi, stay)
@@ -284,20 +286,9 @@ class ImmFruitFilter:
         R, _ = self._model._noise(z)
         _, S1 = self._model._noise(self._y)
         accept, self.last_nis = kernels.imm_update(
-            z,
-            self.x,
-            self.P,
-            self.mu,
-            self.Pi,
-            S1,
-            self.level2,
-            self.order,
-            self.omega,
-            R,
-            h,
-            self.gate,
+            z, self.x, self.P, self.mu, self.Pi, S1, self.level2, self.order, self.omega, R, h, self.gate,
             self.rejected,
-        )
+        )  # fmt: skip
         lost = self.rejected >= self.reacquire_after
         if lost.any():  # the fruit is somewhere else: every model starts that point afresh
             self._init(z, np.flatnonzero(np.repeat(lost, 3)))
