@@ -118,8 +118,8 @@ def _estimator_times(fruit: Any, quick: bool) -> tuple[float, float]:
 
 def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     """The estimator between camera and controller: per control step between frames, and at a frame, with the
-    default two-model fruit filter (``imm``), with the one-model one (``cv``) and with a bank of harmonic models
-    (``estimator.swing_bank_hz``, ``configs/realsense_swing.toml``)."""
+    default fruit filter (``imm`` with its bank of harmonic models, ``estimator.swing_bank_hz``), with the calm and
+    swinging models alone, and with the one-model one (``cv``)."""
     from harvestvs.camera import Intrinsics, RGBDCamera
     from harvestvs.estimation.estimator import SWING_BANK_HZ, EstimatorConfig
     from harvestvs.estimation.factory import fruit_filter_for
@@ -128,9 +128,9 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     # the filters of a RealSense-preset run (its noise, common velocity) on a nominal fixed camera
     sensor, camera = SensorConfig(preset="realsense_d435"), RGBDCamera(Intrinsics(), MM_PER_M)
     configs = {
-        "imm": EstimatorConfig(fruit_model="imm", common_velocity=True),
+        f"imm, {len(SWING_BANK_HZ)} harmonic": EstimatorConfig(common_velocity=True),
+        "imm, no bank": EstimatorConfig(swing_bank_hz=(), common_velocity=True),
         "cv": EstimatorConfig(fruit_model="cv", common_velocity=True),
-        f"imm + {len(SWING_BANK_HZ)} harmonic": EstimatorConfig(swing_bank_hz=SWING_BANK_HZ, common_velocity=True),
     }
     filters = {name: fruit_filter_for(est, camera, sensor.rate_hz, *sensor.noise) for name, est in configs.items()}
     for name, fruit in filters.items():

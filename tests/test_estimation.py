@@ -412,29 +412,40 @@ def test_imm_has_no_lag_on_a_constant_velocity_target_and_gates_like_the_single_
     np.testing.assert_allclose(g.output(32 * T)[0][:3], jump[:3], atol=1e-9)
 
 
+def _van_loan(A: np.ndarray, G: np.ndarray, S: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretization of ``x' = A x + G w`` (``w`` white, density ``S``) over ``h``: Van Loan's ``expm`` of
+    ``[[-A, G G^T S], [0, A^T]] h`` gives ``F`` and ``Q``."""
+    from scipy.linalg import expm
+
+    M = np.zeros((6, 6))
+    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A, S * np.outer(G, G), A.T
+    E = expm(M * h)
+    F = E[3:, 3:].T
+    return F, F @ E[:3, 3:]
+
+
+def _random_state(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random 3-state and a random covariance (symmetric positive definite)."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=3)
+    L = rng.normal(size=(3, 3))
+    return x, L @ L.T
+
+
 @pytest.mark.parametrize("order", [1, 2])
 def test_the_models_discretization_is_van_loans(order):
     """``ca_predict`` against the exact discretization of the continuous model (Van Loan: ``expm`` of
     ``[[-A, G G^T S], [0, A^T]] h``): the white-noise-acceleration model for order 1 (its acceleration held at 0),
     the white-noise-jerk model for order 2."""
-    from scipy.linalg import expm
-
     from harvestvs.estimation._kernels import ca_predict
 
     h, S = 0.033, 7.0
     A = np.diag([1.0, 1.0], 1) if order == 2 else np.diag([1.0, 0.0], 1)
     G = np.array([0.0, 0.0, 1.0]) if order == 2 else np.array([0.0, 1.0, 0.0])
-    M = np.zeros((6, 6))
-    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A, S * np.outer(G, G), A.T
-    E = expm(M * h)
-    F = E[3:, 3:].T
-    Q = F @ E[:3, 3:]
+    F, Q = _van_loan(A, G, S, h)
     if order == 1:
         F[2, 2] = 0.0  # a constant-velocity model's acceleration is 0, not held
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=3)
-    L = rng.normal(size=(3, 3))
-    P = L @ L.T
+    x, P = _random_state(0)
     x1, P1 = x.copy(), P.copy()
     ca_predict(x1, P1, S, h, order)
     np.testing.assert_allclose(x1, F @ x, rtol=1e-12, atol=1e-12)
@@ -536,20 +547,12 @@ def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
 
     w, S = 2 * np.pi * f_hz, 7.0
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -w * w, 0.0]])
-    G = np.array([0.0, 0.0, 1.0])
-    M = np.zeros((6, 6))
-    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A, np.outer(G, G), A.T
-    E = expm(M * h)
-    F_ref = E[3:, 3:].T
-    Q_ref = F_ref @ E[:3, 3:]
+    F_ref, Q_ref = _van_loan(A, np.array([0.0, 0.0, 1.0]), 1.0, h)
     F, Q = harmonic_fq(h, w)
     np.testing.assert_allclose(F, expm(A * h), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(Q, Q_ref, rtol=1e-9, atol=1e-15)
-    rng = np.random.default_rng(1)
-    x = rng.normal(size=3)
-    L = rng.normal(size=(3, 3))
-    P = L @ L.T
+    x, P = _random_state(1)
     x1, P1 = x.copy(), P.copy()
     fq_predict(x1, P1, F, Q, S)
     np.testing.assert_allclose(x1, F @ x, rtol=1e-12, atol=1e-12)
