@@ -20,7 +20,7 @@ import numpy as np
 
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig
-from harvestvs.estimation.factory import make_estimator as build_estimator
+from harvestvs.estimation.factory import make_estimator
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
 from harvestvs.servo._kernels import all_finite
@@ -173,16 +173,12 @@ class Rig:
     act: Array
 
 
-def make_estimator(cfg: RunConfig, cal: Calibration, kind: str) -> Estimator:
-    """The configured estimator, its fruit filter tuned from the estimated fixed camera and the sensor model."""
-    return estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, kind)
-
-
 def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Calibration, kind: str) -> Estimator:
-    """:func:`make_estimator` from its parts: estimator and sensor configs, control period ``dt`` [s] (the
-    sensor's frame rate and the noise of the features it delivers, ``SensorConfig.noise``)."""
+    """The estimator of a simulated run (:func:`~harvestvs.estimation.factory.make_estimator`): its fruit filter tuned
+    from the estimated fixed camera, the sensor's frame rate and the noise of the features it delivers
+    (``SensorConfig.noise``); control period ``dt`` [s]; ``kind`` the controller (the hybrid needs the fixed camera)."""
     pixel_sigma, depth_coeff = sensor.noise
-    return build_estimator(
+    return make_estimator(
         est, cal, dt, sensor.rate_hz, pixel_sigma, depth_coeff, needs_fixed=kind == "hybrid", dyf_tau=sensor.dyf_tau
     )
 
@@ -253,7 +249,7 @@ def build(cfg: RunConfig) -> Rig:
     traj, approach_end = desired_trajectory(cfg, cal.eih, y0)
     names = orchard.arms[arm]
     return Rig(
-        orchard, data, cal, ctrl, sensor, make_estimator(cfg, cal, kind),
+        orchard, data, cal, ctrl, sensor, estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, kind),
         make_motion(orchard, TARGET_APPLE, cfg.motion), ArmHolder(orchard, 1 - arm), StemBreaker(orchard), traj,
         approach_end,
         np.array([m.joint(j).qposadr[0] for j in names.joints]),
