@@ -564,19 +564,14 @@ def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
         np.testing.assert_allclose(P1, P2, rtol=0, atol=4 * w * w * h * np.abs(P).max())
 
 
-def _banked(bank_hz: tuple[float, ...], noise: float | None = None, common: bool = True):
-    """The IMM with harmonic models at ``bank_hz`` (as ``estimator.swing_bank_hz`` builds it; the configured noise
-    unless ``noise``)."""
-    from harvestvs.estimation.fruit_filter import ImmFruitFilter
+def _banked(bank_hz: tuple[float, ...], common: bool = True):
+    """The IMM with harmonic models at ``bank_hz``, built as a run builds it (``factory.fruit_filter_for``; 615 px,
+    30 Hz, D435 noise)."""
+    from harvestvs.camera import Intrinsics, RGBDCamera
+    from harvestvs.estimation.factory import fruit_filter_for
 
-    cfg = EstimatorConfig(swing_bank_hz=bank_hz)
-    cfg = cfg if noise is None else EstimatorConfig(swing_bank_hz=bank_hz, swing_bank_noise=noise)
-    n = len(bank_hz)
-    return ImmFruitFilter(
-        615.0, 1000.0, (cfg.fruit_accel, *cfg.bank_levels, cfg.swing_level), T, 0.2, 4.18,
-        orders=(1, *(2,) * n, cfg.swing_order), omegas=(0.0, *(2 * np.pi * f for f in bank_hz), 0.0),
-        common_velocity=common,
-    )  # fmt: skip
+    cfg = EstimatorConfig(swing_bank_hz=bank_hz, common_velocity=common)
+    return fruit_filter_for(cfg, RGBDCamera(Intrinsics(), 1000.0), 1.0 / T, 0.2, 4.18)
 
 
 @pytest.mark.slow
