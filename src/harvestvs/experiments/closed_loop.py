@@ -24,7 +24,13 @@ from harvestvs.estimation.factory import make_estimator
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
 from harvestvs.servo._kernels import all_finite
-from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
+from harvestvs.servo.controller import (
+    ControllerConfig,
+    HybridController,
+    ReferenceController,
+    at_frame_rate,
+    make_controller,
+)
 from harvestvs.servo.estimates import (
     Calibration,
     Uncertainty,
@@ -224,13 +230,14 @@ def build(cfg: RunConfig) -> Rig:
     arm = cfg.scene.target_arm  # it servos on the scene's target apple; the other arm is held where it is
     eih_true, fixed_true = true_cameras(orchard, data, arm)
     kind: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "oracle" else cfg.controller
+    gains = at_frame_rate(cfg.gains, cfg.sensor.rate_hz)
     if cfg.controller == "oracle":
         cal = Calibration(eih_true, fixed_true)
         est = pack_estimates(cal.eih, cal.fixed, cal.params)
-        ctrl = make_controller(kind, est, replace(cfg.gains, adapt=False))
+        ctrl = make_controller(kind, est, replace(gains, adapt=False))
     else:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-        ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
+        ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), gains)
     sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     y0 = first_look(sensor, data)
     if y0 is None:

@@ -30,7 +30,7 @@ from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
-from harvestvs.servo.controller import ControllerConfig, make_controller
+from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller
 from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
@@ -105,8 +105,9 @@ class HarvestConfig:
     1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
     2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
     gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
-    """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
-    ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""
+    """The visual servo's gains: the image stiffness ``K1`` is half the spec's (a quarter of the tracking experiments'
+    on the pixel rows), since the approach ends at ~0.3 m, where the image gain is highest and a 30 Hz camera with a
+    frame of latency is near its stability edge; like theirs it is given for 30 Hz and scales with the frame rate."""
     uncertainty: Uncertainty = field(default_factory=lambda: NOMINAL)
     """What the arms believe about their cameras: datasheet intrinsics and CAD mounting (``NOMINAL``), not the
     paper's deliberately bad guesses (``Uncertainty()``: 25 % intrinsics, 8 deg, 3 cm), with which the fixed
@@ -217,7 +218,9 @@ class HarvestEpisode:
         for k in range(2):
             eih_true, fixed_true = true_cameras(o, self.data, k)
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-            ctrl = make_controller(cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains)
+            ctrl = make_controller(
+                cfg.controller, estimates_for(cal, cfg.uncertainty, rng), at_frame_rate(cfg.gains, cfg.sensor.rate_hz)
+            )
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)
             # the side of this arm's base frame away from the other arm (where its retries look from first)
