@@ -95,7 +95,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
     "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
-    "gains.K1_frame_rate_hz": ({"gains.K1_frame_rate_hz": 15.0}, {}, "series"),  # at the 30 Hz camera: K1 doubled
+    "gains.K1_frame_rate_hz": ({"gains.K1_frame_rate_hz": 60.0}, {}, "series"),  # at the 30 Hz camera: K1 halved
     "gains.K2": ({"gains.K2": [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]}, {}, "series"),
     "gains.dt": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
     "gains.pinv_damping": ({"gains.pinv_damping": 0.3}, {}, "series"),

@@ -484,27 +484,27 @@ def test_a_subclassed_law_or_the_square_variant_runs_step_by_step(rng, monkeypat
 
 
 def test_at_frame_rate_scales_K1_with_the_camera_rate():
-    """``K1 * rate / K1_frame_rate_hz`` for a scalar and a 9-entry K1; idempotent; off at 0; bad rates are errors."""
+    """Below ``K1_frame_rate_hz``: ``K1 * rate / K1_frame_rate_hz`` (a scalar and a 9-entry K1), idempotent; at or
+    above it and with 0: unchanged; bad rates are errors."""
     k9 = (4e-4, 4e-4, 2e-4) * 3
     cfg = ControllerConfig(K1=k9, K1_frame_rate_hz=30.0)
     at15 = at_frame_rate(cfg, 15.0)
     np.testing.assert_allclose(at15.K1, np.asarray(k9) / 2, rtol=1e-15)
     assert at15.K1_frame_rate_hz == 15.0 and at15.K2 == cfg.K2 and at15.lam == cfg.lam
     assert at_frame_rate(at15, 15.0) == at15  # applied twice: the same
-    np.testing.assert_allclose(at_frame_rate(at15, 60.0).K1, np.asarray(k9) * 2, rtol=1e-15)
-    scalar = at_frame_rate(ControllerConfig(K1=2e-4, K1_frame_rate_hz=30.0), 60.0)
-    assert scalar.K1 == pytest.approx(4e-4, rel=1e-15)
+    fast = ControllerConfig(K1=2e-4, K1_frame_rate_hz=30.0)
+    assert at_frame_rate(fast, 60.0) is fast  # a faster camera: never stiffer than tuned
+    assert at_frame_rate(fast, 10.0).K1 == pytest.approx(2e-4 / 3, rel=1e-15)  # a scalar K1
     off = ControllerConfig(K1=3e-4, K1_frame_rate_hz=0.0)
     assert at_frame_rate(off, 15.0) is off  # 0: K1 as given at every rate
     default = ControllerConfig()
-    assert at_frame_rate(default, default.K1_frame_rate_hz) is default
-    np.testing.assert_allclose(at_frame_rate(default, 15.0).K1, np.asarray(default.K1) / 2, rtol=1e-15)
+    assert default.K1_frame_rate_hz == 0 and at_frame_rate(default, 15.0) is default  # the default: the spec's K1
     for bad in (0.0, -30.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="frame rate"):
             at_frame_rate(cfg, bad)
-    # the controller uses what it is given: twice the rate, twice the stiffness it applies
+    # the controller applies what it is given: half the rate, half the stiffness
     setup = make_setup(np.random.default_rng(0))
     est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(1))
     c30 = HybridController(est, at_frame_rate(cfg, 30.0))
-    c60 = HybridController(est, at_frame_rate(cfg, 60.0))
-    np.testing.assert_allclose(c60.K1, 2 * c30.K1, rtol=1e-15)
+    c15 = HybridController(est, at_frame_rate(cfg, 15.0))
+    np.testing.assert_allclose(c30.K1, 2 * c15.K1, rtol=1e-15)

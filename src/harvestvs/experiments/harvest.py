@@ -105,9 +105,8 @@ class HarvestConfig:
     1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
     2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
     gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
-    """The visual servo's gains: the image stiffness ``K1`` is half the spec's (a quarter of the tracking experiments'
-    on the pixel rows), since the approach ends at ~0.3 m, where the image gain is highest and a 30 Hz camera with a
-    frame of latency is near its stability edge; like theirs it is given for 30 Hz and scales with the frame rate."""
+    """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
+    ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""
     uncertainty: Uncertainty = field(default_factory=lambda: NOMINAL)
     """What the arms believe about their cameras: datasheet intrinsics and CAD mounting (``NOMINAL``), not the
     paper's deliberately bad guesses (``Uncertainty()``: 25 % intrinsics, 8 deg, 3 cm), with which the fixed

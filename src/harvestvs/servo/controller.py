@@ -120,20 +120,19 @@ class Command(NamedTuple):
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and safeguards. Defaults are the spec's prototype gains (section 7) except the wrists' ``K2`` (8, not 4:
-    docs/DECISIONS.md, "Wrist damping") and ``K1`` (twice the spec's on the pixel rows, given for a 30 Hz camera and
-    scaled with the frame rate: docs/DECISIONS.md, "Converging from a start offset")."""
+    docs/DECISIONS.md, "Wrist damping")."""
 
     lam: float = bounded(3.0, gt=0, le=100)
     """Image error feedback [1/s]."""
-    K1: float | tuple[float, ...] = bounded((4e-4, 4e-4, 2e-4) * 3, gt=0, le=1e3)
+    K1: float | tuple[float, ...] = bounded(2e-4, gt=0, le=1e3)
     """Image-error stiffness (scalar or 9 diagonal entries, (u, v, depth) per feature) [N m per (px*px/rad)]; it
-    also scales the image laws (eq18-19). The spec's prototype has 2e-4 on every row; twice that on the pixel rows
-    holds each seed's spiral tighter against the wrists' inertia mismatch (a 40 px start offset below 3 px by 3 s on
-    60 of 60 runs, against 50) and needs ``K1_frame_rate_hz``: unscaled it lost 13 % of the runs at 15 Hz."""
-    K1_frame_rate_hz: float = bounded(30.0, ge=0, le=1000)
-    """The camera frame rate [Hz] that ``K1`` is given for: a run at another rate uses ``K1 * rate /
-    K1_frame_rate_hz`` (:func:`at_frame_rate`; the image loop's delay margin shrinks with the frame interval,
-    docs/DECISIONS.md "Converging from a start offset"); 0: ``K1`` as given at every rate."""
+    also scales the image laws (eq18-19)."""
+    K1_frame_rate_hz: float = bounded(0.0, ge=0, le=1000)
+    """The camera frame rate [Hz] that ``K1`` is given for: a run with a slower camera uses ``K1 * rate /
+    K1_frame_rate_hz`` (:func:`at_frame_rate`; the image loop's delay margin shrinks with the frame interval), a
+    faster one ``K1`` as given; 0 (the default): ``K1`` at every rate. With ``K1 = [4e-4, 4e-4, 2e-4] * 3`` and 30
+    it is an option that converges from a start offset on every measured seed and is better on slow fruit, but
+    loses a fast swing seen through a stereo camera (docs/DECISIONS.md, "Converging from a start offset")."""
     K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 8.0, 8.0, 8.0), gt=0, le=1e4, integer=False)
     """Sliding-vector gain [N m s/rad]. The spec's prototype has 4 on the wrists; at 15 Hz with the RealSense preset
     they chattered at ~50 Hz into saturation on 6 of 145 seeds (2 with 8)."""
@@ -635,14 +634,16 @@ class ReferenceController(_ServoBase):
 
 
 def at_frame_rate(config: ControllerConfig, rate_hz: float) -> ControllerConfig:
-    """``config`` for a camera at ``rate_hz`` [Hz]: ``K1 <- K1 * rate_hz / K1_frame_rate_hz`` (and
-    ``K1_frame_rate_hz <- rate_hz``, so applying it twice changes nothing); ``config`` itself when
-    ``K1_frame_rate_hz`` is 0 or ``rate_hz``. The image stiffness, and the image laws' gain it carries (eq16, eq18-19), scale with
-    the frame rate because a frame's hold and latency lag the loop by a fixed number of frame intervals."""
-    if config.K1_frame_rate_hz == 0 or rate_hz == config.K1_frame_rate_hz:
-        return config
+    """``config`` for a camera at ``rate_hz`` [Hz]: below ``K1_frame_rate_hz``, ``K1 <- K1 * rate_hz /
+    K1_frame_rate_hz`` (and ``K1_frame_rate_hz <- rate_hz``, so applying it twice changes nothing); ``config``
+    itself at or above that rate, or when ``K1_frame_rate_hz`` is 0. The image stiffness, and the image laws' gain
+    it carries (eq16, eq18-19), scale down with a slower camera because a frame's hold and latency lag the loop by
+    a fixed number of frame intervals; a faster camera does not make it stiffer (at 60 Hz with the RealSense preset
+    twice the 30 Hz ``K1`` saturated the torques and lost a seed)."""
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise ValueError(f"the camera frame rate must be a positive number of Hz, got {rate_hz!r}")
+    if config.K1_frame_rate_hz == 0 or rate_hz >= config.K1_frame_rate_hz:
+        return config
     f = rate_hz / config.K1_frame_rate_hz
     K1 = config.K1 * f if isinstance(config.K1, (int, float)) else tuple(float(k) * f for k in config.K1)
     return replace(config, K1=K1, K1_frame_rate_hz=float(rate_hz))
