@@ -6,4 +6,6 @@ bash scripts/setup.sh
 .venv/bin/ruff check src tests benchmarks examples
 .venv/bin/ruff format --check src tests benchmarks examples
 .venv/bin/mypy
-.venv/bin/python -m pytest -q "$@"
+# one pytest worker per core (HARVESTVS_TEST_WORKERS=0: in this process); worksteal keeps the slow
+# whole-episode tests from ending up queued behind one worker
+.venv/bin/python -m pytest -q -n "${HARVESTVS_TEST_WORKERS:-auto}" --dist worksteal "$@"
