@@ -54,3 +54,13 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     for name, fn in tests:
         fn()
         yield (name, 1e6 * median_time(fn, n), "us/call", "target: all <= 40 us" if "all" in name else "median")
+
+    from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
+    from harvestvs.robot.tool import SUCTION_CUP
+
+    def drop_pose() -> None:
+        cup_down(np.array([0.1, 0.45, -0.1]), VIEW_POSTURE, SUCTION_CUP.T_flange_lip)
+
+    drop_pose()
+    yield ("reach: one cup-down drop pose (12 headings x IK starts)", 1e3 * median_time(drop_pose, 3 if quick else 10),
+           "ms/call", "a harvest episode solves 2 x pick.drop_spots of them at the start")  # fmt: skip

@@ -133,24 +133,27 @@ def test_a_harvest_sweep_runs_episodes_into_trial_directories_and_resumes(tmp_pa
 EMPTY_STOP = {"window_m": 0.01, "max_duration": 7.0}
 """No fruit in reach at the first stop: the base moves on at once (stops, spacing and timing show)."""
 NO_CONVERGENCE = {"pick.approach_tol_px": 0.01}
+EARLY = {"max_duration": 3.5}
+"""Into each arm's approach (it starts at ~2.1-2.4 s): enough for the keys that act from the start, the view or
+the approach."""
 CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "controller": ({"controller": "reference"}, {}),
-    "seed": ({"seed": 1}, {}),
+    "controller": ({"controller": "reference"}, EARLY),
+    "seed": ({"seed": 1}, EARLY),
     "stops": ({"stops": 2}, EMPTY_STOP),
     "stop_spacing": ({"stop_spacing": 0.8}, EMPTY_STOP | {"stops": 2}),
     "base_move_s": ({"base_move_s": 2.0}, EMPTY_STOP | {"stops": 2}),
-    "settle_s": ({"settle_s": 0.2}, {}),
-    "window_m": ({"window_m": 0.3}, {}),
-    "search_depth_m": ({"search_depth_m": 1.0}, {}),
-    "max_duration": ({"max_duration": 6.0}, {}),
-    "substeps": ({"substeps": 2, "scene.timestep": 5e-4}, {}),
-    "log_every": ({"log_every": 7}, {}),
-    "pick.view_distance": ({"pick.view_distance": 0.45}, {}),
-    "pick.joint_speed": ({"pick.joint_speed": 1.5}, {}),
-    "pick.approach_s": ({"pick.approach_s": 2.5}, {}),
-    "pick.spiral_radius_px": ({"pick.spiral_radius_px": 5.0}, {}),
-    "pick.spiral_period_s": ({"pick.spiral_period_s": 1.0}, {}),
-    "pick.approach_depth_mm": ({"pick.approach_depth_mm": 340.0}, {}),
+    "settle_s": ({"settle_s": 0.2}, EARLY),
+    "window_m": ({"window_m": 0.3}, EARLY),
+    "search_depth_m": ({"search_depth_m": 1.0}, EARLY),
+    "max_duration": ({"max_duration": 2.5}, EARLY),
+    "substeps": ({"substeps": 2, "scene.timestep": 5e-4}, EARLY),
+    "log_every": ({"log_every": 7}, EARLY),
+    "pick.view_distance": ({"pick.view_distance": 0.45}, EARLY),
+    "pick.joint_speed": ({"pick.joint_speed": 1.5}, EARLY),
+    "pick.approach_s": ({"pick.approach_s": 2.5}, EARLY),
+    "pick.spiral_radius_px": ({"pick.spiral_radius_px": 5.0}, EARLY),
+    "pick.spiral_period_s": ({"pick.spiral_period_s": 1.0}, EARLY),
+    "pick.approach_depth_mm": ({"pick.approach_depth_mm": 340.0}, EARLY),
     "pick.approach_tol_px": ({"pick.approach_tol_px": 0.01}, {}),
     "pick.approach_settle_s": ({"pick.approach_settle_s": 0.5}, NO_CONVERGENCE),
     "pick.lost_s": ({"pick.lost_s": 0.1}, {"sensor.dropout": 0.9}),
@@ -163,7 +166,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "pick.retreat_distance": ({"pick.retreat_distance": 0.0}, {}),
     "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
     "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),
-    "pick.min_separation": ({"pick.min_separation": 2.0}, {}),
+    "pick.min_separation": ({"pick.min_separation": 2.0}, EARLY),
     "learn_offsets": ({"learn_offsets": False}, {}),
     "pick.fruit_radius": ({"pick.fruit_radius": 0.06}, {}),
     "pick.place_height": ({"pick.place_height": 0.4}, {}),
@@ -212,7 +215,7 @@ def test_shared_tables_are_wired_into_the_episode():
         a.close()
         b.close()
     assert Uncertainty().rotation_deg > HarvestConfig().uncertainty.rotation_deg  # the harvest default is CAD-grade
-    assert _differs(run(SHORT).series, run(SHORT | {"sensor.pixel_noise": 0.5}).series)
+    assert _differs(run(SHORT | EARLY).series, run(SHORT | EARLY | {"sensor.pixel_noise": 0.5}).series)
 
 
 def test_harvest_video(tmp_path):

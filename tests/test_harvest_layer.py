@@ -12,8 +12,9 @@ from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Targ
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.motion import JointPath, JointTracker
 from harvestvs.harvest.planner import Planner
-from harvestvs.harvest.reach import VIEW_POSTURE, aim_camera, along_tool, cup_down, flange_pose
+from harvestvs.harvest.reach import IK_TOL, VIEW_POSTURE, aim_camera, along_tool, cup_down, flange_pose, solve_ik
 from harvestvs.robot.dynamics import theta_d_from
+from harvestvs.robot.kinematics import geometric_jacobian
 from harvestvs.robot.params import UR5
 from harvestvs.robot.pinocchio_model import build_model, inverse_dynamics
 from harvestvs.robot.tool import SUCTION_CUP
@@ -118,6 +119,43 @@ def test_along_tool_moves_the_lip_on_a_straight_line():
         np.testing.assert_allclose(np.cross(d, T0[:3, 2]), 0.0, atol=1e-5)  # along the tool axis
         np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-5)
     assert np.linalg.norm(flange_pose(path[-1])[:3, 3] - T0[:3, 3]) == pytest.approx(0.2, abs=1e-5)
+
+
+def _numpy_tool_ik(T_target, q, T_e_tool, iters):
+    """The damped least-squares loop the compiled kernel implements, in numpy (pinocchio-matched kinematics)."""
+    err = np.inf
+    for _ in range(iters):
+        T_be = flange_pose(q)
+        J = geometric_jacobian(q, UR5)[1]
+        T = T_be @ T_e_tool
+        Rerr = T_target[:3, :3] @ T[:3, :3].T
+        e = np.r_[T_target[:3, 3] - T[:3, 3], 0.5 * np.array([Rerr[2, 1] - Rerr[1, 2], Rerr[0, 2] - Rerr[2, 0],
+                                                               Rerr[1, 0] - Rerr[0, 1]])]  # fmt: skip
+        err = float(np.linalg.norm(e))
+        if err < 1e-9:
+            break
+        Jt = J.copy()
+        Jt[:3] = J[:3] + np.cross(J[3:].T, T[:3, 3] - T_be[:3, 3]).T
+        dq = Jt.T @ np.linalg.solve(Jt @ Jt.T + 1e-6 * np.eye(6), e)
+        n = float(np.linalg.norm(dq))
+        q = q + (dq * 0.3 / n if n > 0.3 else dq)
+    return q, err
+
+
+def test_compiled_tool_ik_is_the_numpy_loop_and_reaches_the_pose():
+    rng = np.random.default_rng(7)
+    tool = SUCTION_CUP.T_flange_lip
+    for _ in range(6):
+        q0 = rng.uniform(-2.0, 2.0, 6)
+        target = flange_pose(q0 + rng.normal(0.0, 0.2, 6)) @ tool
+        q, err = solve_ik(target, q0, tool, iters=150)
+        q_ref, err_ref = _numpy_tool_ik(target, q0.copy(), tool, 150)
+        np.testing.assert_allclose(q, q_ref, atol=1e-9)
+        assert err == pytest.approx(err_ref, rel=1e-6, abs=1e-12)
+        assert err < IK_TOL
+        np.testing.assert_allclose(flange_pose(q) @ tool, target, atol=1e-5)
+    far = make_T(np.eye(3), np.array([0.0, 2.5, 0.0]))  # out of the UR5's reach (0.85 m)
+    assert solve_ik(far, VIEW_POSTURE, tool, iters=150)[1] > 0.5
 
 
 def test_cup_down_points_the_cup_at_the_ground():

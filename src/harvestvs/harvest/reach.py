@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvestvs.robot import _kernels
 from harvestvs.robot.fast import FastKinematics
 from harvestvs.robot.params import UR5
 from harvestvs.transforms import Array, look_at, make_T
@@ -42,26 +43,15 @@ def flange_pose(q: Array) -> Array:
 
 
 def solve_ik(T_b_target: Array, q_init: Array, T_e_tool: Array, iters: int = 100) -> tuple[Array, float]:
-    """Damped least squares on the tool pose (as :func:`harvestvs.robot.ik.solve_ik`, on pinocchio's kinematics)."""
-    fk = _fk()
-    q = np.asarray(q_init, float).copy()
-    err = np.inf
-    for _ in range(iters):
-        T_be, J = fk(q)
-        T = T_be @ T_e_tool
-        dp = T_b_target[:3, 3] - T[:3, 3]
-        Rerr = T_b_target[:3, :3] @ T[:3, :3].T
-        e = np.r_[dp, 0.5 * np.array([Rerr[2, 1] - Rerr[1, 2], Rerr[0, 2] - Rerr[2, 0], Rerr[1, 0] - Rerr[0, 1]])]
-        err = float(np.linalg.norm(e))
-        if err < 1e-9:
-            break
-        r = T[:3, 3] - T_be[:3, 3]
-        Jt = J.copy()
-        Jt[:3] = J[:3] + np.cross(J[3:].T, r).T
-        dq = Jt.T @ np.linalg.solve(Jt @ Jt.T + 1e-6 * np.eye(6), e)
-        n = float(np.linalg.norm(dq))
-        q = q + (dq * 0.3 / n if n > 0.3 else dq)
-    return q, err
+    """Damped least squares on the tool pose (as :func:`harvestvs.robot.ik.solve_ik`, on pinocchio's kinematics,
+    compiled: :func:`harvestvs.robot._kernels.tool_ik`, damping 1e-6, stop at a residual of 1e-9)."""
+    pl = _fk().placements
+    return _kernels.tool_ik(
+        np.ascontiguousarray(T_b_target, dtype=float),
+        np.ascontiguousarray(q_init, dtype=float),
+        np.ascontiguousarray(T_e_tool, dtype=float),
+        int(iters), 1e-6, 1e-9, pl.P_R, pl.P_p, pl.F_R, pl.F_p,
+    )  # fmt: skip
 
 
 def _nearest_branch(q: Array, seed: Array) -> Array:

@@ -241,3 +241,51 @@ def slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base):
         out[i, 10 * n + i] = ddq_r[i]
         out[i, 11 * n + i] = dq_r[i]
     return out
+
+
+@njit(cache=True)
+def tool_ik(T_target, q0, T_e_tool, iters, damping2, tol, P_R, P_p, F_R, F_p):
+    """Damped least squares on the pose of a tool frame ``T_e_tool`` on the flange: ``(q, residual)``.
+
+    ``dq = J_t^T (J_t J_t^T + damping2 I)^-1 e`` with ``e = [dp; dtheta]`` (base frame), ``J_t`` the flange
+    Jacobian moved to the tool point (``v_t = v_e + w x r``), steps clipped to 0.3 rad; stops when
+    ``|e| < tol``. The residual is ``|e|`` at the last evaluated ``q`` before its update, as in the numpy loop
+    of :func:`harvestvs.harvest.reach.solve_ik`.
+    """
+    q = q0.copy()
+    err = np.inf
+    e = np.empty(6)
+    Jt = np.empty((6, 6))
+    A = np.empty((6, 6))
+    for _ in range(iters):
+        T_be, J = flange_T_J(q, P_R, P_p, F_R, F_p)
+        T = T_be @ T_e_tool
+        R = np.zeros((3, 3))  # R_target R_tool^T
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    R[i, j] += T_target[i, k] * T[j, k]
+        for i in range(3):
+            e[i] = T_target[i, 3] - T[i, 3]
+        e[3] = 0.5 * (R[2, 1] - R[1, 2])
+        e[4] = 0.5 * (R[0, 2] - R[2, 0])
+        e[5] = 0.5 * (R[1, 0] - R[0, 1])
+        err = np.sqrt(np.sum(e * e))
+        if err < tol:
+            break
+        r0, r1, r2 = T[0, 3] - T_be[0, 3], T[1, 3] - T_be[1, 3], T[2, 3] - T_be[2, 3]
+        for j in range(6):
+            w0, w1, w2 = J[3, j], J[4, j], J[5, j]
+            Jt[0, j] = J[0, j] + w1 * r2 - w2 * r1
+            Jt[1, j] = J[1, j] + w2 * r0 - w0 * r2
+            Jt[2, j] = J[2, j] + w0 * r1 - w1 * r0
+            Jt[3, j], Jt[4, j], Jt[5, j] = w0, w1, w2
+        A[:, :] = Jt @ Jt.T
+        for i in range(6):
+            A[i, i] += damping2
+        dq = Jt.T @ np.linalg.solve(A, e)
+        n = np.sqrt(np.sum(dq * dq))
+        if n > 0.3:
+            dq = dq * (0.3 / n)
+        q = q + dq
+    return q, err
