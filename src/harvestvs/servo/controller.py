@@ -130,9 +130,9 @@ class ControllerConfig:
     K1_frame_rate_hz: float = bounded(0.0, ge=0, le=1000)
     """The camera frame rate [Hz] that ``K1`` is given for: a run with a slower camera uses ``K1 * rate /
     K1_frame_rate_hz`` (:func:`at_frame_rate`; the image loop's delay margin shrinks with the frame interval), a
-    faster one ``K1`` as given; 0 (the default): ``K1`` at every rate. With ``K1 = [4e-4, 4e-4, 2e-4] * 3`` and 30
-    it is an option that converges from a start offset on every measured seed and is better on slow fruit, but
-    loses a fast swing seen through a stereo camera (docs/DECISIONS.md, "Converging from a start offset")."""
+    faster one ``K1`` as given; 0 (the default): ``K1`` at every rate. With ``K1 = [4e-4, 4e-4, 2e-4] * 3``, 30 and
+    ``normalize_speed = 0.354`` it is an option as good as the defaults or better on every line measured
+    (``configs/reproduce_stiff.toml``; docs/DECISIONS.md, "Converging from a start offset")."""
     K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 8.0, 8.0, 8.0), gt=0, le=1e4, integer=False)
     """Sliding-vector gain [N m s/rad]. The spec's prototype has 4 on the wrists; at 15 Hz with the RealSense preset
     they chattered at ~50 Hz into saturation on 6 of 145 seeds (2 with 8)."""
