@@ -105,6 +105,7 @@ def test_summary_counts_converged_runs_and_unstable_ones():
     }
     (row,) = summarize(cfg, results)
     assert row["converged_runs"] == 2 and row["convergence_time_s_mean"] == pytest.approx(3.0)
+    assert row["convergence_time_s_max"] == pytest.approx(4.0)  # the worst converged run
     assert row["stable_runs"] == 2 and row["seeds"] == 3
     (partial,) = summarize(cfg, {k: v for k, v in results.items() if k != "circle_hybrid_s1"})
     assert partial["seeds"] == 2 and partial["seeds_planned"] == 3

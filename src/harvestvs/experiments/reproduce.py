@@ -24,7 +24,8 @@ from harvestvs.validation import FieldError, bounded, check_fields
 
 SUMMARY_KEYS = ("motion", "controller", "seeds", *summary_columns())
 """Columns of ``summary.md`` (the aggregates are :data:`~harvestvs.experiments.results.SUMMARY`).
-``convergence_time_s_mean`` is the mean over the ``converged_runs`` only."""
+``convergence_time_s_mean`` and ``_max`` (the worst run) are over the ``converged_runs`` only; a run that never
+converged shows as ``converged_runs < seeds``."""
 
 
 @dataclass(frozen=True)

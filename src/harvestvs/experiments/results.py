@@ -68,7 +68,8 @@ HEADLINE_METRICS: tuple[str, ...] = (
 
 SUMMARY: tuple[tuple[str, str], ...] = (
     ("steady_rms_px", "mean"), ("steady_rms_px", "max"), ("steady_rms_depth_mm", "mean"),
-    ("convergence_time_s", "mean"), ("converged", "runs"), ("saturation_fraction", "max"), ("stable", "runs"),
+    ("convergence_time_s", "mean"), ("convergence_time_s", "max"), ("converged", "runs"), ("saturation_fraction", "max"),
+    ("stable", "runs"),
 )  # fmt: skip
 """A reproduction's summary over seeds: ``(metric, aggregate)`` -> column ``<metric>_<aggregate>``; ``mean`` and
 ``max`` skip undefined values, ``runs`` counts the runs where the flag is true."""
