@@ -249,8 +249,8 @@ def tool_ik(T_target, q0, T_e_tool, iters, damping2, tol, P_R, P_p, F_R, F_p):
 
     ``dq = J_t^T (J_t J_t^T + damping2 I)^-1 e`` with ``e = [dp; dtheta]`` (base frame), ``J_t`` the flange
     Jacobian moved to the tool point (``v_t = v_e + w x r``), steps clipped to 0.3 rad; stops when
-    ``|e| < tol``. The residual is ``|e|`` at the last evaluated ``q`` before its update, as in the numpy loop
-    of :func:`harvestvs.harvest.reach.solve_ik`.
+    ``|e| < tol``. The residual is ``|e|`` at the last evaluated ``q`` before its update (the numpy loop it
+    replaced is kept as the reference in ``tests/test_harvest_layer.py``).
     """
     q = q0.copy()
     err = np.inf
