@@ -39,6 +39,7 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         note = "target <= 25 us (hybrid)" if fused else "the readable reference the fused step equals"
         yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", note)
     yield from estimator_rows(quick)
+    yield from identification_rows(quick)
     duration = 5.0 if quick else 20.0
     # compiled kernels loaded (the frame path's too: the image laws adapt after the estimator's settle_s = 1 s)
     run_closed_loop(RunConfig(duration=1.5, steady_from=0.01, log_every=1))
@@ -139,3 +140,35 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         yield (f"estimator step at a frame ({name} update)", 1e6 * t_frame, "us/step", "30 of 1000 steps at 30 Hz")
         yield (f"estimator, mean per control step at 30 Hz ({name})", 1e6 * (0.97 * t_between + 0.03 * t_frame),
                "us/step", "target <= 10 us")  # fmt: skip
+
+
+def identification_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
+    """The Kalman identification of the image laws' parameters (``gains.identify``), once per frame: its time at a
+    frame (the hybrid's 198 parameters; the reference's 45) and that spread over the control steps at 30 Hz."""
+    from harvestvs.servo.controller import ControllerConfig, HybridController, Measurement, ReferenceController
+    from harvestvs.servo.estimates import initial_estimates
+    from harvestvs.servo.identification import IdentificationConfig
+    from servo_fixtures import joint_path, make_setup  # type: ignore[import-not-found]
+
+    s = make_setup(np.random.default_rng(0))
+    est = initial_estimates(s.eih, s.fixed, np.random.default_rng(1))
+    motion = np.array([0.03, -0.02, 0.02])
+    frames = []
+    for k in range(120 if quick else 600):
+        t = k / 30
+        q = joint_path(t, s.q0)
+        y, y_f = s.measure(q, s.points(t, motion))
+        frames.append(Measurement(t, q, np.zeros(6), y, y_f, np.zeros(9)))
+    cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", reference=True))
+    for name, make in (("hybrid, 198 parameters", HybridController), ("reference, 45", ReferenceController)):
+        best = np.inf
+        for _ in range(3):
+            ctrl = make(est, cfg)
+            ctrl._identify(frames[0], True)  # compiled kernels loaded
+            ctrl.identifier.reset()
+            t0 = time.perf_counter()
+            for m in frames:
+                ctrl._identify(m, True)
+            best = min(best, (time.perf_counter() - t0) / len(frames))
+        yield (f"identification at a frame ({name})", 1e6 * best, "us/frame", "gains.identify.kind = kalman")
+        yield (f"identification, mean per control step at 30 Hz ({name})", 1e6 * best * 30 / 1000, "us/step", "")

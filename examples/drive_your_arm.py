@@ -33,7 +33,7 @@ from harvestvs.estimation.frames import Frame
 from harvestvs.robot.kinematics import flange_pose
 from harvestvs.robot.params import UR5
 from harvestvs.robot.pinocchio_model import build_model
-from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller
+from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller, with_camera_noise
 from harvestvs.servo.estimates import Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.servo.trajectories import TabulatedTrajectory, spiral_from_image
 from harvestvs.transforms import Array, inv_T, look_at, make_T, rot_x, rot_y, rot_z
@@ -128,6 +128,7 @@ def run(duration: float = 10.0, seed: int = 0, controller: str = "hybrid") -> di
     unc = Uncertainty()
     cal = perturbed_calibration(eih, fixed, rng, unc=unc)
     gains = at_frame_rate(ControllerConfig(dt=DT), RATE_HZ)  # the image stiffness K1 for this camera's frame rate
+    gains = with_camera_noise(gains, PIXEL_SIGMA, DEPTH_COEFF)  # the features' noise, for the identification
     ctrl = make_controller(controller, estimates_for(cal, unc, rng), gains)  # type: ignore[arg-type]
     estimator = make_estimator(EstimatorConfig(), cal, DT, RATE_HZ, PIXEL_SIGMA, DEPTH_COEFF,
                                needs_fixed=controller == "hybrid")  # fmt: skip

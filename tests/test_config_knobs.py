@@ -33,6 +33,7 @@ BASE = {
 }
 RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
 SATURATED = {"gains.torque_limit": [2.0] * 6}
+KALMAN = {"gains.identify.kind": "kalman", "gains.deadzone_px": 0.0}
 LEFT_SCENE = {"scene.target_apple_pos": [-0.35, -0.06, 1.25], "scene.fixed_cam_target": [-0.2, 0.0, 1.1]}
 Q0 = [2.54, -2.6, 1.85, 0.75, -0.6, 3.14]  # near the right arm's default aim (must see the apple)
 
@@ -113,6 +114,17 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     ),
     "gains.max_frame_gap_s": ({"gains.max_frame_gap_s": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.desired_history_s": ({"gains.desired_history_s": 0.001}, {"sensor.latency_frames": 1}, "series"),
+    "gains.identify.kind": ({"gains.identify.kind": "kalman"}, {}, "series"),
+    "gains.identify.gradient": ({"gains.identify.gradient": False}, KALMAN, "series"),
+    "gains.identify.prior_scale": ({"gains.identify.prior_scale": 10.0}, KALMAN, "series"),
+    "gains.identify.prior_floor": ({"gains.identify.prior_floor": 1.0}, KALMAN, "series"),
+    "gains.identify.pixel_sigma": ({"gains.identify.pixel_sigma": 2.0}, KALMAN, "series"),
+    "gains.identify.depth_coeff": ({"gains.identify.depth_coeff": 50.0}, KALMAN, "series"),
+    "gains.identify.floor_px": ({"gains.identify.floor_px": 2.0}, KALMAN, "series"),
+    "gains.identify.floor_mm": ({"gains.identify.floor_mm": 5.0}, KALMAN, "series"),
+    "gains.identify.gate": ({"gains.identify.gate": 1e-3}, KALMAN, "series"),
+    "gains.identify.process": ({"gains.identify.process": 1e3}, KALMAN, "series"),
+    "gains.identify.reference": ({"gains.identify.reference": True}, KALMAN | {"controller": "reference"}, "series"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),

@@ -30,6 +30,7 @@ from harvestvs.servo.controller import (
     ReferenceController,
     at_frame_rate,
     make_controller,
+    with_camera_noise,
 )
 from harvestvs.servo.estimates import (
     Calibration,
@@ -230,7 +231,7 @@ def build(cfg: RunConfig) -> Rig:
     arm = cfg.scene.target_arm  # it servos on the scene's target apple; the other arm is held where it is
     eih_true, fixed_true = true_cameras(orchard, data, arm)
     kind: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "oracle" else cfg.controller
-    gains = at_frame_rate(cfg.gains, cfg.sensor.rate_hz)
+    gains = with_camera_noise(at_frame_rate(cfg.gains, cfg.sensor.rate_hz), *cfg.sensor.noise)
     if cfg.controller == "oracle":
         cal = Calibration(eih_true, fixed_true)
         est = pack_estimates(cal.eih, cal.fixed, cal.params)
@@ -397,6 +398,12 @@ def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int
     metrics["saturation_fraction"] = sat_count / max(steps, 1)
     metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET_APPLE])
     metrics["sim_time_s"] = float(series["t"][-1])
+    ident = rig.ctrl.identifier
+    if ident is not None:  # the Kalman identification (gains.identify): how much it saw and how consistent it was
+        metrics["identification_frames"] = ident.frames
+        metrics["identification_rejected"] = ident.rejected
+        if ident.tested:
+            metrics["identification_nis_mean"] = ident.nis_mean
     return metrics
 
 

@@ -30,7 +30,7 @@ from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
-from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller
+from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller, with_camera_noise
 from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
@@ -218,7 +218,9 @@ class HarvestEpisode:
             eih_true, fixed_true = true_cameras(o, self.data, k)
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
             ctrl = make_controller(
-                cfg.controller, estimates_for(cal, cfg.uncertainty, rng), at_frame_rate(cfg.gains, cfg.sensor.rate_hz)
+                cfg.controller,
+                estimates_for(cal, cfg.uncertainty, rng),
+                with_camera_noise(at_frame_rate(cfg.gains, cfg.sensor.rate_hz), *cfg.sensor.noise),
             )
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)

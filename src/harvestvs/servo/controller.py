@@ -39,9 +39,11 @@ from harvestvs.camera import features_valid
 from harvestvs.robot.dynamics import DynamicsRegressor
 from harvestvs.robot.fast import ChainState, FastKinematics
 from harvestvs.robot.params import UR5, UR5Params
+from harvestvs.servo import _identify_kernels as identify_kernels
 from harvestvs.servo import _kernels as kernels
 from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.estimates import Estimates
+from harvestvs.servo.identification import FrameIdentifier, IdentificationConfig, Regressor
 from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw, is_stock
 from harvestvs.servo.parameterization import ArmState
 from harvestvs.servo.trajectories import TrajectorySample
@@ -178,6 +180,9 @@ class ControllerConfig:
     kinematic: AdaptationConfig = field(default_factory=AdaptationConfig)
     mapping: AdaptationConfig = field(default_factory=AdaptationConfig)
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
+    identify: IdentificationConfig = field(default_factory=IdentificationConfig)
+    """Kalman identification of the image laws' parameters from each frame's image motion
+    (:mod:`harvestvs.servo.identification`; off by default)."""
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
     square: bool = False
@@ -195,6 +200,10 @@ class ControllerConfig:
         if self.image_error not in ("tracking", "innovation", "both"):
             raise FieldError(
                 "ControllerConfig", "image_error", f"must be tracking, innovation or both, got {self.image_error!r}"
+            )
+        if self.identify.on and self.adapt_on != "frames":
+            raise FieldError(
+                "ControllerConfig", "identify", 'kind = "kalman" needs adapt_on = "frames" (it pairs measured frames)'
             )
         if self.image_error != "tracking" and self.adapt_on != "frames":
             raise FieldError(
@@ -220,6 +229,22 @@ def _finite9(x: Array | None) -> bool:
 
 def _spread(estimates: Estimates, name: str) -> Array | None:
     return None if estimates.spread is None else getattr(estimates.spread, name)
+
+
+def _identifier(
+    cfg: ControllerConfig,
+    laws: tuple[KinematicLaw | MappingLaw | EyeInHandLaw, ...],
+    spreads: tuple[Array | None, ...],
+    prior: Array | None,
+    regressor: Regressor,
+) -> FrameIdentifier | None:
+    """The Kalman identification of ``laws``' estimates (None when ``cfg.identify`` is off). Each entry's spread is
+    the calibration uncertainty's (``Estimates.spread``), else the law's normalization scale; ``prior`` the
+    uncertainty's second moment (``Estimates.covariance_*``), else the diagonal of the squared spreads."""
+    if not cfg.identify.on:
+        return None
+    spread = np.concatenate([law.param.scale if s is None else s for law, s in zip(laws, spreads, strict=True)])
+    return FrameIdentifier(tuple(law.param for law in laws), prior, spread, cfg.identify, regressor)
 
 
 class _ServoBase:
@@ -264,6 +289,8 @@ class _ServoBase:
         by step). Set False to force the step-by-step form (e.g. after editing a law's method in ``laws.py``)."""
         self._patched: bool | None = None
         self._adapt_steps = config.adapt_on == "steps"
+        self.identifier: FrameIdentifier | None = None
+        """The Kalman identification of the image laws' parameters (``ControllerConfig.identify``), or None."""
         self._init_fused()
 
     # subclass hooks -------------------------------------------------------------------------
@@ -298,6 +325,8 @@ class _ServoBase:
         self._last_frame_t = None
         self.frames_used = 0
         self._patched = None
+        if self.identifier is not None:
+            self.identifier.reset()
 
     def _weighted(self, e: Array) -> Array:
         """``K1 e``, or ``L^T K1_z L e`` in the square variant (enters the torque and the laws alike)."""
@@ -325,13 +354,31 @@ class _ServoBase:
                 self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, cfg.dt / self._norm(obs.dq))
             return
         m = obs.measurement
+        if m is not None:
+            self._identify(m, adapt)
         gated = None if m is None else self._frame_gate(m, adapt)
-        if m is None or gated is None:
+        if m is None or gated is None or not cfg.identify.gradient:
             return  # no frame, or one that does not step the laws
         e_c, dt_c = gated
         arm_c = _arm(self.fk.state(m.q))
         self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, np.asarray(m.dq, float), self._weighted(e_c), dt_c)
         self.frames_used += 1
+
+    def _identify(self, m: Measurement, adapt: bool) -> None:
+        """Hand the frame to the Kalman identification (``ControllerConfig.identify``): a valid frame pairs with the
+        previous one and, with ``adapt``, updates the image laws' estimates; an invalid one ends the pair."""
+        ident = self.identifier
+        if ident is None:
+            return
+        if not self._measurement_ok(m):
+            ident.reset()
+            return
+        y_f = _ZERO9 if m.y_f is None or self.kind == "reference" else np.asarray(m.y_f, float)
+        idc = self.cfg.identify
+        ident.update(
+            m.t, np.asarray(m.q, float), np.asarray(m.y, float), y_f, self.cfg.max_frame_gap_s, adapt,
+            idc.pixel_sigma or 0.0, idc.depth_coeff or 0.0,
+        )  # fmt: skip
 
     def _frame_gate(self, m: Measurement, adapt: bool) -> tuple[Array, float] | None:
         """Whether a frame steps the image laws: valid, its desired image remembered, ``adapt``, within
@@ -461,8 +508,9 @@ class _ServoBase:
 
     def _frame_fused(self, m: Measurement, adapt: bool) -> None:
         """The frame branch of :meth:`_image_laws` with the laws' step in one compiled call (``_kernels.frame_step``)."""
+        self._identify(m, adapt)
         gated = self._frame_gate(m, adapt)
-        if gated is None:
+        if gated is None or not self.cfg.identify.gradient:
             return
         e_c, dt_c = gated
         c, hybrid = np.ascontiguousarray, self.kind == "hybrid"
@@ -557,6 +605,16 @@ class HybridController(_ServoBase):
         self.mapping = MappingLaw(estimates.theta_m, cfg.mapping, _spread(estimates, "theta_m"))
         self.theta_k = self.kinematic.param
         self.theta_m = self.mapping.param
+        self.identifier = _identifier(
+            cfg, (self.kinematic, self.mapping), (_spread(estimates, "theta_k"), _spread(estimates, "theta_m")),
+            estimates.covariance_km, self._frame_regressor,
+        )  # fmt: skip
+
+    def _frame_regressor(self, q: Array, y: Array, y_f: Array, dq: Array, dy_f: Array) -> Array:
+        """``[Y(q, y, y_f, dq) W(q, y, y_f, dy_f)]`` (9x198): a frame pair's image motion is this times
+        ``(theta_k, theta_m)`` (:mod:`harvestvs.servo.identification`)."""
+        a, c = _arm(self.fk.state(q)), np.ascontiguousarray
+        return identify_kernels.frame_regressor_hybrid(a.R, a.t, a.Jv, a.Jw, c(y), c(y_f), c(dq), c(dy_f))
 
     def _stock_laws(self) -> bool:
         return (
@@ -606,6 +664,20 @@ class ReferenceController(_ServoBase):
         super().__init__(estimates, cfg, params)
         self.eye_in_hand = EyeInHandLaw(estimates.theta_e, cfg.kinematic, _spread(estimates, "theta_e"))
         self.theta_e = self.eye_in_hand.param
+        if cfg.identify.reference:  # off by default: see IdentificationConfig.reference
+            self.identifier = _identifier(
+                cfg,
+                (self.eye_in_hand,),
+                (_spread(estimates, "theta_e"),),
+                estimates.covariance_e,
+                self._frame_regressor,
+            )
+
+    def _frame_regressor(self, q: Array, y: Array, y_f: Array, dq: Array, dy_f: Array) -> Array:
+        """``Y_eih(q, y, dq)`` (9x45): a frame pair's image motion for a static target (the fruit's own motion is
+        not in the eye-in-hand model; it is the reference's blind spot, here as in its gradient law)."""
+        a = _arm(self.fk.state(q))
+        return identify_kernels.frame_regressor_eih(a.R, a.Jv, a.Jw, np.ascontiguousarray(y), np.ascontiguousarray(dq))
 
     def _stock_laws(self) -> bool:
         return type(self.eye_in_hand) is EyeInHandLaw and type(self.dynamic) is DynamicLaw
@@ -647,6 +719,23 @@ def at_frame_rate(config: ControllerConfig, rate_hz: float) -> ControllerConfig:
     f = rate_hz / config.K1_frame_rate_hz
     K1 = config.K1 * f if isinstance(config.K1, (int, float)) else tuple(float(k) * f for k in config.K1)
     return replace(config, K1=K1, K1_frame_rate_hz=float(rate_hz))
+
+
+def with_camera_noise(config: ControllerConfig, pixel_sigma: float, depth_coeff: float) -> ControllerConfig:
+    """``config`` with the camera's feature noise (``pixel_sigma`` [px], ``depth_coeff`` [mm per m^2]) filled in where
+    the identification (``config.identify``) leaves it None; ``config`` itself when the identification is off."""
+    idc = config.identify
+    if not idc.on or (idc.pixel_sigma is not None and idc.depth_coeff is not None):
+        return config
+    for name, v in (("pixel_sigma", pixel_sigma), ("depth_coeff", depth_coeff)):
+        if not np.isfinite(v) or v < 0:
+            raise ValueError(f"the camera's {name} must be a finite, non-negative number, got {v!r}")
+    filled = replace(
+        idc,
+        pixel_sigma=float(pixel_sigma) if idc.pixel_sigma is None else idc.pixel_sigma,
+        depth_coeff=float(depth_coeff) if idc.depth_coeff is None else idc.depth_coeff,
+    )
+    return replace(config, identify=filled)
 
 
 def make_controller(

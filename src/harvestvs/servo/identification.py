@@ -1,0 +1,193 @@
+"""Kalman identification of the image laws' parameters from the image motion between frames (an option).
+
+The image laws' parameters enter the image motion linearly (spec 3, Properties 1 and 2): between two frames
+captured at ``t_0`` and ``t_1`` the features move by
+
+    z = y_1 - y_0 = int (Q q_dot + J y_f_dot) dt ~ Y(q_m, y_m, y_f,m, dq) theta_k + W(q_m, y_m, y_f,m, dy_f) theta_m
+
+with ``q_m, y_m, y_f,m`` the midpoints and ``dq = q_1 - q_0``, ``dy_f = y_f,1 - y_f,0`` the changes (``Y`` and ``W``
+are linear in their last argument; the midpoint rule errs by O(frame interval^3)). So each frame is a linear
+measurement ``z = Phi theta + noise`` of the constant ``theta`` (``theta_k`` and ``theta_m`` for the hybrid,
+``theta_e`` and ``Y_eih`` for the eye-in-hand-only reference), and a Kalman filter on ``theta`` identifies it:
+
+    S = Phi P Phi^T + R,    K = P Phi^T S^-1,    theta <- box(theta + K (z - Phi theta)),    P <- P - K S K^T + Q_theta
+
+- the prior ``N(theta(0), P_0)``: the second moment of ``theta`` over draws of where the truth may lie under the
+  declared calibration uncertainty (:class:`~harvestvs.servo.estimates.Estimates`' ``covariance``, from the same
+  draws as the adaptation boxes), times ``prior_scale``, plus ``prior_floor`` times the squared spread on the
+  diagonal. The draws span the ~24 physical parameters' directions, so a frame moves the 117 products together, as
+  the physics does;
+- ``R``: twice the features' noise variance (a difference of two frames: ``pixel_sigma`` [px], stereo depth
+  ``depth_coeff z^2`` [mm, z in m]) plus ``floor_px^2`` / ``floor_mm^2`` for what the model leaves out (the midpoint
+  rule, the fruit filter's error in ``dy_f``);
+- a frame whose normalized innovation squared ``nu^T S^-1 nu`` exceeds ``gate`` (chi^2, 9 dof) is rejected.
+
+It runs on each frame the estimator hands the controller (``adapt_on = "frames"``), beside the paper's gradient laws
+(eq18-19) or instead of them (``gradient``). Not a Lyapunov law: the box projection keeps the estimates where the
+gradient laws' analysis holds. docs/DECISIONS.md, "Identifying the cameras from the image motion".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from harvestvs.servo import _identify_kernels as kernels
+from harvestvs.servo.adaptation import AdaptiveParameter
+from harvestvs.transforms import Array
+from harvestvs.validation import FieldError, bounded, check_fields
+
+CHI2_9DOF_999 = 27.877
+"""The 99.9 % quantile of chi^2 with 9 degrees of freedom (one frame's three (u, v, d) points)."""
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """The Kalman identification of the image laws' parameters (module docstring)."""
+
+    kind: Literal["off", "kalman"] = "off"
+    """``off``: the paper's gradient laws alone; ``kalman``: identify ``theta`` from each frame's image motion."""
+    gradient: bool = True
+    """Keep the paper's gradient laws (eq18-19, driven by the tracking error) running beside the identification."""
+    prior_scale: float = bounded(1.0, gt=0, le=1e6)
+    """Scale of the prior covariance (the calibration uncertainty's draws)."""
+    prior_floor: float = bounded(1e-4, ge=0, le=1e6)
+    """Diagonal added to the prior, as a fraction of each entry's squared spread: lets the estimate leave the span
+    of the draws (the linearized physical directions)."""
+    pixel_sigma: float | None = bounded(None, ge=0, le=50)
+    """The features' pixel noise [px]; None: the sensor model's (a real arm: its camera's)."""
+    depth_coeff: float | None = bounded(None, ge=0, le=100)
+    """The features' depth noise ``sigma_d = depth_coeff z^2`` [mm per m^2]; None: the sensor model's."""
+    floor_px: float = bounded(0.1, gt=0, le=100)
+    """Model error of a frame's image motion on the pixel rows [px] (midpoint rule, the fruit filter's error)."""
+    floor_mm: float = bounded(0.1, gt=0, le=100)
+    """Model error of a frame's image motion on the depth rows [mm]."""
+    gate: float = bounded(math.inf, gt=0, allow_inf=True)
+    """Reject a frame whose normalized innovation squared exceeds this (chi^2, 9 dof; e.g. 27.9 for 99.9 %; inf:
+    none)."""
+    reference: bool = False
+    """Identify the eye-in-hand-only reference controller's ``theta_e`` too. Off: its frames carry the fruit's own
+    motion, which its model cannot tell from the camera's, so the filter learns a biased ``theta_e`` (with the
+    RealSense preset, circle: 7.15 px against 5.93 with its gradient law alone; docs/DECISIONS.md)."""
+    process: float = bounded(0.0, ge=0, le=1e6)
+    """Random walk of ``theta`` [1/s] as a fraction of each entry's squared spread per second (0: constant
+    parameters, the estimate settles)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("off", "kalman"):
+            raise FieldError("IdentificationConfig", "kind", f"must be off or kalman, got {self.kind!r}")
+        check_fields(self)
+
+    @property
+    def on(self) -> bool:
+        return self.kind == "kalman"
+
+
+Regressor = Callable[[Array, Array, Array, Array, Array], Array]
+"""``(q_m, y_m, y_f_m, dq, dy_f) -> Phi`` (9 x n): a frame pair's regressor at the midpoint."""
+
+
+class FrameIdentifier:
+    """Kalman filter on the concatenated estimates of ``params`` (views: it updates them in place).
+
+    ``prior_cov`` (n x n) and ``spread`` (n,) are the calibration uncertainty's second moment and per-entry
+    spread (``prior_cov`` None: the diagonal ``spread^2`` alone); ``regressor`` builds a frame pair's ``Phi``.
+    """
+
+    def __init__(
+        self,
+        params: tuple[AdaptiveParameter, ...],
+        prior_cov: Array | None,
+        spread: Array,
+        cfg: IdentificationConfig,
+        regressor: Regressor,
+    ) -> None:
+        self.params = params
+        self.sizes = [p.theta.size for p in params]
+        n = sum(self.sizes)
+        spread = np.asarray(spread, float)
+        if spread.shape != (n,) or not np.all(np.isfinite(spread)):
+            raise ValueError(f"the identification needs a finite spread of {n} entries, got shape {spread.shape}")
+        base = np.diag(spread**2) if prior_cov is None else np.asarray(prior_cov, float)
+        if base.shape != (n, n) or not np.all(np.isfinite(base)):
+            raise ValueError(f"the identification's prior covariance must be finite and {n}x{n}, got {base.shape}")
+        self.cfg = cfg
+        self.regressor = regressor
+        self.P = cfg.prior_scale * base + np.diag(cfg.prior_floor * spread**2)
+        self._walk = cfg.process * spread**2
+        self._prev: tuple[float, Array, Array, Array] | None = None
+        self.frames = 0
+        """Frame pairs that updated the estimate."""
+        self.rejected = 0
+        """Frame pairs the gate rejected."""
+        self.nis_sum = 0.0
+        """Sum of the normalized innovations squared of the frame pairs tested (9 dof each when consistent)."""
+        self.tested = 0
+        """Frame pairs whose innovation was tested against the gate."""
+
+    def reset(self) -> None:
+        """Forget the previous frame (after a loss the next frame starts a new pair); the estimate and P stay."""
+        self._prev = None
+
+    def noise(self, y: Array, pixel_sigma: float, depth_coeff: float) -> Array:
+        """``R`` (9,), the variance of a frame pair's image motion: ``2 sigma^2 + floor^2`` per coordinate."""
+        var = np.empty(9)
+        var[0::3] = var[1::3] = 2 * pixel_sigma**2 + self.cfg.floor_px**2
+        var[2::3] = 2 * (depth_coeff * (np.asarray(y, float)[2::3] * 1e-3) ** 2) ** 2 + self.cfg.floor_mm**2
+        return var
+
+    def update(
+        self,
+        t: float,
+        q: Array,
+        y: Array,
+        y_f: Array,
+        max_gap: float,
+        adapt: bool = True,
+        pixel_sigma: float = 0.0,
+        depth_coeff: float = 0.0,
+    ) -> bool:
+        """One valid frame captured at ``t`` [s] with joints ``q`` [rad], features ``y`` and the fixed camera's
+        ``y_f`` (9,) (zeros without one): with the previous frame, within ``max_gap`` [s] and with ``adapt``, update
+        ``theta`` and ``P``. Returns whether the estimate changed."""
+        prev, self._prev = self._prev, (t, q.copy(), y.copy(), y_f.copy())
+        if prev is None or not adapt or not 0 < t - prev[0] <= max_gap:
+            return False
+        t0, q0, y0, yf0 = prev
+        Phi = self.regressor(0.5 * (q + q0), 0.5 * (y + y0), 0.5 * (y_f + yf0), q - q0, y_f - yf0)
+        theta = np.concatenate([p.theta for p in self.params])
+        nu = (y - y0) - Phi @ theta
+        PH = self.P @ Phi.T
+        G, w, nis, ok = kernels.innovation_factor(
+            np.ascontiguousarray(Phi), np.ascontiguousarray(PH), self.noise(0.5 * (y + y0), pixel_sigma, depth_coeff), nu
+        )  # fmt: skip
+        if not ok:
+            self.rejected += 1
+            return False
+        self.nis_sum += nis
+        self.tested += 1
+        if not math.isfinite(nis) or nis > self.cfg.gate:
+            self.rejected += 1
+            return False
+        theta += G.T @ w  # + P Phi^T S^-1 nu
+        self.P -= G.T @ G  # - P Phi^T S^-1 Phi P
+        self.frames += 1
+        if self.frames % 64 == 0:  # keep P symmetric against rounding
+            self.P += self.P.T
+            self.P *= 0.5
+        if self._walk.any():
+            self.P[np.diag_indices_from(self.P)] += self._walk * (t - t0)
+        i = 0
+        for p, n in zip(self.params, self.sizes, strict=True):
+            np.clip(theta[i : i + n], p.lo, p.hi, out=p.theta)
+            i += n
+        return True
+
+    @property
+    def nis_mean(self) -> float:
+        """Mean normalized innovation squared per frame pair (9 when ``R`` and ``P`` are right; NaN before one)."""
+        return self.nis_sum / self.tested if self.tested else float("nan")
