@@ -114,7 +114,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     ),
     "gains.max_frame_gap_s": ({"gains.max_frame_gap_s": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.desired_history_s": ({"gains.desired_history_s": 0.001}, {"sensor.latency_frames": 1}, "series"),
-    "gains.identify.kind": ({"gains.identify.kind": "kalman"}, {}, "series"),
+    "gains.identify.kind": ({"gains.identify.kind": "off"}, {}, "series"),
     "gains.identify.gradient": ({"gains.identify.gradient": False}, KALMAN, "series"),
     "gains.identify.prior_scale": ({"gains.identify.prior_scale": 10.0}, KALMAN, "series"),
     "gains.identify.prior_floor": ({"gains.identify.prior_floor": 1.0}, KALMAN, "series"),
@@ -124,6 +124,18 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.identify.floor_mm": ({"gains.identify.floor_mm": 5.0}, KALMAN, "series"),
     "gains.identify.gate": ({"gains.identify.gate": 1e-3}, KALMAN, "series"),
     "gains.identify.process": ({"gains.identify.process": 1e3}, KALMAN, "series"),
+    "gains.identify.noise_adapt": (
+        {"gains.identify.noise_adapt": 0.0},
+        KALMAN
+        | {
+            "sensor.pixel_noise": 1.0,
+            "gains.identify.pixel_sigma": 0.0,
+            "gains.identify.prior_scale": 1e-6,
+            "gains.identify.prior_floor": 0.0,
+            "gains.identify.gate": 1e9,
+        },  # innovations far above R from the first frames: it adapts
+        "series",
+    ),
     "gains.identify.reference": ({"gains.identify.reference": True}, KALMAN | {"controller": "reference"}, "series"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),

@@ -20,7 +20,8 @@ from harvestvs.servo.identification import CHI2_9DOF_999, FrameIdentifier, Ident
 from harvestvs.validation import FieldError
 from servo_fixtures import joint_path, make_setup
 
-KALMAN = IdentificationConfig(kind="kalman")
+KALMAN = IdentificationConfig(kind="kalman", gate=np.inf, noise_adapt=0.0)
+"""The plain filter: no gate, ``R`` as declared (the defaults gate and adapt ``R``; tested apart)."""
 
 
 class _Scripted:
@@ -33,7 +34,7 @@ class _Scripted:
         return next(self.phis)
 
 
-def _synthetic(rng, n=12, frames=400, sigma=0.3, cfg=KALMAN, outlier_at=None):
+def _synthetic(rng, n=12, frames=400, sigma=0.3, cfg=KALMAN, outlier_at=None, noise_factor=1.0):
     """theta drawn from the prior, frames ``y_k - y_(k-1) = Phi_k theta + noise`` with the filter's own noise model."""
     theta0 = rng.normal(size=n)
     spread = np.full(n, 2.0)
@@ -47,7 +48,7 @@ def _synthetic(rng, n=12, frames=400, sigma=0.3, cfg=KALMAN, outlier_at=None):
     y, t = np.zeros(9), 0.0
     ident.update(t, np.zeros(6), y, np.zeros(9), 0.1, True, sigma, 0.0)
     for k, phi in enumerate(phis):
-        y = y + phi @ truth + sd * rng.normal(size=9) + (100.0 if k == outlier_at else 0.0)
+        y = y + phi @ truth + noise_factor * sd * rng.normal(size=9) + (100.0 if k == outlier_at else 0.0)
         t += 1 / 30
         ident.update(t, np.zeros(6), y, np.zeros(9), 0.1, True, sigma, 0.0)
     return ident, param, truth, theta0, prior
@@ -68,7 +69,7 @@ def test_the_gate_rejects_an_outlier_frame(rng):
     """A frame 100 px off (a detection jump) is rejected by the 99.9 % gate and leaves the estimate where it was;
     without the gate it throws the estimate."""
     gated, p_gated, truth, *_ = _synthetic(
-        rng, frames=40, cfg=IdentificationConfig(kind="kalman", gate=CHI2_9DOF_999), outlier_at=30
+        rng, frames=40, cfg=IdentificationConfig(kind="kalman", gate=CHI2_9DOF_999, noise_adapt=0.0), outlier_at=30
     )
     assert gated.rejected >= 1
     ungated, p_ungated, truth2, *_ = _synthetic(np.random.default_rng(1), frames=40, outlier_at=30)
@@ -76,6 +77,20 @@ def test_the_gate_rejects_an_outlier_frame(rng):
     err_gated = np.linalg.norm(p_gated.theta - truth)
     err_ungated = np.linalg.norm(p_ungated.theta - truth2)
     assert err_gated < 0.2 * err_ungated
+
+
+def test_the_noise_adapts_to_what_the_innovations_show(rng):
+    """Frames three times noisier than declared: with R as declared the mean NIS is far above 9; adapting R learns
+    a factor near the true variance ratio (9) and brings the mean NIS back toward 9."""
+    fixed, *_ = _synthetic(rng, noise_factor=3.0)
+    adapted, *_ = _synthetic(
+        np.random.default_rng(7), noise_factor=3.0, cfg=IdentificationConfig(kind="kalman", gate=np.inf)
+    )
+    assert fixed.noise_scale == 1.0 and fixed.nis_mean > 40
+    assert 5 < adapted.noise_scale < 15, adapted.noise_scale
+    assert adapted.nis_mean < 0.5 * fixed.nis_mean
+    calm, *_ = _synthetic(np.random.default_rng(8), noise_factor=0.5, cfg=IdentificationConfig(kind="kalman"))
+    assert calm.noise_scale == 1.0  # never below the declared noise
 
 
 def test_a_pair_needs_two_close_frames_and_adapt(rng):
@@ -181,8 +196,9 @@ def test_the_controller_identifies_the_cameras_from_frames(rng):
 
 
 def test_camera_noise_fills_only_what_is_unset():
-    off = ControllerConfig()
+    off = ControllerConfig(identify=IdentificationConfig(kind="off"))
     assert with_camera_noise(off, 0.2, 4.0) is off
+    assert ControllerConfig().identify.on  # the default identifies
     on = ControllerConfig(identify=IdentificationConfig(kind="kalman", depth_coeff=1.0))
     filled = with_camera_noise(on, 0.2, 4.0)
     assert (filled.identify.pixel_sigma, filled.identify.depth_coeff) == (0.2, 1.0)
@@ -193,8 +209,6 @@ def test_camera_noise_fills_only_what_is_unset():
 def test_bad_configuration_is_a_clear_error(rng):
     with pytest.raises(FieldError, match="off or kalman"):
         IdentificationConfig(kind="rls")  # type: ignore[arg-type]
-    with pytest.raises(FieldError, match="adapt_on"):
-        ControllerConfig(identify=KALMAN, adapt_on="steps")
     param = AdaptiveParameter(np.ones(3), np.zeros(3, int), AdaptationConfig())
     with pytest.raises(ValueError, match="spread"):
         FrameIdentifier((param,), None, np.ones(4), KALMAN, lambda *a: np.ones((9, 3)))

@@ -182,7 +182,8 @@ class ControllerConfig:
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
     identify: IdentificationConfig = field(default_factory=IdentificationConfig)
     """Kalman identification of the image laws' parameters from each frame's image motion
-    (:mod:`harvestvs.servo.identification`; off by default)."""
+    (:mod:`harvestvs.servo.identification`; on by default, beside the paper's laws; ``kind = "off"``: the paper's
+    laws alone)."""
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
     square: bool = False
@@ -200,10 +201,6 @@ class ControllerConfig:
         if self.image_error not in ("tracking", "innovation", "both"):
             raise FieldError(
                 "ControllerConfig", "image_error", f"must be tracking, innovation or both, got {self.image_error!r}"
-            )
-        if self.identify.on and self.adapt_on != "frames":
-            raise FieldError(
-                "ControllerConfig", "identify", 'kind = "kalman" needs adapt_on = "frames" (it pairs measured frames)'
             )
         if self.image_error != "tracking" and self.adapt_on != "frames":
             raise FieldError(
@@ -349,11 +346,13 @@ class _ServoBase:
         False only notes the frame's time (the next frame steps from it)."""
         cfg = self.cfg
         dz = 6.0 * cfg.deadzone_px**2  # dead-zone on the RMS over the 6 pixel coordinates
+        m = obs.measurement
         if not obs.predicted or cfg.adapt_on == "steps":
             if adapt and kernels.pixel_sq(e) > dz:
                 self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, cfg.dt / self._norm(obs.dq))
+            if m is not None:
+                self._identify(m, adapt)  # every frame that arrived, whatever drives the gradient laws
             return
-        m = obs.measurement
         if m is not None:
             self._identify(m, adapt)
         gated = None if m is None else self._frame_gate(m, adapt)
@@ -495,11 +494,14 @@ class _ServoBase:
         e = out[k.O_E : k.O_K1E]
         m = obs.measurement
         framed = m is not None and obs.predicted and not self._adapt_steps
+        if m is not None:  # the Kalman identification on every frame that arrived (gains.identify)
+            self._identify(m, adapting and obs.settled)
         if m is not None and framed:  # eq18, eq19 on the frame that arrived
             self._frame_fused(m, adapting and obs.settled)
         if diag_now:
             self._cond, self._V = float(out[k.O_COND]), float(out[k.O_V])
-            self._norms = self.theta_norms() if framed else (out[k.O_NORMS], out[k.O_NORMS + 1], out[k.O_NORMS + 2])
+            stepped = framed or (m is not None and self.identifier is not None)  # estimates moved after the kernel
+            self._norms = self.theta_norms() if stepped else (out[k.O_NORMS], out[k.O_NORMS + 1], out[k.O_NORMS + 2])
         diag = Diagnostics(
             obs.t, e, out[k.O_ENORM], out[k.O_S : k.O_DQR], out[k.O_DQR : k.O_DYHAT], self._cond, self._V,
             bool(flags & k.F_SATURATED), True, adapting, self._norms, out[k.O_DYHAT : k.O_ENORM],
@@ -508,7 +510,6 @@ class _ServoBase:
 
     def _frame_fused(self, m: Measurement, adapt: bool) -> None:
         """The frame branch of :meth:`_image_laws` with the laws' step in one compiled call (``_kernels.frame_step``)."""
-        self._identify(m, adapt)
         gated = self._frame_gate(m, adapt)
         if gated is None or not self.cfg.identify.gradient:
             return

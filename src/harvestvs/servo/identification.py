@@ -20,10 +20,12 @@ measurement ``z = Phi theta + noise`` of the constant ``theta`` (``theta_k`` and
 - ``R``: twice the features' noise variance (a difference of two frames: ``pixel_sigma`` [px], stereo depth
   ``depth_coeff z^2`` [mm, z in m]) plus ``floor_px^2`` / ``floor_mm^2`` for what the model leaves out (the midpoint
   rule, the fruit filter's error in ``dy_f``);
-- a frame whose normalized innovation squared ``nu^T S^-1 nu`` exceeds ``gate`` (chi^2, 9 dof) is rejected.
+- ``R`` is scaled by ``r >= 1``, learnt from the normalized innovations squared ``NIS = nu^T S^-1 nu`` (chi^2, 9
+  dof when the model is right) over ``noise_adapt`` frames, and a frame whose NIS exceeds ``gate`` is rejected.
 
-It runs on each frame the estimator hands the controller (``adapt_on = "frames"``), beside the paper's gradient laws
-(eq18-19) or instead of them (``gradient``). Not a Lyapunov law: the box projection keeps the estimates where the
+It runs on each frame the estimator hands the controller (``Observation.measurement``, whatever ``adapt_on`` says
+drives the gradient laws), beside the paper's gradient laws (eq18-19) or instead of them (``gradient``: on measured
+frames, ``adapt_on = "frames"``). Not a Lyapunov law: the box projection keeps the estimates where the
 gradient laws' analysis holds. docs/DECISIONS.md, "Identifying the cameras from the image motion".
 """
 
@@ -43,16 +45,22 @@ from harvestvs.validation import FieldError, bounded, check_fields
 
 CHI2_9DOF_999 = 27.877
 """The 99.9 % quantile of chi^2 with 9 degrees of freedom (one frame's three (u, v, d) points)."""
+NIS_CAP = 100.0
+"""One frame's normalized innovation squared counts at most this much in the noise adaptation (an outlier does not
+blow ``R`` up)."""
 
 
 @dataclass(frozen=True)
 class IdentificationConfig:
     """The Kalman identification of the image laws' parameters (module docstring)."""
 
-    kind: Literal["off", "kalman"] = "off"
-    """``off``: the paper's gradient laws alone; ``kalman``: identify ``theta`` from each frame's image motion."""
+    kind: Literal["off", "kalman"] = "kalman"
+    """``kalman`` (the default since 2026-12-20): identify ``theta`` from each frame's image motion, beside the paper's
+    gradient laws; ``off``: the paper's gradient laws alone (the default before; docs/DECISIONS.md, "Identifying
+    the cameras from the image motion")."""
     gradient: bool = True
-    """Keep the paper's gradient laws (eq18-19, driven by the tracking error) running beside the identification."""
+    """Keep the paper's gradient laws (eq18-19, driven by the tracking error) stepping on measured frames beside the
+    identification (with ``adapt_on = "steps"`` they step at every control step either way)."""
     prior_scale: float = bounded(1.0, gt=0, le=1e6)
     """Scale of the prior covariance (the calibration uncertainty's draws)."""
     prior_floor: float = bounded(1e-4, ge=0, le=1e6)
@@ -66,9 +74,15 @@ class IdentificationConfig:
     """Model error of a frame's image motion on the pixel rows [px] (midpoint rule, the fruit filter's error)."""
     floor_mm: float = bounded(0.1, gt=0, le=100)
     """Model error of a frame's image motion on the depth rows [mm]."""
-    gate: float = bounded(math.inf, gt=0, allow_inf=True)
-    """Reject a frame whose normalized innovation squared exceeds this (chi^2, 9 dof; e.g. 27.9 for 99.9 %; inf:
-    none)."""
+    gate: float = bounded(CHI2_9DOF_999, gt=0, allow_inf=True)
+    """Reject a frame whose normalized innovation squared exceeds this (chi^2, 9 dof; default the 99.9 % quantile;
+    inf: none)."""
+    noise_adapt: float = bounded(30.0, ge=0, le=1e6)
+    """Frames over which ``R`` is scaled to what the innovations show (0: ``R`` as declared): ``log r += (min(NIS,
+    NIS_CAP) / 9 - 1) / noise_adapt`` per tested frame, ``r >= 1`` (never below the declared noise). What the noise
+    model leaves out (the fruit filter's error in ``dy_f`` through ``J``, a slow camera's larger midpoint error) then
+    widens ``R`` instead of throwing the estimate: with the RealSense preset the mean NIS was 16 at 30 Hz and 30-78 at
+    15 Hz with ``R`` as declared."""
     reference: bool = False
     """Identify the eye-in-hand-only reference controller's ``theta_e`` too. Off: its frames carry the fruit's own
     motion, which its model cannot tell from the camera's, so the filter learns a biased ``theta_e`` (with the
@@ -124,6 +138,8 @@ class FrameIdentifier:
         """Frame pairs that updated the estimate."""
         self.rejected = 0
         """Frame pairs the gate rejected."""
+        self.noise_scale = 1.0
+        """``r``: the factor on ``R`` learnt from the innovations (``IdentificationConfig.noise_adapt``)."""
         self.nis_sum = 0.0
         """Sum of the normalized innovations squared of the frame pairs tested (9 dof each when consistent)."""
         self.tested = 0
@@ -163,13 +179,18 @@ class FrameIdentifier:
         nu = (y - y0) - Phi @ theta
         PH = self.P @ Phi.T
         G, w, nis, ok = kernels.innovation_factor(
-            np.ascontiguousarray(Phi), np.ascontiguousarray(PH), self.noise(0.5 * (y + y0), pixel_sigma, depth_coeff), nu
+            np.ascontiguousarray(Phi), np.ascontiguousarray(PH),
+            self.noise_scale * self.noise(0.5 * (y + y0), pixel_sigma, depth_coeff), nu,
         )  # fmt: skip
         if not ok:
             self.rejected += 1
             return False
         self.nis_sum += nis
         self.tested += 1
+        if self.cfg.noise_adapt > 0 and math.isfinite(nis):
+            self.noise_scale = max(
+                1.0, self.noise_scale * math.exp((min(nis, NIS_CAP) / 9.0 - 1.0) / self.cfg.noise_adapt)
+            )
         if not math.isfinite(nis) or nis > self.cfg.gate:
             self.rejected += 1
             return False
