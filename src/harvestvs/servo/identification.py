@@ -86,7 +86,7 @@ class IdentificationConfig:
     reference: bool = False
     """Identify the eye-in-hand-only reference controller's ``theta_e`` too. Off: its frames carry the fruit's own
     motion, which its model cannot tell from the camera's, so the filter learns a biased ``theta_e`` (with the
-    RealSense preset, circle: 7.15 px against 5.93 with its gradient law alone; docs/DECISIONS.md)."""
+    RealSense preset, circle: 7.15 px against 6.50 with its gradient law alone; docs/DECISIONS.md)."""
     process: float = bounded(0.0, ge=0, le=1e6)
     """Random walk of ``theta`` [1/s] as a fraction of each entry's squared spread per second (0: constant
     parameters, the estimate settles)."""
