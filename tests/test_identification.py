@@ -117,13 +117,22 @@ def test_the_estimate_stays_in_the_adaptation_box(rng):
     np.testing.assert_allclose(param.theta, 1.1)
 
 
-def test_compiled_frame_regressors_equal_the_explicit_regressors(rng):
+def _true_controllers(rng):
+    """A setup and hybrid and reference controllers with its true estimates, both identifying."""
     s = make_setup(rng)
     true = pack_estimates(s.eih, s.fixed)
     cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", reference=True))
-    hyb, ref = HybridController(true, cfg), ReferenceController(true, cfg)
+    return s, true, HybridController(true, cfg), ReferenceController(true, cfg)
+
+
+def test_the_reference_identifies_only_when_asked(rng):
+    _, true, _, ref = _true_controllers(rng)
     assert ref.identifier is not None
-    assert ReferenceController(true, ControllerConfig(identify=KALMAN)).identifier is None  # the reference: opt-in
+    assert ReferenceController(true, ControllerConfig()).identifier is None
+
+
+def test_compiled_frame_regressors_equal_the_explicit_regressors(rng):
+    s, _, hyb, ref = _true_controllers(rng)
     for _ in range(5):
         q = s.q0 + rng.normal(0, 0.1, 6)
         y, y_f = s.measure(q, s.points(0.0, np.zeros(3)))
@@ -140,12 +149,7 @@ def test_compiled_frame_regressors_equal_the_explicit_regressors(rng):
 def test_the_frame_regressor_is_the_image_motion_between_two_frames(rng):
     """Phi(midpoints, dq, dy_f) theta_true equals the true y_1 - y_0 with the arm and the fruit moving, to the
     midpoint rule's third order: halving the interval divides the error by ~8 (hybrid and reference)."""
-    s = make_setup(rng)
-    true = pack_estimates(s.eih, s.fixed)
-    cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", reference=True))
-    hyb, ref = HybridController(true, cfg), ReferenceController(true, cfg)
-    assert ref.identifier is not None
-    assert ReferenceController(true, ControllerConfig(identify=KALMAN)).identifier is None  # the reference: opt-in
+    s, true, hyb, ref = _true_controllers(rng)
     motion = np.array([0.03, -0.02, 0.02])
 
     def err(h, moving=True):
