@@ -124,6 +124,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.identify.floor_mm": ({"gains.identify.floor_mm": 5.0}, KALMAN, "series"),
     "gains.identify.gate": ({"gains.identify.gate": 1e-3}, KALMAN, "series"),
     "gains.identify.process": ({"gains.identify.process": 1e3}, KALMAN, "series"),
+    "gains.identify.min_pair_s": ({"gains.identify.min_pair_s": 0.05}, KALMAN, "series"),  # 30 Hz frames 2 apart
     "gains.identify.noise_adapt": (
         {"gains.identify.noise_adapt": 0.0},
         KALMAN

@@ -107,6 +107,23 @@ def test_a_pair_needs_two_close_frames_and_adapt(rng):
     assert not ident.update(0.59, q, y0 + 4, z, 0.1)  # after a loss: a new pair starts
 
 
+def test_min_pair_s_pairs_a_fast_cameras_frames_further_apart():
+    """At 60 Hz with ``min_pair_s = 0.03`` each frame pairs with the one two frames before it."""
+    n, seen = 4, []
+    param = AdaptiveParameter(np.ones(n), np.zeros(n, int), AdaptationConfig(box=np.inf))
+
+    def regressor(q_m, y_m, y_f_m, dq, dy_f):
+        seen.append(dq[0])
+        return np.ones((9, n))
+
+    cfg = IdentificationConfig(kind="kalman", gate=np.inf, noise_adapt=0.0, min_pair_s=0.03)
+    ident = FrameIdentifier((param,), None, np.ones(n), cfg, regressor)
+    z = np.zeros(9)
+    paired = [ident.update(k / 60, np.full(6, float(k)), z + k, z, 0.1) for k in range(5)]
+    assert paired == [False, False, True, True, True]
+    assert seen == [2.0, 2.0, 2.0]
+
+
 def test_the_estimate_stays_in_the_adaptation_box(rng):
     """A frame that pulls far out of the box leaves the estimate on the box's edge."""
     n = 3

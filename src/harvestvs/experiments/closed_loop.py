@@ -398,12 +398,10 @@ def summarize(rig: Rig, cfg: RunConfig, series: dict[str, Array], sat_count: int
     metrics["saturation_fraction"] = sat_count / max(steps, 1)
     metrics["apple_detached"] = bool(not rig.breaker.attached(rig.data)[TARGET_APPLE])
     metrics["sim_time_s"] = float(series["t"][-1])
-    ident = rig.ctrl.identifier
-    if ident is not None:  # the Kalman identification (gains.identify): how much it saw and how consistent it was
-        metrics["identification_frames"] = ident.frames
-        metrics["identification_rejected"] = ident.rejected
-        if ident.tested:
-            metrics["identification_nis_mean"] = ident.nis_mean
+    ident = rig.ctrl.identifier  # the Kalman identification (gains.identify): how much it saw, how consistent it was
+    metrics["identification_frames"] = 0 if ident is None else ident.frames
+    metrics["identification_rejected"] = 0 if ident is None else ident.rejected
+    metrics["identification_nis_mean"] = float("nan") if ident is None else ident.nis_mean
     return metrics
 
 

@@ -52,6 +52,11 @@ METRICS: dict[str, Metric] = {
     "out_of_image_fraction": Metric("1", "share of samples with a true feature outside an image"),
     "stable": Metric("bool", "finite, no loss > 0.5 s, steady RMS < 50 px, estimates inside their boxes"),
     "apple_detached": Metric("bool", "whether the target apple's stem broke"),
+    "identification_frames": Metric("frames", "frame pairs that updated the Kalman identification (0 when it is off)"),
+    "identification_rejected": Metric("frames", "frame pairs its chi^2 gate (or a non-positive S) rejected"),
+    "identification_nis_mean": Metric(
+        "1", "mean normalized innovation squared of its frame pairs (9 when consistent; NaN: none tested or off)"
+    ),
     "sim_time_s": Metric("s", "simulated time reached (less than the duration if the physics diverged)"),
     "wall_time_s": Metric("s", "wall-clock time of the run"),
 }

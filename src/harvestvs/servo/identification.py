@@ -32,6 +32,7 @@ gradient laws' analysis holds. docs/DECISIONS.md, "Identifying the cameras from 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -87,6 +88,11 @@ class IdentificationConfig:
     """Identify the eye-in-hand-only reference controller's ``theta_e`` too. Off: its frames carry the fruit's own
     motion, which its model cannot tell from the camera's, so the filter learns a biased ``theta_e`` (with the
     RealSense preset, circle: 7.15 px against 6.50 with its gradient law alone; docs/DECISIONS.md)."""
+    min_pair_s: float = bounded(0.03, ge=0, le=1)
+    """Pair each frame with the newest earlier frame at least this long before it [s] (0: the previous frame). With
+    a fast camera consecutive pairs share a frame and move little: the default pairs a 60 Hz camera's frames two
+    apart (through the RealSense preset 2.05 | 1.91 px against 2.24 | 1.98 with consecutive pairs) and leaves a 30 or
+    15 Hz camera's as they are. Pairs further apart than ``gains.max_frame_gap_s`` are not taken."""
     process: float = bounded(0.0, ge=0, le=1e6)
     """Random walk of ``theta`` [1/s] as a fraction of each entry's squared spread per second (0: constant
     parameters, the estimate settles)."""
@@ -133,7 +139,7 @@ class FrameIdentifier:
         self.regressor = regressor
         self.P = cfg.prior_scale * base + np.diag(cfg.prior_floor * spread**2)
         self._walk = cfg.process * spread**2
-        self._prev: tuple[float, Array, Array, Array] | None = None
+        self._recent: deque[tuple[float, Array, Array, Array]] = deque(maxlen=16)
         self.frames = 0
         """Frame pairs that updated the estimate."""
         self.rejected = 0
@@ -146,8 +152,8 @@ class FrameIdentifier:
         """Frame pairs whose innovation was tested against the gate."""
 
     def reset(self) -> None:
-        """Forget the previous frame (after a loss the next frame starts a new pair); the estimate and P stay."""
-        self._prev = None
+        """Forget the earlier frames (after a loss the next frame starts a new pair); the estimate and P stay."""
+        self._recent.clear()
 
     def noise(self, y: Array, pixel_sigma: float, depth_coeff: float) -> Array:
         """``R`` (9,), the variance of a frame pair's image motion: ``2 sigma^2 + floor^2`` per coordinate."""
@@ -170,7 +176,8 @@ class FrameIdentifier:
         """One valid frame captured at ``t`` [s] with joints ``q`` [rad], features ``y`` and the fixed camera's
         ``y_f`` (9,) (zeros without one): with the previous frame, within ``max_gap`` [s] and with ``adapt``, update
         ``theta`` and ``P``. Returns whether the estimate changed."""
-        prev, self._prev = self._prev, (t, q.copy(), y.copy(), y_f.copy())
+        prev = next((f for f in reversed(self._recent) if t - f[0] >= self.cfg.min_pair_s), None)
+        self._recent.append((t, q.copy(), y.copy(), y_f.copy()))
         if prev is None or not adapt or not 0 < t - prev[0] <= max_gap:
             return False
         t0, q0, y0, yf0 = prev
