@@ -17,6 +17,7 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
     from harvestvs.servo.controller import HybridController, Observation, ReferenceController
     from harvestvs.servo.estimates import initial_estimates
+    from harvestvs.servo.laws import KinematicLaw
     from harvestvs.servo.trajectories import TrajectorySample
     from servo_fixtures import make_setup  # type: ignore[import-not-found]
 
@@ -27,16 +28,18 @@ def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     obs = Observation(0.0, s.q0, np.full(6, 0.1), y, y_f, np.full(9, 5.0))
     ref = TrajectorySample(y + 5.0, np.ones(9), np.zeros(9))
     predicted = Observation(0.0, s.q0, np.full(6, 0.1), y, y_f, np.full(9, 5.0), predicted=True)
-    for name, ctrl, o, fused in (
-        ("hybrid", HybridController(est), obs, True),
-        ("hybrid, between frames", HybridController(est), predicted, True),
-        ("reference", ReferenceController(est), obs, True),
-        ("hybrid, step-by-step form", HybridController(est), obs, False),
+    same = {"kinematic": type("Kinematic", (KinematicLaw,), {})}  # a user's law: the readable step
+    for name, ctrl, o in (
+        ("hybrid", HybridController(est), obs),
+        ("hybrid, between frames", HybridController(est), predicted),
+        ("reference", ReferenceController(est), obs),
+        ("hybrid, readable step", HybridController(est, **same), obs),
     ):
-        ctrl.fused = fused
         ctrl.step(o, ref)
         t = median_time(lambda c=ctrl, o=o: c.step(o, ref), 300 if quick else 2000)
-        note = "target <= 25 us (hybrid)" if fused else "the readable reference the fused step equals"
+        note = (
+            "target <= 25 us (hybrid)" if ctrl.compiled else "a user's law: the readable step the compiled one equals"
+        )
         yield (f"controller step ({name}, 3 points, 6 joints)", 1e6 * t, "us/step", note)
     yield from estimator_rows(quick)
     yield from identification_rows(quick)
@@ -133,7 +136,7 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         "imm, no bank": EstimatorConfig(swing_bank_hz=(), common_velocity=True),
         "cv": EstimatorConfig(fruit_model="cv", common_velocity=True),
     }
-    filters = {name: fruit_filter_for(est, camera, sensor.rate_hz, *sensor.noise) for name, est in configs.items()}
+    filters = {name: fruit_filter_for(est, camera, sensor.camera) for name, est in configs.items()}
     for name, fruit in filters.items():
         t_between, t_frame = _estimator_times(fruit, quick)
         yield (f"estimator step between frames (predict, {name})", 1e6 * t_between, "us/step", "")
@@ -144,10 +147,9 @@ def estimator_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
 
 def identification_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     """The Kalman identification of the image laws' parameters (``gains.identify``), once per frame: its time at a
-    frame (the hybrid's 198 parameters; the reference's 45) and that spread over the control steps at 30 Hz."""
-    from harvestvs.servo.controller import ControllerConfig, HybridController, Measurement, ReferenceController
+    frame (the hybrid's 198 parameters) and that spread over the control steps at 30 Hz."""
+    from harvestvs.servo.controller import HybridController, Measurement
     from harvestvs.servo.estimates import initial_estimates
-    from harvestvs.servo.identification import IdentificationConfig
     from servo_fixtures import joint_path, make_setup  # type: ignore[import-not-found]
 
     s = make_setup(np.random.default_rng(0))
@@ -159,16 +161,15 @@ def identification_rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
         q = joint_path(t, s.q0)
         y, y_f = s.measure(q, s.points(t, motion))
         frames.append(Measurement(t, q, np.zeros(6), y, y_f, np.zeros(9)))
-    cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", reference=True))
-    for name, make in (("hybrid, 198 parameters", HybridController), ("reference, 45", ReferenceController)):
+    for name, make in (("hybrid, 198 parameters", HybridController),):
         best = np.inf
         for _ in range(3):
-            ctrl = make(est, cfg)
+            ctrl = make(est)
             ctrl._identify(frames[0], True)  # compiled kernels loaded
             ctrl.identifier.reset()
             t0 = time.perf_counter()
             for m in frames:
                 ctrl._identify(m, True)
             best = min(best, (time.perf_counter() - t0) / len(frames))
-        yield (f"identification at a frame ({name})", 1e6 * best, "us/frame", "gains.identify.kind = kalman")
+        yield (f"identification at a frame ({name})", 1e6 * best, "us/frame", "gains.identify = true")
         yield (f"identification, mean per control step at 30 Hz ({name})", 1e6 * best * 30 / 1000, "us/step", "")

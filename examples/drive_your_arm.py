@@ -22,18 +22,19 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import deque
+from typing import Literal
 
 import numpy as np
 import pinocchio as pin
 
-from harvestvs.camera import Intrinsics, RGBDCamera
+from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
 from harvestvs.estimation.estimator import EstimatorConfig
-from harvestvs.estimation.factory import make_estimator
+from harvestvs.estimation.factory import build_servo
 from harvestvs.estimation.frames import Frame
 from harvestvs.robot.kinematics import flange_pose
 from harvestvs.robot.params import UR5
 from harvestvs.robot.pinocchio_model import build_model
-from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller, with_camera_noise
+from harvestvs.servo.controller import ControllerConfig
 from harvestvs.servo.estimates import Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.servo.trajectories import TabulatedTrajectory, spiral_from_image
 from harvestvs.transforms import Array, inv_T, look_at, make_T, rot_x, rot_y, rot_z
@@ -127,11 +128,11 @@ def run(duration: float = 10.0, seed: int = 0, controller: str = "hybrid") -> di
     # what the lab believes (never the truth): nominal cameras and arm, and how far off they may be
     unc = Uncertainty()
     cal = perturbed_calibration(eih, fixed, rng, unc=unc)
-    gains = at_frame_rate(ControllerConfig(dt=DT), RATE_HZ)  # the image stiffness K1 for this camera's frame rate
-    gains = with_camera_noise(gains, PIXEL_SIGMA, DEPTH_COEFF)  # the features' noise, for the identification
-    ctrl = make_controller(controller, estimates_for(cal, unc, rng), gains)  # type: ignore[arg-type]
-    estimator = make_estimator(EstimatorConfig(), cal, DT, RATE_HZ, PIXEL_SIGMA, DEPTH_COEFF,
-                               needs_fixed=controller == "hybrid")  # fmt: skip
+    camera = CameraSpec(RATE_HZ, PIXEL_SIGMA, DEPTH_COEFF, latency_s=1 / RATE_HZ)  # from the camera's datasheet
+    kind: Literal["hybrid", "reference"] = "reference" if controller == "reference" else "hybrid"
+    ctrl, estimator = build_servo(
+        kind, cal, estimates_for(cal, unc, rng), camera, ControllerConfig(dt=DT), EstimatorConfig()
+    )
     # the desired image: the paper's spiral from the first measured image, through the *estimated* camera
     y0, _ = cams.look(0.0, arm.q)
     desired = TabulatedTrajectory.sample(spiral_from_image(cal.eih, y0, 30.0, 4.0, 550.0, 300.0, 12.0), DT, duration)

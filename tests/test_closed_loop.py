@@ -9,8 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from harvestvs.estimation.estimator import ZohEstimator
-from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
+from harvestvs.experiments.closed_loop import RunConfig, build, run_closed_loop
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.motions import CircleMotion, MotionConfig, RectangleMotion
@@ -32,31 +31,20 @@ def _step(orchard, data, motion, holders, t):
     mujoco.mj_step(orchard.model, data)
 
 
-def test_sensor_delivers_frames_at_its_rate_and_the_zoh_estimator_gets_dy_f_from_differences(small):
+def test_sensor_delivers_frames_at_its_rate_with_their_capture_times(small):
     data = small.make_data()
     motion = CircleMotion(small, 0, MotionConfig(radius=0.05, frequency=0.5, ramp=0.2))
     holders = [ArmHolder(small, k) for k in range(2)]
     sensor = FeatureSensor(small, 1, 0, SensorConfig(rate_hz=30.0), np.random.default_rng(0))
-    zoh = ZohEstimator(dyf_tau=0.05)
-    frames, obs, truth = [], [], []
+    frames = []
     for k in range(1500):
         t = k * 1e-3
-        frame = sensor.update(data, t)
-        frames.append(frame)
-        obs.append(zoh.update(t, np.zeros(6), np.zeros(6), frame, None))
-        truth.append(sensor.true_features(data)[1])
+        frames.append(sensor.update(data, t))
         _step(small, data, motion, holders, t)
     delivered = [f for f in frames if f is not None]
     assert len(delivered) == pytest.approx(1.5 * 30, abs=2)  # 30 Hz
     np.testing.assert_allclose(np.diff([f.t_capture for f in delivered]), 1 / 30, atol=1.5e-3)
     assert all(f.y is not None and f.y_f is not None and f.latency == 0 for f in delivered)
-    assert all(o.valid for o in obs)
-    # dy_f vs the true rate of the fixed-camera image (central difference of the truth), after the filter settles
-    yf = np.array(truth)
-    true_rate = (yf[1100] - yf[1000]) / 0.1
-    est = obs[1050].dy_f
-    assert np.linalg.norm(est - true_rate) < 0.35 * np.linalg.norm(true_rate)
-    assert np.linalg.norm(true_rate) > 10.0  # the apple really moves in the fixed image [px/s]
 
 
 def test_sensor_latency_noise_and_dropout(small):
@@ -148,7 +136,7 @@ def test_the_left_arm_servos_a_mirrored_scene_as_well_as_the_right_one():
 
 
 def test_run_config_errors_are_clear():
-    with pytest.raises(ValueError, match="controller must be hybrid, reference or oracle"):
+    with pytest.raises(ValueError, match="controller must be one of hybrid, paper, reference, oracle"):
         RunConfig(controller="pid")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="kind must be circle, rectangle or static"):
         MotionConfig(kind="zigzag")  # type: ignore[arg-type]
@@ -156,12 +144,6 @@ def test_run_config_errors_are_clear():
         RunConfig(seed=-3)
     with pytest.raises(ValueError, match="duration"):
         dataclasses.replace(RunConfig(), duration=-1.0)
-    from harvestvs.estimation.estimator import EstimatorConfig
-
-    for mode in ("innovation", "both"):  # the zoh estimator makes no prediction: no innovation to step on
-        with pytest.raises(ValueError, match=f"'{mode}' needs estimator.kind = \"predict\""):
-            RunConfig(gains=dataclasses.replace(RunConfig().gains, image_error=mode),
-                      estimator=EstimatorConfig(kind="zoh"))  # fmt: skip
 
 
 def test_realsense_preset_numbers_and_overrides():
@@ -209,9 +191,8 @@ def test_smoke_matrix_every_controller_motion_and_trajectory(controller, motion,
 @pytest.mark.slow
 def test_hybrid_with_the_realsense_preset_stays_on_the_apple():
     """With the D435 preset (stereo depth noise, 1 frame latency, bursts of loss) the frame-driven, normalized,
-    settled image laws track the apple on this unseen seed; the paper's plain continuous law on the predicted
-    image (``adapt_on="steps"``, no normalization, no settling) is far worse (it lost the apple when this landed)."""
-    from harvestvs.estimation.estimator import EstimatorConfig
+    settled image laws track the apple on this unseen seed (the paper's plain continuous law on the predicted image
+    lost it: docs/DECISIONS.md, "Image laws driven by measured frames")."""
     from harvestvs.sim.sensors import SensorConfig as S
 
     cfg = RunConfig(
@@ -220,18 +201,11 @@ def test_hybrid_with_the_realsense_preset_stays_on_the_apple():
     )  # fmt: skip
     m = run_closed_loop(cfg).metrics
     assert m["stable"] and m["steady_rms_px"] < 6.0 and m["steady_rms_depth_mm"] < 5.0, m
-    plain = dataclasses.replace(
-        cfg,
-        gains=dataclasses.replace(cfg.gains, adapt_on="steps", normalize_speed=float("inf")),
-        estimator=EstimatorConfig(settle_s=0.0),
-    )
-    p = run_closed_loop(plain).metrics
-    assert not p["stable"] or p["steady_rms_px"] > 1.5 * m["steady_rms_px"], p
 
 
-def test_the_kinematic_law_is_changed_in_its_one_object(monkeypatch):
-    """A user's variant of eq18 (here: twice the step) plugged in through ``KinematicLaw`` alone changes the run;
-    the mapping and dynamic laws are untouched by it."""
+def test_a_users_kinematic_law_changes_the_run_through_the_readable_step():
+    """A user's variant of eq18 (here: twice the step), given to the run as a class (``laws``), runs (the readable
+    step calls it) and changes the run; the stock laws run the compiled step and do not call the law objects."""
     from harvestvs.estimation.estimator import EstimatorConfig
     from harvestvs.servo.controller import ControllerConfig
     from harvestvs.servo.laws import KinematicLaw
@@ -240,19 +214,20 @@ def test_the_kinematic_law_is_changed_in_its_one_object(monkeypatch):
         duration=0.4, steady_from=0.1, scene=SMALL, estimator=EstimatorConfig(settle_s=0.0),
         gains=ControllerConfig(deadzone_px=0.0),
     )  # fmt: skip
-    base = run_closed_loop(cfg)
     calls = []
-    original = KinematicLaw.direction
 
-    def doubled(self, arm, y, y_f, dq, K1_e):
-        calls.append(1)
-        return 2.0 * original(self, arm, y, y_f, dq, K1_e)
+    class Doubled(KinematicLaw):
+        def direction(self, arm, y, y_f, dq, K1_e):
+            calls.append(1)
+            return 2.0 * super().direction(arm, y, y_f, dq, K1_e)
 
-    monkeypatch.setattr(KinematicLaw, "direction", doubled)
-    changed = run_closed_loop(cfg)
+    base = run_closed_loop(cfg)
+    changed = run_closed_loop(cfg, laws={"kinematic": Doubled})
     assert len(calls) > 5
     assert not np.array_equal(base.series["y"], changed.series["y"])
     assert not np.array_equal(base.series["theta_norms"][:, 0], changed.series["theta_norms"][:, 0])
+    with pytest.raises(ValueError, match="has no law 'kinematik'"):
+        build(cfg, laws={"kinematik": Doubled})
 
 
 def test_the_loop_reads_the_arm_the_same_through_index_arrays(monkeypatch):
@@ -390,18 +365,6 @@ def test_the_first_image_is_the_first_look_with_all_three_markers():
         assert run.metrics["sim_time_s"] > 0.29
     with pytest.raises(ValueError, match=f"in none of {START_LOOKS} looks"):
         run_closed_loop(RunConfig(duration=0.3, steady_from=0.1, sensor=SensorConfig(depth_holes=0.99)))
-
-
-@pytest.mark.slow
-def test_the_innovation_option_keeps_a_fast_swing_seen_with_latency():
-    """A 1 Hz swing with one frame of latency: the tracking-error image laws drift theta_k until the apple is lost
-    (0 of 10 stable on seeds 0-9, README "Known limitations"); stepped on the estimator's innovation
-    (``gains.image_error = "innovation"``) they keep it near the oracle (6.3 against 6.2 px on seeds 0-9)."""
-    gains = dataclasses.replace(RunConfig().gains, image_error="innovation")
-    cfg = RunConfig(duration=12.0, steady_from=5.0, seed=13, gains=gains, motion=MotionConfig(frequency=1.0),
-                    sensor=SensorConfig(latency_frames=1))  # fmt: skip
-    m = run_closed_loop(cfg).metrics
-    assert m["stable"] and m["steady_rms_px"] < 12.0, m["steady_rms_px"]
 
 
 @pytest.mark.slow

@@ -33,14 +33,13 @@ BASE = {
 }
 RECT = {"motion.kind": "rectangle", "motion.ramp": 0.05}
 SATURATED = {"gains.torque_limit": [2.0] * 6}
-KALMAN = {"gains.identify.kind": "kalman", "gains.deadzone_px": 0.0}
 LEFT_SCENE = {"scene.target_apple_pos": [-0.35, -0.06, 1.25], "scene.fixed_cam_target": [-0.2, 0.0, 1.1]}
 Q0 = [2.54, -2.6, 1.85, 0.75, -0.6, 3.14]  # near the right arm's default aim (must see the apple)
 
 # leaf -> (overrides that change it, overrides shared with the baseline it is compared to, what must change)
 # what: "series" (the simulated time series), "metrics", "orchard" (the compiled model), "breaker" (detachment)
 CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
-    "controller": ({"controller": "reference"}, {}, "series"),
+    "controller": ({"controller": "paper"}, {}, "series"),
     "seed": ({"seed": 1}, {}, "series"),
     "duration": ({"duration": 0.25}, {}, "series"),
     "trajectory": ({"trajectory": "static"}, {}, "series"),
@@ -64,7 +63,6 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.pixel_noise": ({"sensor.pixel_noise": 0.5}, {}, "series"),
     "sensor.depth_noise": ({"sensor.depth_noise": 1.0}, {}, "series"),
     "sensor.dropout": ({"sensor.dropout": 0.5}, {}, "series"),
-    "sensor.dyf_tau": ({"sensor.dyf_tau": 0.2}, {"estimator.kind": "zoh"}, "series"),
     "sensor.preset": ({"sensor.preset": "realsense_d435"}, {}, "series"),
     "sensor.dropout_burst": ({"sensor.dropout_burst": 4.0}, {"sensor.dropout": 0.3}, "series"),
     "sensor.jitter_s": ({"sensor.jitter_s": 0.005}, {}, "series"),
@@ -72,13 +70,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.source": ({"sensor.source": "rendered"}, {}, "series"),
     "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "series"),
     "sensor.detector": ({"sensor.detector": "yolo"}, {"sensor.source": "rendered"}, "series"),
-    "estimator.kind": ({"estimator.kind": "zoh"}, {}, "series"),
     "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "series"),
-    "estimator.pixel_sigma": ({"estimator.pixel_sigma": 2.0}, {}, "series"),
-    "estimator.depth_coeff": ({"estimator.depth_coeff": 20.0}, {}, "series"),
-    "estimator.gate": ({"estimator.gate": 1e-3}, {}, "series"),
-    "estimator.noise_adapt_s": ({"estimator.noise_adapt_s": 0.2}, {"estimator.fruit_model": "cv"}, "series"),
-    "estimator.eih_gain": ({"estimator.eih_gain": 0.3}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
     "estimator.fruit_model": ({"estimator.fruit_model": "cv"}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.swing_accel": (
@@ -90,13 +82,11 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "estimator.swing_bank_hz": ({"estimator.swing_bank_hz": []}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.swing_bank_noise": ({"estimator.swing_bank_noise": 5.0}, {"sensor.pixel_noise": 0.5}, "series"),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
-    "estimator.history_s": ({"estimator.history_s": 0.01}, {"sensor.latency_frames": 2}, "series"),
     "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),
     "estimator.common_velocity": ({"estimator.common_velocity": False}, {"sensor.depth_noise": 4.0}, "series"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
     "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
     "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
-    "gains.K1_frame_rate_hz": ({"gains.K1_frame_rate_hz": 60.0}, {}, "series"),  # at the 30 Hz camera: K1 halved
     "gains.K2": ({"gains.K2": [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]}, {}, "series"),
     "gains.dt": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
     "gains.pinv_damping": ({"gains.pinv_damping": 0.3}, {}, "series"),
@@ -104,56 +94,16 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "series"),
     "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "series"),
     "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "series"),  # above these runs' errors: no image steps
-    "gains.adapt_on": ({"gains.adapt_on": "steps"}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.image_error": ({"gains.image_error": "both"}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.innovation_gain": (
-        {"gains.innovation_gain": 5.0},
-        {"gains.deadzone_px": 0.0, "gains.image_error": "innovation"},
-        "series",
-    ),
-    "gains.max_frame_gap_s": ({"gains.max_frame_gap_s": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.desired_history_s": ({"gains.desired_history_s": 0.001}, {"sensor.latency_frames": 1}, "series"),
-    "gains.identify.kind": ({"gains.identify.kind": "off"}, {}, "series"),
-    "gains.identify.gradient": ({"gains.identify.gradient": False}, KALMAN, "series"),
-    "gains.identify.prior_scale": ({"gains.identify.prior_scale": 10.0}, KALMAN, "series"),
-    "gains.identify.prior_floor": ({"gains.identify.prior_floor": 1.0}, KALMAN, "series"),
-    "gains.identify.pixel_sigma": ({"gains.identify.pixel_sigma": 2.0}, KALMAN, "series"),
-    "gains.identify.depth_coeff": ({"gains.identify.depth_coeff": 50.0}, KALMAN, "series"),
-    "gains.identify.floor_px": ({"gains.identify.floor_px": 2.0}, KALMAN, "series"),
-    "gains.identify.floor_mm": ({"gains.identify.floor_mm": 5.0}, KALMAN, "series"),
-    "gains.identify.gate": ({"gains.identify.gate": 1e-3}, KALMAN, "series"),
-    "gains.identify.process": ({"gains.identify.process": 1e3}, KALMAN, "series"),
-    "gains.identify.min_pair_s": ({"gains.identify.min_pair_s": 0.05}, KALMAN, "series"),  # 30 Hz frames 2 apart
-    "gains.identify.noise_adapt": (
-        {"gains.identify.noise_adapt": 0.0},
-        KALMAN
-        | {
-            "sensor.pixel_noise": 1.0,
-            "gains.identify.pixel_sigma": 0.0,
-            "gains.identify.prior_scale": 1e-6,
-            "gains.identify.prior_floor": 0.0,
-            "gains.identify.gate": 1e9,
-        },  # innovations far above R from the first frames: it adapts
-        "series",
-    ),
-    "gains.identify.reference": ({"gains.identify.reference": True}, KALMAN | {"controller": "reference"}, "series"),
+    "gains.identify": ({"gains.identify": False}, {}, "series"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.kinematic.floor": ({"gains.kinematic.floor": 0.5}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.kinematic.leak": ({"gains.kinematic.leak": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.mapping.leak": ({"gains.mapping.leak": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.dynamic.leak": ({"gains.dynamic.leak": 50.0}, {}, "series"),
     "gains.mapping.gamma": ({"gains.mapping.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.mapping.box": ({"gains.mapping.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.mapping.floor": ({"gains.mapping.floor": 0.5}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.dynamic.gamma": ({"gains.dynamic.gamma": 5.0}, {}, "series"),
     "gains.dynamic.box": ({"gains.dynamic.box": 0.0}, {}, "series"),
-    "gains.dynamic.floor": ({"gains.dynamic.floor": 0.5}, {}, "series"),
     "gains.adapt": ({"gains.adapt": False}, {}, "series"),
-    "gains.square": ({"gains.square": True}, {}, "series"),
-    "gains.diag_every": ({"gains.diag_every": 7}, {}, "series"),
     "uncertainty.intrinsics": ({"uncertainty.intrinsics": 0.1}, {}, "series"),
     "uncertainty.rotation_deg": ({"uncertainty.rotation_deg": 4.0}, {}, "series"),
     "uncertainty.translation_m": ({"uncertainty.translation_m": 0.01}, {}, "series"),

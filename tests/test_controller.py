@@ -1,4 +1,4 @@
-"""Controllers without MuJoCo: convergence, the Lyapunov function of the square variant, safe behaviour."""
+"""Controllers without MuJoCo: convergence, the compiled step against the readable one, safe behaviour."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from harvestvs.servo.controller import (
     HybridController,
     Observation,
     ReferenceController,
-    at_frame_rate,
     make_controller,
 )
 from harvestvs.servo.estimates import initial_estimates, pack_estimates
@@ -55,48 +54,6 @@ def test_short_closed_loop_converges_from_perturbed_estimates(rng, kind):
     assert e0 > 15.0
     assert e < 0.12 * e0 and e < 2.0  # pixels, from > 15 px
     assert np.all(np.abs(y - goal)[2::3] < 1.0)  # mm
-
-
-@pytest.mark.slow
-def test_lyapunov_function_decreases_in_the_ideal_square_case(rng):
-    """Square variant, exact sensing, no safeguard active: V = 1/2 s^T H s + 1/2 dz^T K1z dz + 1/2 sum dtheta^T Psi dtheta
-    is non-increasing and falls (the rigorous version of the paper's claim, spec section 5)."""
-    setup = make_setup(rng)
-    true = pack_estimates(setup.eih, setup.fixed)
-    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(5))
-    est = dataclasses.replace(est, theta_d=true.theta_d)  # dynamics exact: isolates the kinematic laws
-    inf = float("inf")
-    from harvestvs.servo.adaptation import AdaptationConfig
-
-    cfg = ControllerConfig(
-        square=True, dt=2e-4, ddq_r_tau=4e-4, pinv_damping=1e-9, deadzone_px=0.0, speed_limit=(inf,) * 6,
-        torque_limit=(inf,) * 6, kinematic=AdaptationConfig(box=inf), mapping=AdaptationConfig(box=inf),
-        dynamic=AdaptationConfig(gamma=0.5, box=inf),
-    )  # fmt: skip
-    ctrl = HybridController(est, cfg)
-    arm = RigidArm(setup.q0, dt=cfg.dt)
-    goal = _goal(setup, setup.q0 + np.array([0.02, -0.02, 0.01, 0.02, -0.02, 0.02]))
-    th_true = {"theta_k": true.theta_k, "theta_m": true.theta_m, "theta_d": true.theta_d}
-    V: list[float] = []
-    V_track: list[float] = []
-
-    def record(c, cmd, a, y):
-        if c.L is None:
-            return
-        dz = c.L @ (y - goal)
-        s = cmd.diag.s
-        v = 0.5 * s @ a.H() @ s + 0.5 * dz @ c.K1z @ dz
-        V_track.append(float(v))
-        for name, th in th_true.items():
-            p = getattr(c, name)
-            v += 0.5 * np.sum((p.theta - th) ** 2 / p.gain)
-        V.append(float(v))
-
-    _simulate(ctrl, setup, arm, StaticSetpoint(goal), 0.6, cfg.dt, record)
-    Va, Vt = np.asarray(V), np.asarray(V_track)
-    assert np.diff(Va).max() <= 1e-6 * Va[0]  # non-increasing, up to time-discretization error
-    assert Va[-1] < Va[0] - 0.5 * Vt[0]  # and it falls: most of the tracking energy is gone
-    assert Vt[-1] < 0.05 * Vt[0]
 
 
 def _obs(setup, **kw):
@@ -183,26 +140,6 @@ def test_bad_joint_state_and_config_are_clear_errors(rng):
         make_controller("pid", pack_estimates(setup.eih, setup.fixed))  # type: ignore[arg-type]
 
 
-def test_sigma_modification_pulls_the_estimate_back_to_its_initial_value():
-    from harvestvs.servo.adaptation import AdaptiveParameter
-
-    theta0 = np.array([1.0, -2.0, 3.0])
-    plain = AdaptiveParameter(theta0, np.zeros(3, int), AdaptationConfig(gamma=1.0))
-    leaky = AdaptiveParameter(theta0, np.zeros(3, int), AdaptationConfig(gamma=1.0, leak=5.0))
-    push = np.array([1.0, 1.0, -1.0])
-    for _ in range(200):  # a constant push for 0.2 s
-        plain.step(push, 1e-3)
-        leaky.step(push, 1e-3)
-    moved_plain = np.abs(plain.theta - theta0)
-    moved_leaky = np.abs(leaky.theta - theta0)
-    assert np.all(moved_leaky < 0.7 * moved_plain) and np.all(moved_leaky > 0)
-    for _ in range(2000):  # no push: the leaky estimate relaxes to theta(0) (time constant 1/leak), the plain stays
-        plain.step(np.zeros(3), 1e-3)
-        leaky.step(np.zeros(3), 1e-3)
-    np.testing.assert_allclose(leaky.theta, theta0, atol=1e-3 * np.abs(theta0).max())
-    np.testing.assert_allclose(np.abs(plain.theta - theta0), moved_plain)
-
-
 # ------------------------------------------------------------- image laws driven by measured frames
 
 
@@ -256,82 +193,7 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
     np.testing.assert_allclose(ctrl.theta_m.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12)
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_the_innovation_option_steps_the_laws_on_the_estimators_innovation(rng, fused):
-    """image_error="innovation": a frame steps theta_k / theta_m exactly as the tracking law but with
-    ``innovation_gain * Measurement.innovation`` for ``y_c - y_d(t_c)``; a frame without one does not step."""
-    from harvestvs.robot.fast import FastKinematics
-    from harvestvs.servo import parameterization as par
-    from harvestvs.servo.controller import Measurement
-
-    setup, ctrl, y, y_f = _frames_setup(rng, image_error="innovation", innovation_gain=2.0)
-    ctrl.fused = fused
-    dt = ctrl.cfg.dt
-    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
-    ref = TrajectorySample(y + 3.0, np.zeros(9), np.zeros(9))
-    inn = np.tile([0.7, -0.4, 1.5], 3)
-    frames = {
-        20: Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9), None),  # starts the clock
-        53: Measurement(0.043, q_c, dq_c, y + 1.0, y_f, np.zeros(9), None),  # no innovation: no step
-        86: Measurement(0.076, q_c, dq_c, y + 1.0, y_f, np.zeros(9), inn),
-    }
-    th_k0 = th_m0 = None
-    for k in range(90):
-        if k == 86:
-            assert ctrl.frames_used == 0
-            th_k0, th_m0 = ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy()
-        ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), ref)
-    assert ctrl.frames_used == 1 and th_k0 is not None and th_m0 is not None
-    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
-    dk, dm = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * (2.0 * inn))
-    h = (0.076 - 0.043) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
-    p, pm = ctrl.theta_k, ctrl.theta_m
-    np.testing.assert_allclose(p.theta, np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(pm.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12, atol=1e-15)
-    assert not np.allclose(p.theta, th_k0)
-    with pytest.raises(ValueError, match='innovation needs adapt_on = "frames"'):
-        ControllerConfig(image_error="innovation", adapt_on="steps")
-    with pytest.raises(ValueError, match="image_error must be tracking, innovation or both"):
-        ControllerConfig(image_error="innov")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match='both needs adapt_on = "frames"'):
-        ControllerConfig(image_error="both", adapt_on="steps")
-
-
-@pytest.mark.parametrize("fused", [True, False])
-def test_both_steps_the_laws_on_the_tracking_error_plus_the_innovation(rng, fused):
-    """image_error="both": ``e = (y_c - y_d(t_c)) + innovation_gain * innovation``; a frame without an innovation
-    steps on the tracking error alone."""
-    from harvestvs.robot.fast import FastKinematics
-    from harvestvs.servo import parameterization as par
-    from harvestvs.servo.controller import Measurement
-
-    setup, ctrl, y, y_f = _frames_setup(rng, image_error="both", innovation_gain=2.0)
-    ctrl.fused = fused
-    dt = ctrl.cfg.dt
-    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
-    refs = {k: TrajectorySample(y + 3.0 + 0.1 * k, np.zeros(9), np.zeros(9)) for k in range(90)}
-    inn = np.tile([0.7, -0.4, 1.5], 3)
-    frames = {
-        20: Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9), None),  # starts the clock
-        53: Measurement(0.043, q_c, dq_c, y + 1.0, y_f, np.zeros(9), None),  # tracking error alone
-        86: Measurement(0.076, q_c, dq_c, y + 1.0, y_f, np.zeros(9), inn),
-    }
-    th_k0 = None
-    for k in range(90):
-        if k == 86:
-            assert ctrl.frames_used == 1
-            th_k0 = ctrl.theta_k.theta.copy()
-        ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), refs[k])
-    assert ctrl.frames_used == 2 and th_k0 is not None
-    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
-    e = (y + 1.0 - refs[76].y) + 2.0 * inn  # y_d at the capture time 0.076 s = step 76
-    dk, _ = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * e)
-    h = (0.076 - 0.043) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
-    p = ctrl.theta_k
-    np.testing.assert_allclose(p.theta, np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi), rtol=1e-12, atol=1e-15)
-
-
-def test_frames_law_waits_for_settling_and_skips_gaps(rng):
+def test_frames_law_waits_for_settling_and_skips_gaps(rng, monkeypatch):
     from harvestvs.servo.controller import Measurement
 
     def run(settled, gap, **cfg):
@@ -352,14 +214,17 @@ def test_frames_law_waits_for_settling_and_skips_gaps(rng):
     assert not np.allclose(ctrl.theta_d.theta, th_d0)  # the dynamic law is not held back by settling
     ctrl, _ = run(True, 0.2)  # frames 0.2 s apart (a loss in between): no step
     assert ctrl.frames_used == 0
-    ctrl, _ = run(True, 0.2, max_frame_gap_s=0.5)
+    from harvestvs.servo import controller
+
+    monkeypatch.setattr(controller, "MAX_FRAME_GAP_S", 0.5)  # the gap is the module's constant
+    ctrl, _ = run(True, 0.2)
     assert ctrl.frames_used == 2
 
 
 def test_steps_law_and_measured_observations_adapt_every_step(rng):
-    """adapt_on="steps" (the paper's continuous law) and a plain measured observation adapt at every step,
-    with the step normalized by the joint speed."""
-    for cfg, predicted in (({"adapt_on": "steps"}, True), ({}, False)):
+    """A plain measured observation (not an estimator's prediction) adapts at every step, with the step normalized by
+    the joint speed."""
+    for cfg, predicted in (({}, False),):
         setup, ctrl, y, y_f = _frames_setup(rng, **cfg)
         ref = TrajectorySample(y + 4.0, np.zeros(9), np.zeros(9))
         dq = np.full(6, 0.2)
@@ -370,14 +235,23 @@ def test_steps_law_and_measured_observations_adapt_every_step(rng):
         assert ctrl.frames_used == 0
 
 
+def _same_laws(kind):
+    """The stock laws as subclasses that change nothing: a controller given them runs the readable step."""
+    from harvestvs.servo import laws
+
+    names = {"kinematic": laws.KinematicLaw, "mapping": laws.MappingLaw, "dynamic": laws.DynamicLaw}
+    if kind == "reference":
+        names = {"eye_in_hand": laws.EyeInHandLaw, "dynamic": laws.DynamicLaw}
+    return {name: type(f"Same{cls.__name__}", (cls,), {}) for name, cls in names.items()}
+
+
 def _twins(kind, seed, **cfg):
-    """The same controller twice: the fused compiled step and the step-by-step form (``fused = False``)."""
+    """The same controller twice: the compiled step (the stock laws) and the readable step (the same laws, subclassed)."""
     setup = make_setup(np.random.default_rng(seed))
     est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(seed + 1))
     config = dataclasses.replace(ControllerConfig(), **cfg)
-    fast, slow = make_controller(kind, est, config), make_controller(kind, est, config)
-    assert fast.fused
-    slow.fused = False
+    fast, slow = make_controller(kind, est, config), make_controller(kind, est, config, laws=_same_laws(kind))
+    assert fast.compiled and not slow.compiled
     return setup, fast, slow
 
 
@@ -388,13 +262,13 @@ def _estimates(ctrl):
 
 @pytest.mark.parametrize(
     ("kind", "cfg"),
-    [("hybrid", {}), ("reference", {}), ("hybrid", {"adapt_on": "steps", "diag_every": 1}),
+    [("hybrid", {}), ("reference", {}), ("hybrid", {"identify": False}),
      ("hybrid", {"torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
      ("hybrid", {"freeze_when_saturated": False, "torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
      ("reference", {"normalize_speed": float("inf"), "deadzone_px": 0.0}),
-     ("hybrid", {"kinematic": AdaptationConfig(leak=2.0), "dynamic": AdaptationConfig(gamma=0.5, leak=1.0)})],
+     ("hybrid", {"kinematic": AdaptationConfig(gamma=3.0), "dynamic": AdaptationConfig(gamma=0.2, box=0.5)})],
 )  # fmt: skip
-def test_the_fused_step_equals_the_step_by_step_control_law(kind, cfg):
+def test_the_compiled_step_equals_the_readable_control_law(kind, cfg):
     """Closed loop on the rigid arm with measured, predicted (with and without a frame), unsettled and lost
     observations: the compiled one-call step gives the same torques, diagnostics and estimates."""
     from harvestvs.servo.controller import Measurement
@@ -445,7 +319,9 @@ def Diagnostics_fields():
     return Diagnostics._fields
 
 
-def test_a_subclassed_law_or_the_square_variant_runs_step_by_step(rng, monkeypatch):
+def test_the_step_is_chosen_once_by_the_laws_the_controller_is_given(rng, monkeypatch):
+    """The stock laws run the compiled step; a law class a user gives runs the readable step (its methods are
+    called); the laws cannot be swapped after the controller is built (the step would not follow)."""
     from harvestvs.servo import _kernels
     from harvestvs.servo.laws import KinematicLaw
 
@@ -456,55 +332,22 @@ def test_a_subclassed_law_or_the_square_variant_runs_step_by_step(rng, monkeypat
         Observation(0.0, setup.q0, np.zeros(6), y, y_f, np.zeros(9)),
         TrajectorySample(y + 3.0, np.zeros(9), np.zeros(9)),
     )
-    calls = []
-    fused = _kernels.servo_step
-    monkeypatch.setattr(_kernels, "servo_step", lambda *a: calls.append(1) or fused(*a))
+    calls, mine = [], []
+    compiled = _kernels.servo_step
+    monkeypatch.setattr(_kernels, "servo_step", lambda *a: calls.append(1) or compiled(*a))
 
     class Mine(KinematicLaw):
         def direction(self, *a):
+            mine.append(1)
             return 2.0 * super().direction(*a)
 
-    ctrl = HybridController(est)
-    ctrl.step(obs, ref)
-    assert len(calls) == 1
-    ctrl.kinematic = Mine(est.theta_k, ctrl.cfg.kinematic)  # a law swapped in: its equations must run
-    ctrl.step(obs, ref)
-    make_controller("hybrid", est, ControllerConfig(square=True)).step(obs, ref)
-    assert len(calls) == 1
-    # a stock class with a patched method (a user trying a variant in place) also runs step by step
-    stock_direction = KinematicLaw.direction
-    monkeypatch.setattr(KinematicLaw, "direction", lambda self, *a: 2.0 * stock_direction(self, *a))
-    patched = HybridController(est)
-    patched.step(obs, ref)
-    assert len(calls) == 1
-    monkeypatch.undo()
-    unpatched = HybridController(est)
-    unpatched.step(obs, ref)
-    assert unpatched.fused and not unpatched._patched
-
-
-def test_at_frame_rate_scales_K1_with_the_camera_rate():
-    """Below ``K1_frame_rate_hz``: ``K1 * rate / K1_frame_rate_hz`` (a scalar and a 9-entry K1), idempotent; at or
-    above it and with 0: unchanged; bad rates are errors."""
-    k9 = (4e-4, 4e-4, 2e-4) * 3
-    cfg = ControllerConfig(K1=k9, K1_frame_rate_hz=30.0)
-    at15 = at_frame_rate(cfg, 15.0)
-    np.testing.assert_allclose(at15.K1, np.asarray(k9) / 2, rtol=1e-15)
-    assert at15.K1_frame_rate_hz == 15.0 and at15.K2 == cfg.K2 and at15.lam == cfg.lam
-    assert at_frame_rate(at15, 15.0) == at15  # applied twice: the same
-    fast = ControllerConfig(K1=2e-4, K1_frame_rate_hz=30.0)
-    assert at_frame_rate(fast, 60.0) is fast  # a faster camera: never stiffer than tuned
-    assert at_frame_rate(fast, 10.0).K1 == pytest.approx(2e-4 / 3, rel=1e-15)  # a scalar K1
-    off = ControllerConfig(K1=3e-4, K1_frame_rate_hz=0.0)
-    assert at_frame_rate(off, 15.0) is off  # 0: K1 as given at every rate
-    default = ControllerConfig()
-    assert default.K1_frame_rate_hz == 0 and at_frame_rate(default, 15.0) is default  # the default: the spec's K1
-    for bad in (0.0, -30.0, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match="frame rate"):
-            at_frame_rate(cfg, bad)
-    # the controller applies what it is given: half the rate, half the stiffness
-    setup = make_setup(np.random.default_rng(0))
-    est = initial_estimates(setup.eih, setup.fixed, np.random.default_rng(1))
-    c30 = HybridController(est, at_frame_rate(cfg, 30.0))
-    c15 = HybridController(est, at_frame_rate(cfg, 15.0))
-    np.testing.assert_allclose(c30.K1, 2 * c15.K1, rtol=1e-15)
+    stock = HybridController(est)
+    stock.step(obs, ref)
+    assert stock.compiled and len(calls) == 1
+    user = HybridController(est, kinematic=Mine)
+    user.step(obs, ref)
+    assert not user.compiled and len(calls) == 1 and mine == [1] and isinstance(user.kinematic, Mine)
+    with pytest.raises(AttributeError):
+        stock.kinematic = Mine(est.theta_k, stock.cfg.kinematic)  # type: ignore[misc]
+    with pytest.raises(ValueError, match="has no law 'mapping'"):
+        make_controller("reference", est, laws={"mapping": Mine})

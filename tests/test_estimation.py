@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator, ZohEstimator
+from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
 from harvestvs.estimation.frames import Frame
 from harvestvs.estimation.fruit_filter import FruitFilter
 
@@ -17,7 +17,6 @@ V = np.array([40.0, -20.0, 15.0] * 3)  # px/s, px/s, mm/s
 
 
 def _filter(pixel_sigma=0.2, depth_coeff=2.0, accel=0.1, **kw) -> FruitFilter:
-    kw.setdefault("adapt_s", 0.0)  # the fixed model unless a test asks for the adaptive one
     return FruitFilter(615.0, 1000.0, accel, T, pixel_sigma, depth_coeff, **kw)
 
 
@@ -226,58 +225,17 @@ def test_the_reference_controller_does_not_need_the_fixed_camera():
     assert eih_only.update(0.0, np.zeros(6), np.zeros(6), frame, None).valid
 
 
-def test_zoh_holds_frames_and_flags_lost_ones():
-    zoh = ZohEstimator(dyf_tau=0.0)
-    a = zoh.update(0.0, np.zeros(6), np.zeros(6), _frame(0.0, 0.0, Y0), None)
-    b = zoh.update(0.01, np.zeros(6), np.zeros(6), None, None)
-    assert a.valid and b.valid and np.array_equal(a.y, b.y)
-    c = zoh.update(T, np.zeros(6), np.zeros(6), _frame(T, T, Y0 + 1.0, Y0 + V * T), None)
-    np.testing.assert_allclose(c.dy_f, V)  # dyf_tau = 0: the raw frame difference
-    lost = zoh.update(2 * T, np.zeros(6), np.zeros(6), Frame(2 * T, 2 * T, None, None), None)
-    assert not lost.valid
-
-
 def test_bad_estimator_config_is_a_clear_error():
-    with pytest.raises(ValueError, match="kind"):
-        EstimatorConfig(kind="magic")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="kind"):
+        EstimatorConfig(kind="zoh")  # type: ignore[call-arg]  # deleted (docs/decisions)
     with pytest.raises(ValueError, match="fruit_accel"):
         EstimatorConfig(fruit_accel=float("nan"))
 
 
-def test_process_noise_adapts_to_how_hard_the_fruit_really_accelerates():
-    """A fruit swinging far harder than the prior: the adaptive filter raises its process noise and tracks with
-    less lag; on a target without acceleration it lowers it (to its floor), never raises it."""
-    rng = np.random.default_rng(2)
-    w = 2 * np.pi * 0.8
-    amp = np.array([60.0, 40.0, 20.0] * 3)  # px, px, mm
-
-    def run(adapt_s: float) -> tuple[float, FruitFilter]:
-        f = _filter(pixel_sigma=0.2, depth_coeff=0.5, accel=0.05, adapt_s=adapt_s)
-        errs = []
-        for k in range(300):
-            t = k * T
-            f.update(t, Y0 + amp * np.sin(w * t) + rng.normal(0, 0.2, 9))
-            if k > 150:
-                errs.append(f.output(t)[1] - amp * w * np.cos(w * t))
-        return float(np.sqrt(np.mean(np.square(errs)))), f
-
-    fixed, _ = run(0.0)
-    adaptive, f = run(0.2)
-    assert adaptive < 0.5 * fixed, (adaptive, fixed)
-    assert np.all(f.q_scale > 3.0)
-    calm = _filter(pixel_sigma=0.5, accel=0.1, adapt_s=0.2)
-    for k in range(300):
-        calm.update(k * T, Y0 + V * k * T + rng.normal(0, 0.5, 9))
-    assert np.all(calm.q_scale <= 1.0), calm.q_scale
-
-
-@pytest.mark.parametrize("make", ["predict", "zoh"])
-def test_each_frame_is_handed_on_as_measured_with_the_joint_state_at_capture(make):
+def test_each_frame_is_handed_on_as_measured_with_the_joint_state_at_capture():
     """The measurement attached to an observation is the frame's own features with q, q_dot logged at its
     capture time (50 ms before it arrived), and the observation says it is a prediction."""
-    est = (
-        PredictingEstimator(EstimatorConfig(), _filter(), DT) if make == "predict" else ZohEstimator(0.05, 0.0, DT, 0.5)
-    )
+    est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
     latency, seen = 0.05, []
     for k in range(300):
         t = k * DT
@@ -506,19 +464,16 @@ def test_imm_config_errors_are_clear():
     assert EstimatorConfig(swing_hz=0.0).swing_order == 1 and EstimatorConfig().swing_order == 2
     with pytest.raises(ValueError, match="fruit_model"):
         EstimatorConfig(fruit_model="pendulum")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"noise_adapt_s.*cv"):  # it would be silently dropped by the IMM
-        EstimatorConfig(noise_adapt_s=1.0)
-    assert EstimatorConfig(fruit_model="cv", noise_adapt_s=1.0).noise_adapt_s == 1.0
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.066])
-def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(latency):
-    """``Measurement.innovation``: None on the first frame; then the carried-forward frame minus the prediction. With
-    the controller's rate off by ``delta`` the prediction drifts ``delta`` per second, so each frame's innovation
-    is ``-delta`` times the time between captures, the same for any latency (latency compensation)."""
+def test_a_late_frame_is_carried_forward_to_now_through_the_predicted_rate(latency):
+    """At a frame's arrival the eye-in-hand estimate is the frame carried forward from its capture time through the
+    controller's predicted rate: with that rate off by ``delta`` the estimate is off by ``delta * latency`` (not by
+    ``delta`` times the time since the last frame), whatever the latency (latency compensation)."""
     est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
     delta = np.linspace(-30.0, 30.0, 9)  # px/s (and mm/s) the controller's image rate is off
-    innovations = []
+    arrivals = 0
     for k in range(400):
         t = k * DT
         frame = None
@@ -527,13 +482,9 @@ def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(lat
             frame = _frame(tc, t, Y0 + V * tc)
         obs = est.update(t, np.zeros(6), np.zeros(6), frame, V + delta)
         if obs.measurement is not None:
-            innovations.append(obs.measurement.innovation)
-    assert innovations[0] is None and len(innovations) == 10
-    for inn in innovations[1:]:
-        np.testing.assert_allclose(inn, -delta * 33 * DT, atol=1e-9)
-    zoh = ZohEstimator(0.05, 0.0, DT, 0.5)
-    m = zoh.update(0.0, np.zeros(6), np.zeros(6), _frame(0.0, 0.0, Y0), None).measurement
-    assert m is not None and m.innovation is None
+            arrivals += 1
+            np.testing.assert_allclose(obs.y, Y0 + V * t + delta * latency, atol=1e-9)
+    assert arrivals == 10
 
 
 @pytest.mark.parametrize(("f_hz", "h"), [(0.5, 0.033), (2.0, 0.033), (1.0, 0.7), (0.01, 0.033)])
@@ -567,11 +518,11 @@ def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
 def _banked(bank_hz: tuple[float, ...], common: bool = True):
     """The IMM with harmonic models at ``bank_hz``, built as a run builds it (``factory.fruit_filter_for``; 615 px,
     30 Hz, D435 noise)."""
-    from harvestvs.camera import Intrinsics, RGBDCamera
+    from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
     from harvestvs.estimation.factory import fruit_filter_for
 
     cfg = EstimatorConfig(swing_bank_hz=bank_hz, common_velocity=common)
-    return fruit_filter_for(cfg, RGBDCamera(Intrinsics(), 1000.0), 1.0 / T, 0.2, 4.18)
+    return fruit_filter_for(cfg, RGBDCamera(Intrinsics(), 1000.0), CameraSpec(1.0 / T, 0.2, 4.18))
 
 
 @pytest.mark.slow

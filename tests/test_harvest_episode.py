@@ -15,7 +15,6 @@ from config_leaves import leaves
 from harvestvs.cli import main
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
 from harvestvs.experiments.harvest import HarvestConfig, HarvestEpisode, HarvestResult, run_harvest
-from harvestvs.servo.controller import with_camera_noise
 from harvestvs.servo.estimates import Uncertainty
 
 pytestmark = pytest.mark.slow
@@ -201,9 +200,9 @@ def test_shared_tables_are_wired_into_the_episode():
     try:
         assert ep.orchard.config.detach_force == 25.0
         for rig in ep.arms:
-            # the gains as given, with the camera's noise filled in for the identification (with_camera_noise)
-            assert rig.agent.ctrl.cfg == with_camera_noise(cfg.gains, *cfg.sensor.noise)
-            assert rig.agent.ctrl.cfg.identify.pixel_sigma == cfg.sensor.noise[0] == 0.3
+            # the gains as given; the sensor's camera description for the identification and the estimator
+            assert rig.agent.ctrl.cfg == cfg.gains
+            assert rig.agent.ctrl.camera == cfg.sensor.camera and rig.agent.ctrl.camera.pixel_sigma == 0.3
             assert rig.sensor.cfg is cfg.sensor
             assert rig.agent.new_estimator().cfg is cfg.estimator  # type: ignore[attr-defined]
             assert rig.agent.new_estimator().completion is not None  # type: ignore[attr-defined]  # harvest default

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvestvs.camera import Intrinsics, RGBDCamera
-from harvestvs.estimation.estimator import EstimatorConfig, ZohEstimator
+from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
+from harvestvs.estimation.estimator import EstimatorConfig
+from harvestvs.estimation.factory import make_estimator
 from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target, retry_views
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.motion import JointPath, JointTracker
@@ -203,7 +204,8 @@ def _agent(**pick: float) -> PickAgent:
     cal = Calibration(CAM, fixed)
     ctrl = make_controller("hybrid", pack_estimates(CAM, fixed))
     cfg = PickConfig(**pick)  # type: ignore[arg-type]
-    return PickAgent(1, ctrl, cal, lambda: ZohEstimator(0.05, 0.0, 1e-3), cfg, VIEW_POSTURE, 1e-3)
+    new_estimator = lambda: make_estimator(EstimatorConfig(), cal, CameraSpec(30.0), 1e-3)  # noqa: E731
+    return PickAgent(1, ctrl, cal, new_estimator, cfg, VIEW_POSTURE, 1e-3)
 
 
 def _follow(agent: PickAgent, t0: float, t1: float, holding: bool = False) -> float:
@@ -304,7 +306,6 @@ def test_agent_freezes_adaptation_outside_the_approach():
 def test_pick_config_checks_its_geometry():
     with pytest.raises(FieldError, match="view_distance"):
         PickConfig(view_distance=0.3, approach_depth_mm=320.0)
-    assert EstimatorConfig().kind == "predict"
 
 
 def test_a_sensor_asked_again_after_a_pause_resumes_its_frame_rate():

@@ -5,22 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harvestvs.camera import CameraSpec
 from harvestvs.robot.kinematics import geometric_jacobian
+from harvestvs.servo import identification
 from harvestvs.servo import parameterization as par
 from harvestvs.servo.adaptation import AdaptationConfig, AdaptiveParameter
-from harvestvs.servo.controller import (
-    ControllerConfig,
-    HybridController,
-    Measurement,
-    ReferenceController,
-    with_camera_noise,
-)
+from harvestvs.servo.controller import ControllerConfig, HybridController, Measurement, ReferenceController
 from harvestvs.servo.estimates import Uncertainty, initial_estimates, pack_estimates
-from harvestvs.servo.identification import CHI2_9DOF_999, FrameIdentifier, IdentificationConfig
-from harvestvs.validation import FieldError
+from harvestvs.servo.identification import CHI2_9DOF_999, FrameIdentifier
 from servo_fixtures import joint_path, make_setup
 
-KALMAN = IdentificationConfig(kind="kalman", gate=np.inf, noise_adapt=0.0)
+KALMAN = {"gate": np.inf, "noise_adapt": 0.0}
 """The plain filter: no gate, ``R`` as declared (the defaults gate and adapt ``R``; tested apart)."""
 
 
@@ -43,7 +38,7 @@ def _synthetic(rng, n=12, frames=400, sigma=0.3, cfg=KALMAN, outlier_at=None, no
     truth = theta0 + np.linalg.cholesky(prior) @ rng.normal(size=n)
     param = AdaptiveParameter(theta0, np.zeros(n, int), AdaptationConfig(box=np.inf))
     phis = [rng.normal(size=(9, n)) for _ in range(frames)]
-    ident = FrameIdentifier((param,), prior / cfg.prior_scale, spread, cfg, _Scripted(phis))
+    ident = FrameIdentifier((param,), prior, spread, _Scripted(phis), **cfg)
     sd = np.sqrt(ident.noise(np.zeros(9), sigma, 0.0))
     y, t = np.zeros(9), 0.0
     ident.update(t, np.zeros(6), y, np.zeros(9), 0.1, True, sigma, 0.0)
@@ -69,7 +64,7 @@ def test_the_gate_rejects_an_outlier_frame(rng):
     """A frame 100 px off (a detection jump) is rejected by the 99.9 % gate and leaves the estimate where it was;
     without the gate it throws the estimate."""
     gated, p_gated, truth, *_ = _synthetic(
-        rng, frames=40, cfg=IdentificationConfig(kind="kalman", gate=CHI2_9DOF_999, noise_adapt=0.0), outlier_at=30
+        rng, frames=40, cfg={"gate": CHI2_9DOF_999, "noise_adapt": 0.0}, outlier_at=30
     )
     assert gated.rejected >= 1
     ungated, p_ungated, truth2, *_ = _synthetic(np.random.default_rng(1), frames=40, outlier_at=30)
@@ -83,20 +78,18 @@ def test_the_noise_adapts_to_what_the_innovations_show(rng):
     """Frames three times noisier than declared: with R as declared the mean NIS is far above 9; adapting R learns
     a factor near the true variance ratio (9) and brings the mean NIS back toward 9."""
     fixed, *_ = _synthetic(rng, noise_factor=3.0)
-    adapted, *_ = _synthetic(
-        np.random.default_rng(7), noise_factor=3.0, cfg=IdentificationConfig(kind="kalman", gate=np.inf)
-    )
+    adapted, *_ = _synthetic(np.random.default_rng(7), noise_factor=3.0, cfg={"gate": np.inf})
     assert fixed.noise_scale == 1.0 and fixed.nis_mean > 40
     assert 5 < adapted.noise_scale < 15, adapted.noise_scale
     assert adapted.nis_mean < 0.5 * fixed.nis_mean
-    calm, *_ = _synthetic(np.random.default_rng(8), noise_factor=0.5, cfg=IdentificationConfig(kind="kalman"))
+    calm, *_ = _synthetic(np.random.default_rng(8), noise_factor=0.5, cfg={})
     assert calm.noise_scale == 1.0  # never below the declared noise
 
 
 def test_a_pair_needs_two_close_frames_and_adapt(rng):
     n = 4
     param = AdaptiveParameter(np.ones(n), np.zeros(n, int), AdaptationConfig(box=np.inf))
-    ident = FrameIdentifier((param,), None, np.ones(n), KALMAN, lambda *a: np.ones((9, n)))
+    ident = FrameIdentifier((param,), None, np.ones(n), lambda *a: np.ones((9, n)), **KALMAN)
     y0, q, z = np.zeros(9), np.zeros(6), np.zeros(9)
     assert not ident.update(0.0, q, y0, z, 0.1)  # first frame: nothing to pair with
     assert not ident.update(0.5, q, y0 + 1, z, 0.1)  # 0.5 s later: over max_gap
@@ -116,8 +109,7 @@ def test_min_pair_s_pairs_a_fast_cameras_frames_further_apart():
         seen.append(dq[0])
         return np.ones((9, n))
 
-    cfg = IdentificationConfig(kind="kalman", gate=np.inf, noise_adapt=0.0, min_pair_s=0.03)
-    ident = FrameIdentifier((param,), None, np.ones(n), cfg, regressor)
+    ident = FrameIdentifier((param,), None, np.ones(n), regressor, gate=np.inf, noise_adapt=0.0, min_pair_s=0.03)
     z = np.zeros(9)
     paired = [ident.update(k / 60, np.full(6, float(k)), z + k, z, 0.1) for k in range(5)]
     assert paired == [False, False, True, True, True]
@@ -128,28 +120,28 @@ def test_the_estimate_stays_in_the_adaptation_box(rng):
     """A frame that pulls far out of the box leaves the estimate on the box's edge."""
     n = 3
     param = AdaptiveParameter(np.ones(n), np.zeros(n, int), AdaptationConfig(box=1.0), spread=np.full(n, 0.1))
-    ident = FrameIdentifier((param,), None, np.full(n, 10.0), KALMAN, lambda *a: np.eye(9, n))
+    ident = FrameIdentifier((param,), None, np.full(n, 10.0), lambda *a: np.eye(9, n), **KALMAN)
     ident.update(0.0, np.zeros(6), np.zeros(9), np.zeros(9), 0.1)
     ident.update(0.03, np.zeros(6), np.full(9, 50.0), np.zeros(9), 0.1)
     np.testing.assert_allclose(param.theta, 1.1)
 
 
 def _true_controllers(rng):
-    """A setup and hybrid and reference controllers with its true estimates, both identifying."""
+    """A setup and a hybrid controller with its true estimates."""
     s = make_setup(rng)
     true = pack_estimates(s.eih, s.fixed)
-    cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", reference=True))
-    return s, true, HybridController(true, cfg), ReferenceController(true, cfg)
+    return s, true, HybridController(true, ControllerConfig())
 
 
-def test_the_reference_identifies_only_when_asked(rng):
-    _, true, _, ref = _true_controllers(rng)
-    assert ref.identifier is not None
-    assert ReferenceController(true, ControllerConfig()).identifier is None
+def test_the_hybrid_identifies_and_the_reference_never_does(rng):
+    _, true, hyb = _true_controllers(rng)
+    assert hyb.identifier is not None
+    assert HybridController(true, ControllerConfig(identify=False)).identifier is None
+    assert ReferenceController(true, ControllerConfig(identify=True)).identifier is None
 
 
 def test_compiled_frame_regressors_equal_the_explicit_regressors(rng):
-    s, _, hyb, ref = _true_controllers(rng)
+    s, _, hyb = _true_controllers(rng)
     for _ in range(5):
         q = s.q0 + rng.normal(0, 0.1, 6)
         y, y_f = s.measure(q, s.points(0.0, np.zeros(3)))
@@ -158,15 +150,12 @@ def test_compiled_frame_regressors_equal_the_explicit_regressors(rng):
         explicit = np.hstack([par.Y_hybrid(arm, y, y_f, dq), par.W_hybrid(arm, y, y_f, dy_f)])
         scale = np.abs(explicit).max()
         np.testing.assert_allclose(hyb._frame_regressor(q, y, y_f, dq, dy_f), explicit, rtol=1e-10, atol=1e-13 * scale)
-        explicit = par.Y_eih(arm, y, dq)
-        scale = np.abs(explicit).max()
-        np.testing.assert_allclose(ref._frame_regressor(q, y, y_f, dq, dy_f), explicit, rtol=1e-10, atol=1e-13 * scale)
 
 
 def test_the_frame_regressor_is_the_image_motion_between_two_frames(rng):
     """Phi(midpoints, dq, dy_f) theta_true equals the true y_1 - y_0 with the arm and the fruit moving, to the
-    midpoint rule's third order: halving the interval divides the error by ~8 (hybrid and reference)."""
-    s, true, hyb, ref = _true_controllers(rng)
+    midpoint rule's third order: halving the interval divides the error by ~8 (a moving and a still fruit)."""
+    s, true, hyb = _true_controllers(rng)
     motion = np.array([0.03, -0.02, 0.02])
 
     def err(h, moving=True):
@@ -174,10 +163,7 @@ def test_the_frame_regressor_is_the_image_motion_between_two_frames(rng):
         q0, q1 = joint_path(1.0, s.q0), joint_path(1.0 + h, s.q0)
         (y0, yf0), (y1, yf1) = s.measure(q0, pts0), s.measure(q1, pts1)
         mid = (0.5 * (q0 + q1), 0.5 * (y0 + y1), 0.5 * (yf0 + yf1), q1 - q0, yf1 - yf0)
-        if moving:
-            z_hat = hyb._frame_regressor(*mid) @ np.r_[true.theta_k, true.theta_m]
-        else:
-            z_hat = ref._frame_regressor(*mid) @ true.theta_e
+        z_hat = hyb._frame_regressor(*mid) @ np.r_[true.theta_k, true.theta_m]
         return np.linalg.norm(z_hat - (y1 - y0)), np.linalg.norm(y1 - y0)
 
     for moving in (True, False):
@@ -190,13 +176,12 @@ def test_the_frame_regressor_is_the_image_motion_between_two_frames(rng):
 
 def test_the_controller_identifies_the_cameras_from_frames(rng):
     """Frames from the true cameras, the controller starting from a perturbed calibration: the identification
-    brings Q_hat closer to the true Q than the initial estimate (with the gradient law off, so it is the Kalman
-    filter's doing), and the gate keeps every frame of a consistent model."""
+    brings Q_hat closer to the true Q than the initial estimate (frames handed to the identification alone, so it is
+    the Kalman filter's doing), and the gate keeps every frame of a consistent model."""
     s = make_setup(rng)
     true = pack_estimates(s.eih, s.fixed)
     est = initial_estimates(s.eih, s.fixed, np.random.default_rng(3), unc=Uncertainty())
-    cfg = ControllerConfig(identify=IdentificationConfig(kind="kalman", gradient=False, gate=CHI2_9DOF_999))
-    ctrl = HybridController(est, cfg)
+    ctrl = HybridController(est, ControllerConfig())
     motion = np.array([0.03, -0.02, 0.02])
 
     def q_error():
@@ -216,52 +201,59 @@ def test_the_controller_identifies_the_cameras_from_frames(rng):
     assert q_error() < 0.2 * before
 
 
-def test_camera_noise_fills_only_what_is_unset():
-    off = ControllerConfig(identify=IdentificationConfig(kind="off"))
-    assert with_camera_noise(off, 0.2, 4.0) is off
-    assert ControllerConfig().identify.on  # the default identifies
-    on = ControllerConfig(identify=IdentificationConfig(kind="kalman", depth_coeff=1.0))
-    filled = with_camera_noise(on, 0.2, 4.0)
-    assert (filled.identify.pixel_sigma, filled.identify.depth_coeff) == (0.2, 1.0)
-    with pytest.raises(ValueError, match="pixel_sigma"):
-        with_camera_noise(on, float("nan"), 4.0)
+def test_the_cameras_noise_reaches_the_identification(rng):
+    """The frame noise the identification assumes is the controller's camera's (``CameraSpec``): a noisier camera
+    gives each frame less weight (the covariance shrinks less on the same frames); no camera, the floor alone."""
+    s = make_setup(rng)
+    est = initial_estimates(s.eih, s.fixed, np.random.default_rng(3), unc=Uncertainty())
+    motion = np.array([0.03, -0.02, 0.02])
+    moved = []
+    for camera in (None, CameraSpec(30.0, 0.2, 1.0), CameraSpec(30.0, 2.0, 10.0)):
+        ctrl = HybridController(est, ControllerConfig(), camera=camera)
+        for k in range(3):
+            q = joint_path(k / 30, s.q0)
+            y, y_f = s.measure(q, s.points(k / 30, motion))
+            ctrl._identify(Measurement(k / 30, q, np.zeros(6), y, y_f, np.zeros(9)), True)
+        assert ctrl.identifier is not None and ctrl.identifier.frames == 2
+        moved.append(np.trace(ctrl.identifier.P))
+    assert moved[0] < moved[1] < moved[2]
+    var = HybridController(est, camera=CameraSpec(30.0, 0.2, 1.0)).identifier.noise(np.full(9, 500.0), 0.2, 1.0)
+    np.testing.assert_allclose(var[0::3], 2 * 0.2**2 + identification.FLOOR_PX**2)
+    np.testing.assert_allclose(var[2::3], 2 * (1.0 * 0.5**2) ** 2 + identification.FLOOR_MM**2)
 
 
 def test_bad_configuration_is_a_clear_error(rng):
-    with pytest.raises(FieldError, match="off or kalman"):
-        IdentificationConfig(kind="rls")  # type: ignore[arg-type]
     param = AdaptiveParameter(np.ones(3), np.zeros(3, int), AdaptationConfig())
     with pytest.raises(ValueError, match="spread"):
-        FrameIdentifier((param,), None, np.ones(4), KALMAN, lambda *a: np.ones((9, 3)))
+        FrameIdentifier((param,), None, np.ones(4), lambda *a: np.ones((9, 3)), **KALMAN)
     with pytest.raises(ValueError, match="prior covariance"):
-        FrameIdentifier((param,), np.full((3, 3), np.nan), np.ones(3), KALMAN, lambda *a: np.ones((9, 3)))
+        FrameIdentifier((param,), np.full((3, 3), np.nan), np.ones(3), lambda *a: np.ones((9, 3)), **KALMAN)
 
 
 def test_the_prior_is_the_second_moment_of_the_same_draws_as_the_spread(rng):
     """Symmetric, positive semi-definite, and each variance at most the squared largest deviation (the spread)."""
     s = make_setup(rng)
     est = initial_estimates(s.eih, s.fixed, np.random.default_rng(0), spread_samples=64)
-    assert est.spread is not None and est.covariance_km is not None and est.covariance_e is not None
-    for cov, spread in (
-        (est.covariance_km, np.r_[est.spread.theta_k, est.spread.theta_m]),
-        (est.covariance_e, est.spread.theta_e),
-    ):
+    assert est.spread is not None and est.covariance_km is not None
+    for cov, spread in ((est.covariance_km, np.r_[est.spread.theta_k, est.spread.theta_m]),):
         np.testing.assert_allclose(cov, cov.T)
         assert np.linalg.eigvalsh(cov).min() > -1e-9 * np.abs(cov).max()
         assert np.all(np.diag(cov) <= spread**2 * (1 + 1e-12))
         assert np.all(np.diag(cov) > 0.05 * spread**2)  # not degenerate: the draws spread as the box does
 
 
-def test_true_estimates_explain_real_frames_to_a_hundredth_of_a_pixel(rng):
+def test_true_estimates_explain_real_frames_to_a_hundredth_of_a_pixel(rng, monkeypatch):
     """From the true cameras (and a prior that trusts them), the frame pairs of a moving arm and fruit are explained to
     the midpoint rule's error: with a 0.01 px / 0.01 mm model floor the mean normalized innovation squared stays below
     its chi^2(9) mean (evaluating the regressor at either end instead of the midpoint is off by ~0.1 px a frame)."""
     s = make_setup(rng)
     true = pack_estimates(s.eih, s.fixed)
-    idc = IdentificationConfig(
-        kind="kalman", gradient=False, floor_px=0.01, floor_mm=0.01, prior_scale=1e-12, prior_floor=0.0
-    )
-    ctrl = HybridController(true, ControllerConfig(identify=idc))
+    monkeypatch.setattr(identification, "FLOOR_PX", 0.01)
+    monkeypatch.setattr(identification, "FLOOR_MM", 0.01)
+    monkeypatch.setattr(identification, "PRIOR_FLOOR", 0.0)
+    ctrl = HybridController(true, ControllerConfig())
+    assert ctrl.identifier is not None
+    ctrl.identifier.P *= 1e-12  # a prior that trusts the true estimates
     motion = np.array([0.03, -0.02, 0.02])
     for k in range(60):
         t = k / 30

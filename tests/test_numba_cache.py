@@ -40,3 +40,16 @@ def test_configure_keys_the_cache_dir_and_respects_a_users_choice(tmp_path, monk
     assert not stale.exists() and recent.exists()  # another source's cache, unused for a week, is removed
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
     assert nc.configure() is None and os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
+
+
+def test_a_cold_cache_is_announced_in_one_line_and_a_warm_one_is_not(tmp_path, monkeypatch):
+    import io
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    out = io.StringIO()
+    assert nc.is_cold() and nc.announce(out)
+    assert out.getvalue().count("\n") == 1 and "compiling" in out.getvalue() and str(tmp_path) in out.getvalue()
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "k.f-1.py311.nbi").write_bytes(b"")
+    out = io.StringIO()
+    assert not nc.is_cold() and not nc.announce(out) and out.getvalue() == ""

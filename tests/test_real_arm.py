@@ -49,37 +49,48 @@ def test_the_example_runs_as_a_script_without_mujoco():
     assert bad.returncode == 2 and "at least 4 s" in bad.stderr
 
 
-def test_the_estimator_factory_checks_the_camera_numbers_and_follows_its_config():
+def test_the_servo_factory_checks_the_camera_and_follows_its_config():
     import dataclasses
 
     import numpy as np
     import pytest
 
-    from harvestvs.camera import Intrinsics, RGBDCamera
-    from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator, ZohEstimator
-    from harvestvs.estimation.factory import fruit_filter_for, make_estimator
+    from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
+    from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
+    from harvestvs.estimation.factory import build_servo, fruit_filter_for, make_estimator
     from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
-    from harvestvs.servo.estimates import Calibration
-    from harvestvs.validation import FieldError
+    from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController
+    from harvestvs.servo.estimates import Calibration, pack_estimates
 
     fixed = RGBDCamera(Intrinsics(fu=600.0, fv=610.0), 1000.0)
     cal = Calibration(RGBDCamera(Intrinsics(), 1000.0), fixed)
     for bad in ((0.0, 0.2, 1.0), (30.0, -1.0, 1.0), (30.0, 0.2, float("nan")), (float("inf"), 0.2, 1.0)):
-        with pytest.raises(FieldError, match="fruit_filter_for"):
-            fruit_filter_for(EstimatorConfig(), fixed, *bad)
-    assert isinstance(fruit_filter_for(EstimatorConfig(), fixed, 30.0, 0.2, 1.0), ImmFruitFilter)
-    cv = fruit_filter_for(dataclasses.replace(EstimatorConfig(), fruit_model="cv"), fixed, 15.0, 0.2, 1.0)
-    assert isinstance(cv, FruitFilter)
-    est = make_estimator(EstimatorConfig(), cal, 1e-3, 30.0, 0.2, 1.0, needs_fixed=False)
+        with pytest.raises(ValueError, match="CameraSpec"):
+            CameraSpec(*bad)
+    cam = CameraSpec(30.0, 0.2, 1.0)
+    assert isinstance(fruit_filter_for(EstimatorConfig(), fixed, cam), ImmFruitFilter)
+    cv = fruit_filter_for(dataclasses.replace(EstimatorConfig(), fruit_model="cv"), fixed, CameraSpec(15.0, 0.2, 1.0))
+    assert isinstance(cv, FruitFilter) and cv.frame_period == pytest.approx(1 / 15)
+    est = make_estimator(EstimatorConfig(), cal, cam, 1e-3, needs_fixed=False)
     assert isinstance(est, PredictingEstimator) and not est.needs_fixed and est.dt == 1e-3
-    zoh = make_estimator(dataclasses.replace(EstimatorConfig(), kind="zoh"), cal, 1e-3, 30.0, 0.2, 1.0, dyf_tau=0.2)
-    assert isinstance(zoh, ZohEstimator) and zoh.dyf_tau == 0.2
-    # the filter's noise follows the numbers given, and EstimatorConfig's overrides win over them
-    quiet, loud = (fruit_filter_for(EstimatorConfig(fruit_model="cv"), fixed, 30.0, p, 1.0) for p in (0.1, 2.0))
+    with pytest.raises(ValueError, match="control period"):
+        make_estimator(EstimatorConfig(), cal, cam, 0.0)
+    # the filter's noise follows the camera given
+    quiet, loud = (
+        fruit_filter_for(EstimatorConfig(fruit_model="cv"), fixed, CameraSpec(30.0, p, 1.0)) for p in (0.1, 2.0)
+    )
     z = np.tile([320.0, 240.0, 800.0], 3)
     for f in (quiet, loud):
         f.update(0.0, z)
     assert np.all(quiet.std[0][0::3] < loud.std[0][0::3])
-    pinned = fruit_filter_for(EstimatorConfig(fruit_model="cv", pixel_sigma=0.1), fixed, 30.0, 2.0, 1.0)
-    pinned.update(0.0, z)
-    assert np.allclose(pinned.std[0], quiet.std[0])
+    # one factory: the controller's identification and the estimator read the same camera
+    packed = pack_estimates(cal.eih, cal.fixed, cal.params)
+    ctrl, estimator = build_servo("hybrid", cal, packed, cam, ControllerConfig(dt=2e-3))
+    assert isinstance(ctrl, HybridController) and ctrl.camera is cam and ctrl.identifier is not None
+    assert (
+        estimator.needs_fixed and estimator.dt == 2e-3 and estimator.fruit._model.frame_period == pytest.approx(1 / 30)
+    )
+    ref, ref_est = build_servo("reference", cal, packed, cam)
+    assert isinstance(ref, ReferenceController) and ref.identifier is None and not ref_est.needs_fixed
+    with pytest.raises(ValueError, match="unknown controller"):
+        build_servo("pid", cal, packed, cam)  # type: ignore[arg-type]

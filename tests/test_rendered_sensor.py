@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from harvestvs.camera import CameraSpec
 from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
 from harvestvs.experiments.config import from_dict
 from harvestvs.sim.config import SceneConfig
@@ -117,9 +118,12 @@ def test_rendered_source_rejects_pixel_noise_and_unknown_detectors():
         SensorConfig(image_noise=2.0)
     with pytest.raises(FieldError, match="detector"):
         SensorConfig(source="rendered", detector="sift")  # type: ignore[arg-type]
-    assert SensorConfig(source="rendered", preset="realsense_d435").noise == (0.2, pytest.approx(4.18, abs=0.01))
-    assert SensorConfig(source="rendered").noise == (0.2, 1.0)  # the perception floor
-    assert SensorConfig().noise == (0.0, 0.0)
+    rs = SensorConfig(source="rendered", preset="realsense_d435").camera
+    assert (rs.pixel_sigma, rs.depth_coeff) == (0.2, pytest.approx(4.18, abs=0.01))
+    assert rs.latency_s == pytest.approx(1 / 30) and rs.rate_hz == 30.0  # the preset's frame of latency
+    floor = SensorConfig(source="rendered", rate_hz=15.0).camera
+    assert (floor.pixel_sigma, floor.depth_coeff, floor.rate_hz) == (0.2, 1.0, 15.0)  # the perception floor
+    assert SensorConfig().camera == CameraSpec(30.0, 0.0, 0.0, 0.0)
 
 
 @pytest.mark.slow

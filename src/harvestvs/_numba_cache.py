@@ -15,6 +15,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TextIO
 
 PACKAGE = Path(__file__).resolve().parent
 STALE_DAYS = 7.0
@@ -55,6 +56,31 @@ def configure() -> Path | None:
         pass  # numba falls back to no cache, with a warning
     _prune(path)
     return path
+
+
+def is_cold(path: Path | None = None) -> bool:
+    """Whether numba's cache (``path``, else ``NUMBA_CACHE_DIR``) holds no compiled kernel yet: the next run compiles
+    them (about a minute on 2 cores), which :func:`announce` says in one line."""
+    where = path or (Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else None)
+    if where is None:
+        return False
+    try:
+        return next(where.rglob("*.nbi"), None) is None
+    except OSError:
+        return True
+
+
+def announce(stream: TextIO | None = None) -> bool:
+    """One line on ``stream`` (stderr) when the kernels are about to be compiled; returns whether it said so."""
+    if not is_cold():
+        return False
+    print(
+        "harvestvs: compiling the numerical kernels once for this install (about a minute; "
+        f"cached in {os.environ.get('NUMBA_CACHE_DIR')})",
+        file=stream or sys.stderr,
+        flush=True,
+    )
+    return True
 
 
 def _prune(keep: Path) -> None:

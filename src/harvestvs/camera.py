@@ -173,3 +173,27 @@ class RGBDCamera:
         ya = np.asarray(y, dtype=float)
         w, h = self.intrinsics.width, self.intrinsics.height
         return (ya[..., 0] >= margin) & (ya[..., 0] <= w - margin) & (ya[..., 1] >= margin) & (ya[..., 1] <= h - margin)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """What the loop must know of a camera's frames, beyond its (unknown) geometry: one description that the sensor
+    (twin), the estimator (fruit filter) and the identification (frame noise) all read.
+
+    ``rate_hz`` [Hz] frame rate; ``pixel_sigma`` [px] standard deviation of a feature's pixel coordinates;
+    ``depth_coeff`` [mm per m^2] stereo depth noise ``sigma_d = depth_coeff z^2`` (``z`` in m); ``latency_s`` [s]
+    from capture to arrival (nominal: the estimator uses each frame's own capture time). A lab fills it from its
+    camera's datasheet; the twin from its sensor model (``SensorConfig.camera``)."""
+
+    rate_hz: float
+    pixel_sigma: float = 0.0
+    depth_coeff: float = 0.0
+    latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "pixel_sigma", "depth_coeff", "latency_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"CameraSpec.{name} must be a finite, non-negative number, got {v!r}")
+        if self.rate_hz == 0:
+            raise ValueError("CameraSpec.rate_hz must be positive, got 0")

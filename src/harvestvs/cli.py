@@ -472,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     def run_flags(r: argparse.ArgumentParser) -> None:
         r.add_argument("config", nargs="?", default=None, help="experiment TOML (configs/*.toml); defaults if omitted")
         r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
-        r.add_argument("--controller", choices=["hybrid", "reference", "oracle"], default=None)
+        r.add_argument("--controller", choices=["hybrid", "paper", "reference", "oracle"], default=None)
         r.add_argument("--motion", choices=["circle", "rectangle", "static"], default=None)
         r.add_argument(
             "--trajectory", choices=["spiral", "static"], default=None, help="desired image (default: spiral)"
@@ -574,6 +574,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "drive"})
+"""Commands that run the compiled control kernels (the first run after an install compiles them: said in one line)."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from harvestvs._gl import RenderBackendError
     from harvestvs.experiments.view import NoDisplayError
@@ -589,6 +593,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"harvestvs {args.command}: error: {text}", file=sys.stderr)
         return code
 
+    if args.command in _COMPILING:
+        from harvestvs import _numba_cache
+
+        _numba_cache.announce()
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

@@ -122,10 +122,9 @@ def kf_predict(p, v, P, S, h):
 
 
 @njit(cache=True)
-def kf_update(z, p, v, P, R, gate, rejected, ratio_state, q_scale, beta, q_lo, q_hi):
-    """Kalman update of the nine coordinates with per-point chi^2 gating (3 coordinates a point): ``P``, the
-    rejection counts, and with ``beta > 0`` the innovation ratios and process-noise scales, in place. Returns the new
-    ``(p, v)``, the per-point accept flags (3,) and the NIS (3,)."""
+def kf_update(z, p, v, P, R, gate, rejected):
+    """Kalman update of the nine coordinates with per-point chi^2 gating (3 coordinates a point): ``P`` and the
+    rejection counts in place. Returns the new ``(p, v)``, the per-point accept flags (3,) and the NIS (3,)."""
     n = p.shape[0] // 3
     nis = np.zeros(n)
     nu = np.empty(3 * n)
@@ -133,11 +132,7 @@ def kf_update(z, p, v, P, R, gate, rejected, ratio_state, q_scale, beta, q_lo, q
     for c in range(3 * n):
         nu[c] = z[c] - p[c]
         Sv[c] = P[c, 0, 0] + R[c]
-        r = nu[c] * nu[c] / Sv[c]
-        nis[c // 3] += r
-        if beta > 0:
-            ratio_state[c] += beta * (min(r, 100.0) - ratio_state[c])
-            q_scale[c] = min(max(q_scale[c] * ratio_state[c] ** beta, q_lo), q_hi)
+        nis[c // 3] += nu[c] * nu[c] / Sv[c]
     accept = nis <= gate
     p_new, v_new = p.copy(), v.copy()
     for i in range(n):

@@ -1,6 +1,6 @@
 """Between the camera and the controller: frames in, an :class:`Observation` at the control rate out.
 
-``predict`` (default, spec section 8):
+Spec section 8:
 
 - fixed camera: :class:`~harvestvs.estimation.fruit_filter.FruitFilter`, updated at each frame's capture
   time and predicted to *now* (latency compensated): ``y_f``, ``y_f_dot``;
@@ -10,8 +10,7 @@
 
   where ``y_dot_hat`` is what the controller reported at the previous step (``Diagnostics.dy_hat``) and
   ``t_c`` the capture time of the last frame, so a late frame is carried forward to now through the
-  history of the arm's motion. At each frame ``y_hat`` is corrected toward that carried-forward
-  measurement with gain ``eih_gain`` (1: reset to it);
+  history of the arm's motion. At each frame ``y_hat`` is reset to that carried-forward measurement;
 - a camera without a valid frame for ``coast_s`` is lost: the observation is invalid and the
   controller holds;
 - each eye-in-hand frame is also handed to the controller as it was measured (``Observation.measurement``:
@@ -20,9 +19,7 @@
   it is marked not ``settled``: the fruit filter's velocity is still converging and the controller does
   not adapt on it.
 
-``zoh``: the frame is held until the next one; ``y_f_dot`` from frame differences through a first-order
-low-pass (``sensor.dyf_tau``). The reference controller uses the same estimator (its predicted rate has
-no fruit term). No MuJoCo here.
+The reference controller uses the same estimator (its predicted rate has no fruit term). No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -37,11 +34,13 @@ from harvestvs.camera import features_valid
 from harvestvs.estimation import _kernels as kernels
 from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.frames import Frame
-from harvestvs.estimation.fruit_filter import CHI2_3DOF_999, FruitFilter, ImmFruitFilter
+from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
 from harvestvs.servo.controller import Measurement, Observation
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
+HISTORY_S = 0.5
+"""History of predicted image rates and joint states kept for latency compensation [s] (longer than any latency)."""
 SWING_AMPLITUDE_M = 0.05
 """The swing whose jerk scales the harmonic models' process noise [m] (``EstimatorConfig.swing_bank_noise``)."""
 SWING_BANK_HZ = tuple(round(0.25 * 2 ** (k / 4), 3) for k in range(13))
@@ -53,9 +52,6 @@ swinging between a slow breeze and an apple's own pendulum frequency on its stem
 class EstimatorConfig:
     """How frames become observations (see the module docstring)."""
 
-    kind: Literal["predict", "zoh"] = "predict"
-    """``predict``: Kalman filter for the fixed camera and inter-frame prediction of the eye-in-hand features
-    with latency compensation; ``zoh``: hold the last frame (the behaviour before this estimator)."""
     fruit_model: Literal["cv", "imm"] = "imm"
     """Fruit filter: ``imm`` a calm constant-velocity model (``fruit_accel``), harmonic ones (``swing_bank_hz``) and a
     swinging constant-acceleration one (``swing_accel``, ``swing_hz``) mixed by how well each predicts, with one mode for the whole fruit
@@ -83,21 +79,8 @@ class EstimatorConfig:
     swing_bank_noise: float = bounded(0.3, gt=0, le=100)
     """Typical jerk of each harmonic model as a fraction of a 5 cm swing's at its frequency (0.1 left the RealSense
     preset at 15 Hz at 4.8 px, 0.3 at 3.5; docs/DECISIONS.md)."""
-    noise_adapt_s: float = bounded(0.0, ge=0, le=100)
-    """Time constant [s] over which the ``cv`` fruit filter adapts its process noise to its innovations (0: fixed;
-    0.2 tracks a 0.5 Hz swing but passes stereo depth noise into the feed-forward, see docs/DECISIONS.md)."""
-    pixel_sigma: float | None = bounded(None, ge=0, le=50)
-    """Pixel noise the filter assumes [px]; None: the sensor model's."""
-    depth_coeff: float | None = bounded(None, ge=0, le=100)
-    """Depth noise coefficient the filter assumes [mm per m^2]; None: the sensor model's."""
-    gate: float = bounded(CHI2_3DOF_999, gt=0, allow_inf=True)
-    """Innovation gate per point (chi^2, 3 dof; default the 99.9 % quantile; inf: no gating)."""
-    eih_gain: float = bounded(1.0, gt=0, le=1)
-    """Correction gain of the eye-in-hand prediction at each frame (1: reset to the measurement)."""
     coast_s: float = bounded(0.2, ge=0, le=5)
     """How long a camera may go without a valid frame before the controller holds [s]."""
-    history_s: float = bounded(0.5, gt=0, le=10)
-    """History of predicted image rates and joint states kept for latency compensation [s] (longer than the latency)."""
     settle_s: float = bounded(1.0, ge=0, le=60)
     """After the observation becomes valid (start, re-acquisition) it is not ``settled`` for this long [s]: the
     controller does not adapt its image laws while the fruit filter's velocity converges."""
@@ -124,14 +107,8 @@ class EstimatorConfig:
         return 2 * math.pi * self.swing_hz * self.swing_accel if self.swing_hz > 0 else self.swing_accel
 
     def __post_init__(self) -> None:
-        if self.kind not in ("predict", "zoh"):
-            raise FieldError("EstimatorConfig", "kind", f"must be predict or zoh, got {self.kind!r}")
         if self.fruit_model not in ("cv", "imm"):
             raise FieldError("EstimatorConfig", "fruit_model", f"must be cv or imm, got {self.fruit_model!r}")
-        if self.noise_adapt_s > 0 and self.fruit_model != "cv":
-            raise FieldError(
-                "EstimatorConfig", "noise_adapt_s", 'adapts the cv fruit filter only; set estimator.fruit_model = "cv"'
-            )
         check_fields(self)
 
     @property
@@ -203,52 +180,6 @@ class _History:
 _NO_RATE = np.zeros(0)
 
 
-class ZohEstimator:
-    """Hold the last frame; ``y_f_dot`` from low-passed frame differences (time constant ``dyf_tau`` [s])."""
-
-    def __init__(
-        self,
-        dyf_tau: float,
-        settle_s: float = 0.0,
-        dt: float = 1e-3,
-        history_s: float = 0.5,
-        completion: MarkerCompletion | None = None,
-    ) -> None:
-        self.dyf_tau = dyf_tau
-        self.completion = completion
-        nan = np.full(9, np.nan)
-        self._y, self._yf, self._valid = nan, nan, False
-        self._dyf = np.zeros(9)
-        self._prev: tuple[float, Array] | None = None
-        self._settling = _Settling(settle_s)
-        self._hist = _History(max(2, int(np.ceil(history_s / dt)) + 2))
-        self._no_integral = np.zeros(9)
-
-    def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
-        self._hist.advance(t, q, dq, _NO_RATE, 0.0, self._no_integral, self._no_integral)
-        measurement = None
-        if frame is not None and self.completion is not None:
-            frame = self.completion.complete(frame, self._hist.joints_at(frame.t_capture)[0])
-        if frame is not None:
-            if frame.y is None or frame.y_f is None:
-                nan = np.full(9, np.nan)
-                self._y, self._yf, self._valid = nan, nan, False
-            else:
-                tc, yf = frame.t_capture, frame.y_f
-                if self._prev is not None and tc > self._prev[0]:
-                    h = tc - self._prev[0]
-                    alpha = h / (self.dyf_tau + h)
-                    self._dyf = self._dyf + alpha * ((yf - self._prev[1]) / h - self._dyf)
-                self._prev = (tc, yf)
-                self._y, self._yf, self._valid = frame.y, yf, True
-                measurement = Measurement(tc, *self._hist.joints_at(tc), frame.y, yf, self._dyf.copy())
-        settled = self._settling(t, self._valid)
-        return Observation(
-            t, q, dq, self._y, self._yf, self._dyf.copy(), self._valid, predicted=True, measurement=measurement,
-            settled=settled,
-        )  # fmt: skip
-
-
 class PredictingEstimator:
     """Fruit filter + inter-frame prediction with latency compensation (see the module docstring).
 
@@ -269,14 +200,12 @@ class PredictingEstimator:
         self.fruit = fruit
         self.dt = dt
         self.needs_fixed = needs_fixed
-        self._hist = _History(max(2, int(np.ceil(cfg.history_s / dt)) + 2))
+        self._hist = _History(max(2, int(np.ceil(HISTORY_S / dt)) + 2))
         self._settling = _Settling(cfg.settle_s)
         self._I = np.zeros(9)
         self.y_hat = np.full(9, np.nan)
         self._eih_seen = -np.inf
         self._fixed_seen = -np.inf
-        self.innovation = np.full(9, np.nan)
-        """Last eye-in-hand correction (carried-forward measurement minus prediction) (9,)."""
 
     def update(self, t: float, q: Array, dq: Array, frame: Frame | None, dy_hat: Array | None) -> Observation:
         # y_hat += dt dy_hat, int y_dot_hat += dt dy_hat, logged with (q, dq); a new y_hat array: observations
@@ -304,16 +233,11 @@ class PredictingEstimator:
             assert frame.y is not None
             i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
             carried = frame.y + (self._I - self._hist.I[i_c])
-            innovation = None
-            if np.all(np.isfinite(self.y_hat)) and t - self._eih_seen <= self.cfg.coast_s:
-                innovation = self.innovation = carried - self.y_hat
-                self.y_hat = self.y_hat + self.cfg.eih_gain * self.innovation
-            else:
-                self.y_hat = carried  # first frame, or re-acquired after a loss
+            self.y_hat = carried  # the prediction is reset to the frame, carried forward to now
             self._eih_seen = t
             if self.fruit.initialized:
                 yf_c, dyf_c = self.fruit.output(frame.t_capture)
             else:
                 yf_c, dyf_c = None, None
-            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c, innovation)
+            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c)
         return measurement

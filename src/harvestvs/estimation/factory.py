@@ -1,78 +1,87 @@
-"""The configured estimator from what a lab has: its nominal calibration, its cameras' rate and noise.
+"""The servo loop's two objects from what a lab has: its nominal calibration, its camera, its config.
 
-No MuJoCo: the simulation (``experiments.closed_loop.estimator_for``) and a real arm build the estimator the
-same way, from an :class:`~harvestvs.estimation.estimator.EstimatorConfig`, the (estimated, never true)
-:class:`~harvestvs.servo.estimates.Calibration` and the camera's frame rate and noise:
+No MuJoCo: the simulated run, the harvest and a real arm (``examples/drive_your_arm.py``) all build the controller
+and the estimator here, from
 
-- ``rate_hz`` [Hz]: frame rate (the fruit filter's prediction step is ``1 / rate_hz``);
-- ``pixel_sigma`` [px]: standard deviation of a marker centroid;
-- ``depth_coeff`` [mm per m^2]: stereo depth noise ``sigma_d = depth_coeff z^2`` (``z`` in m).
-
-``EstimatorConfig.pixel_sigma`` and ``depth_coeff`` override the last two where set.
+- a :class:`~harvestvs.servo.estimates.Calibration` (estimated, never true) and the initial
+  :class:`~harvestvs.servo.estimates.Estimates` drawn around it;
+- one :class:`~harvestvs.camera.CameraSpec` (frame rate [Hz], pixel noise [px], stereo depth noise ``sigma_d =
+  depth_coeff z^2`` [mm, z in m], latency [s]): the fruit filter's prediction step and measurement noise, and the
+  identification's frame noise, both come from it;
+- the :class:`~harvestvs.servo.controller.ControllerConfig` and
+  :class:`~harvestvs.estimation.estimator.EstimatorConfig`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Literal, NamedTuple
 
-from harvestvs.camera import RGBDCamera
+from harvestvs.camera import CameraSpec, RGBDCamera
 from harvestvs.estimation.completion import MarkerCompletion
-from harvestvs.estimation.estimator import Estimator, EstimatorConfig, PredictingEstimator, ZohEstimator
+from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
 from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
-from harvestvs.servo.estimates import Calibration
-from harvestvs.validation import FieldError
+from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
+from harvestvs.servo.estimates import Calibration, Estimates
 
 
-def _check_camera(rate_hz: float, pixel_sigma: float, depth_coeff: float) -> None:
-    for key, v, lo in (
-        ("rate_hz", rate_hz, "> 0"),
-        ("pixel_sigma", pixel_sigma, ">= 0"),
-        ("depth_coeff", depth_coeff, ">= 0"),
-    ):
-        if not math.isfinite(v) or v < 0 or (v == 0 and lo == "> 0"):
-            raise FieldError("fruit_filter_for", key, f"must be finite and {lo}, got {v}")
-
-
-def fruit_filter_for(
-    est: EstimatorConfig, fixed: RGBDCamera, rate_hz: float, pixel_sigma: float, depth_coeff: float
-) -> FruitFilter | ImmFruitFilter:
+def fruit_filter_for(est: EstimatorConfig, fixed: RGBDCamera, camera: CameraSpec) -> FruitFilter | ImmFruitFilter:
     """The fixed camera's fruit filter of ``est`` (``fruit_model``), tuned from the estimated fixed camera ``fixed``
-    (focal length, principal point, depth scale) and the camera's frame rate and noise (module docstring)."""
-    _check_camera(rate_hz, pixel_sigma, depth_coeff)
+    (focal length, principal point, depth scale) and the camera's frame rate and noise."""
     intr = fixed.intrinsics
-    focal, mu, period = 0.5 * (intr.fu + intr.fv), fixed.depth_scale, 1.0 / rate_hz
-    camera = (intr.fu, intr.fv, intr.u0, intr.v0)
-    pixel = pixel_sigma if est.pixel_sigma is None else est.pixel_sigma
-    depth = depth_coeff if est.depth_coeff is None else est.depth_coeff
+    focal, mu, period = 0.5 * (intr.fu + intr.fv), fixed.depth_scale, 1.0 / camera.rate_hz
+    cam = (intr.fu, intr.fv, intr.u0, intr.v0)
+    pixel, depth = camera.pixel_sigma, camera.depth_coeff
     if est.fruit_model == "imm":
         bank = len(est.swing_bank_hz)
         return ImmFruitFilter(
-            focal, mu, (est.fruit_accel, *est.bank_levels, est.swing_level), period, pixel, depth, gate=est.gate,
-            common_velocity=est.common_velocity, camera=camera, orders=(1, *(2,) * bank, est.swing_order),
+            focal, mu, (est.fruit_accel, *est.bank_levels, est.swing_level), period, pixel, depth,
+            common_velocity=est.common_velocity, camera=cam, orders=(1, *(2,) * bank, est.swing_order),
             omegas=(0.0, *(2 * math.pi * f for f in est.swing_bank_hz), 0.0),
         )  # fmt: skip
     return FruitFilter(
-        focal, mu, est.fruit_accel, period, pixel, depth, gate=est.gate, adapt_s=est.noise_adapt_s,
-        common_velocity=est.common_velocity, camera=camera,
-    )  # fmt: skip
+        focal, mu, est.fruit_accel, period, pixel, depth, common_velocity=est.common_velocity, camera=cam
+    )
 
 
 def make_estimator(
-    est: EstimatorConfig,
-    cal: Calibration,
-    dt: float,
-    rate_hz: float,
-    pixel_sigma: float,
-    depth_coeff: float,
-    needs_fixed: bool = True,
-    dyf_tau: float = 0.05,
-) -> Estimator:
-    """The estimator of ``est`` for a controller stepping every ``dt`` [s]: ``predict`` (fruit filter from
-    :func:`fruit_filter_for`, inter-frame prediction) or ``zoh`` (hold; ``y_f_dot`` low-passed with ``dyf_tau``
-    [s]). ``needs_fixed``: the observation is invalid without the fixed camera (hybrid) or not (reference).
-    Marker completion (``est.complete_markers``) uses the calibration's cameras and arm parameters."""
+    est: EstimatorConfig, cal: Calibration, camera: CameraSpec, dt: float, needs_fixed: bool = True
+) -> PredictingEstimator:
+    """The estimator of ``est`` for a controller stepping every ``dt`` [s]: the fruit filter of
+    :func:`fruit_filter_for` and the eye-in-hand camera's inter-frame prediction. ``needs_fixed``: the observation is
+    invalid without the fixed camera (hybrid) or not (reference). Marker completion (``est.complete_markers``) uses
+    the calibration's cameras and arm parameters."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"the control period dt must be a positive number of seconds, got {dt!r}")
     completion = MarkerCompletion(cal.eih, cal.fixed, cal.params) if est.complete_markers else None
-    if est.kind == "zoh":
-        return ZohEstimator(dyf_tau, est.settle_s, dt, est.history_s, completion)
-    fruit = fruit_filter_for(est, cal.fixed, rate_hz, pixel_sigma, depth_coeff)
+    fruit = fruit_filter_for(est, cal.fixed, camera)
     return PredictingEstimator(est, fruit, dt, needs_fixed=needs_fixed, completion=completion)
+
+
+class Servo(NamedTuple):
+    """The controller and the estimator that feeds it, built together."""
+
+    controller: HybridController | ReferenceController
+    estimator: PredictingEstimator
+
+
+def build_servo(
+    kind: Literal["hybrid", "reference"],
+    cal: Calibration,
+    estimates: Estimates,
+    camera: CameraSpec,
+    gains: ControllerConfig | None = None,
+    est: EstimatorConfig | None = None,
+    laws: Mapping[str, type] | None = None,
+) -> Servo:
+    """The controller ``kind`` from ``estimates`` and ``gains`` (its identification told the camera's noise) and its
+    estimator (``est``) for ``camera``, at the control period ``gains.dt``. ``cal`` is what the estimator believes
+    about the cameras (the marker completion and the fruit filter's camera); for the oracle pass the true one with
+    ``gains.adapt`` False. ``laws``: a user's law classes (:func:`~harvestvs.servo.controller.make_controller`)."""
+    gains = gains or ControllerConfig()
+    est = est or EstimatorConfig()
+    if kind not in ("hybrid", "reference"):
+        raise ValueError(f"unknown controller {kind!r}; choose 'hybrid' or 'reference'")
+    ctrl = make_controller(kind, estimates, gains, camera, cal.params, laws)
+    return Servo(ctrl, make_estimator(est, cal, camera, gains.dt, needs_fixed=kind == "hybrid"))

@@ -13,13 +13,6 @@ and ``sigma_d = k z^2`` the stereo depth noise. Innovations are gated per point 
 innovation squared ``NIS_i = sum_c nu_c^2 / S_c`` (chi^2 with 3 dof); a point rejected
 ``reacquire_after`` times in a row is re-initialized at the measurement (the fruit really moved).
 
-**Adaptive process noise.** How hard the fruit accelerates is not known in advance (a twig swinging at
-0.2 Hz or at 1 Hz differ by 25x), and too much process noise passes measurement noise into ``y_f_dot``
-while too little lags. Each coordinate's density is scaled by ``q_c``, adapted from its innovations
-(covariance matching): ``r_c <- r_c + beta (nu_c^2 / S_c - r_c)`` (``beta = T / adapt_s``) and
-``q_c <- clip(q_c r_c^(beta), q_min, q_max)`` so ``q`` rises while the innovations are larger than the filter
-predicts and falls while they are smaller; ``adapt_s = 0`` keeps ``q_c = 1``.
-
 The filter runs at capture times; :meth:`FruitFilter.output` predicts it to any later time, which
 compensates the frame latency.
 
@@ -64,8 +57,6 @@ class FruitFilter:
         gate: float = CHI2_3DOF_999,
         reacquire_after: int = 3,
         init_speed: float = 300.0,
-        adapt_s: float = 1.0,
-        q_range: tuple[float, float] = (1e-2, 1e3),
         common_velocity: bool = False,
         camera: tuple[float, float, float, float] | None = None,
     ) -> None:
@@ -80,11 +71,6 @@ class FruitFilter:
         self.gate = float(gate)
         self.reacquire_after = int(reacquire_after)
         self.init_speed = float(init_speed)
-        self.adapt_s = float(adapt_s)
-        self.q_range = q_range
-        self.q_scale = np.ones(9)
-        """Per-coordinate scale of the process noise (adapted from the innovations)."""
-        self._ratio = np.ones(9)
         self.p = np.zeros(9)
         self.v = np.zeros(9)
         self.P = np.zeros((9, 2, 2))
@@ -120,7 +106,7 @@ class FruitFilter:
         if h <= 0:
             return
         _, S = self._noise(self.p)
-        self.p = kernels.kf_predict(self.p, self.v, self.P, S * self.q_scale, h)
+        self.p = kernels.kf_predict(self.p, self.v, self.P, S, h)
         self.t, self._rate = t, None
 
     def update(self, t: float, z: Array) -> Array:
@@ -133,9 +119,8 @@ class FruitFilter:
             return np.ones(3, dtype=bool)
         self.predict(t)
         R, _ = self._noise(z)
-        beta = min(1.0, self.frame_period / self.adapt_s) if self.adapt_s > 0 else 0.0
         self.p, self.v, accept, self.last_nis = kernels.kf_update(
-            z, self.p, self.v, self.P, R, self.gate, self.rejected, self._ratio, self.q_scale, beta, *self.q_range
+            z, self.p, self.v, self.P, R, self.gate, self.rejected
         )
         self._rate = None
         lost = self.rejected >= self.reacquire_after

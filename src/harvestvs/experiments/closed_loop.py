@@ -10,7 +10,7 @@ desired image is built from the first measured image and those estimates (no gro
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -20,18 +20,11 @@ import numpy as np
 
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig
-from harvestvs.estimation.factory import make_estimator
+from harvestvs.estimation.factory import build_servo
 from harvestvs.experiments.metrics import compute_metrics
 from harvestvs.experiments.results import RunResult
 from harvestvs.servo._kernels import all_finite
-from harvestvs.servo.controller import (
-    ControllerConfig,
-    HybridController,
-    ReferenceController,
-    at_frame_rate,
-    make_controller,
-    with_camera_noise,
-)
+from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController
 from harvestvs.servo.estimates import (
     Calibration,
     Uncertainty,
@@ -55,6 +48,10 @@ from harvestvs.sim.scene import TARGET_APPLE, Orchard, build_orchard, camera_pos
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
 from harvestvs.validation import FieldError, bounded, check_fields
+
+ControllerName = Literal["hybrid", "paper", "reference", "oracle"]
+CONTROLLERS: tuple[ControllerName, ...] = ("hybrid", "paper", "reference", "oracle")
+"""What a run's ``controller`` may be (:class:`RunConfig`)."""
 
 
 @dataclass(frozen=True)
@@ -84,7 +81,10 @@ class SpiralConfig:
 class RunConfig:
     """Everything one closed-loop run needs; a pure value (the run directory stores it)."""
 
-    controller: Literal["hybrid", "reference", "oracle"] = "hybrid"
+    controller: ControllerName = "hybrid"
+    """``hybrid`` (the default: the paper's control law and gradient laws with the Kalman identification), ``paper``
+    (the paper's method as published: the same without the identification), ``reference`` (eye-in-hand only, the
+    paper's comparison) or ``oracle`` (the hybrid with the true parameters, not adapting: an upper bound)."""
     seed: int = bounded(0, ge=0, le=2**31 - 1)
     """Seed of the initial estimates and the sensor noise; also of the scene layout unless ``scene.seed`` is set."""
     duration: float = bounded(20.0, ge=0.01, le=3600)
@@ -105,8 +105,10 @@ class RunConfig:
     """``convergence_time_s``: the first time after which the 1 s moving RMS image error stays below this [px]."""
 
     def __post_init__(self) -> None:
-        if self.controller not in ("hybrid", "reference", "oracle"):
-            raise FieldError("RunConfig", "controller", f"must be hybrid, reference or oracle, got {self.controller!r}")
+        if self.controller not in CONTROLLERS:
+            raise FieldError(
+                "RunConfig", "controller", f"must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+            )
         if self.trajectory not in ("spiral", "static"):
             raise FieldError("RunConfig", "trajectory", f"must be spiral or static, got {self.trajectory!r}")
         check_fields(self)
@@ -116,13 +118,6 @@ class RunConfig:
                 "steady_from",
                 f"must be before the end of the run (duration {self.duration:g} s), got {self.steady_from:g}; "
                 "set it too (e.g. --set steady_from=0.5)",
-            )
-        if self.gains.image_error != "tracking" and self.estimator.kind != "predict":
-            raise FieldError(
-                "RunConfig",
-                "gains.image_error",
-                f'{self.gains.image_error!r} needs estimator.kind = "predict" (the zoh estimator makes no prediction '
-                "to compare a frame with, so there is no innovation)",
             )
         if self.log_every * self.gains.dt > self.duration:
             raise FieldError(
@@ -180,16 +175,6 @@ class Rig:
     act: Array
 
 
-def estimator_for(est: EstimatorConfig, sensor: SensorConfig, dt: float, cal: Calibration, kind: str) -> Estimator:
-    """The estimator of a simulated run (:func:`~harvestvs.estimation.factory.make_estimator`): its fruit filter tuned
-    from the estimated fixed camera, the sensor's frame rate and the noise of the features it delivers
-    (``SensorConfig.noise``); control period ``dt`` [s]; ``kind`` the controller (the hybrid needs the fixed camera)."""
-    pixel_sigma, depth_coeff = sensor.noise
-    return make_estimator(
-        est, cal, dt, sensor.rate_hz, pixel_sigma, depth_coeff, needs_fixed=kind == "hybrid", dyf_tau=sensor.dyf_tau
-    )
-
-
 def desired_trajectory(cfg: RunConfig, camera: RGBDCamera, y0: Array) -> tuple[TabulatedTrajectory, float | None]:
     """The desired image from the first measured image ``y0`` and the controller's *estimated* eye-in-hand
     camera (no ground truth), tabulated at the control rate; and the end of the approach [s]."""
@@ -222,23 +207,24 @@ def first_look(sensor: FeatureSensor, data: mujoco.MjData, looks: int = START_LO
     return None
 
 
-def build(cfg: RunConfig) -> Rig:
-    """Build the orchard, the controller from perturbed estimates, the sensor, the estimator and the desired image."""
+def build(cfg: RunConfig, laws: Mapping[str, type] | None = None) -> Rig:
+    """Build the orchard, the controller from perturbed estimates, the sensor, the estimator and the desired image.
+    ``laws``: a user's adaptive-law classes for the controller (``{"kinematic": MyLaw}``, ``examples/custom_law.py``)."""
     orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
     m = orchard.model
     data = orchard.make_data()
     rng = np.random.default_rng(cfg.seed)
     arm = cfg.scene.target_arm  # it servos on the scene's target apple; the other arm is held where it is
     eih_true, fixed_true = true_cameras(orchard, data, arm)
-    kind: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "oracle" else cfg.controller
-    gains = with_camera_noise(at_frame_rate(cfg.gains, cfg.sensor.rate_hz), *cfg.sensor.noise)
+    kind: Literal["hybrid", "reference"] = "reference" if cfg.controller == "reference" else "hybrid"
     if cfg.controller == "oracle":
         cal = Calibration(eih_true, fixed_true)
-        est = pack_estimates(cal.eih, cal.fixed, cal.params)
-        ctrl = make_controller(kind, est, replace(gains, adapt=False))
+        est, gains = pack_estimates(cal.eih, cal.fixed, cal.params), replace(cfg.gains, adapt=False)
     else:
         cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-        ctrl = make_controller(kind, estimates_for(cal, cfg.uncertainty, rng), gains)
+        est = estimates_for(cal, cfg.uncertainty, rng)
+        gains = replace(cfg.gains, identify=False) if cfg.controller == "paper" else cfg.gains
+    ctrl, estimator = build_servo(kind, cal, est, cfg.sensor.camera, gains, cfg.estimator, laws)
     sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     y0 = first_look(sensor, data)
     if y0 is None:
@@ -257,7 +243,7 @@ def build(cfg: RunConfig) -> Rig:
     traj, approach_end = desired_trajectory(cfg, cal.eih, y0)
     names = orchard.arms[arm]
     return Rig(
-        orchard, data, cal, ctrl, sensor, estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, kind),
+        orchard, data, cal, ctrl, sensor, estimator,
         make_motion(orchard, TARGET_APPLE, cfg.motion), ArmHolder(orchard, 1 - arm), StemBreaker(orchard), traj,
         approach_end,
         np.array([m.joint(j).qposadr[0] for j in names.joints]),
@@ -411,15 +397,16 @@ def run_closed_loop(
     video: Path | None = None,
     video_fps: float = 10.0,
     hook: Callable[[Orchard, mujoco.MjData, float, Array], bool | None] | None = None,
+    laws: Mapping[str, type] | None = None,
 ) -> RunResult:
     """Simulate one run: :func:`build`, :func:`simulate`, :func:`summarize`.
 
     ``progress`` (optional) is called with the fraction done; ``video`` writes an mp4; ``hook`` is
     called at every logged sample with ``(orchard, data, t, y_d)`` (e.g. a live viewer) and stops
-    the run early by returning True.
+    the run early by returning True; ``laws``: a user's adaptive-law classes (:func:`build`).
     """
     wall0 = time.perf_counter()
-    rig = build(cfg)
+    rig = build(cfg, laws)
     recorder = None
     if video is not None:
         from harvestvs.experiments.video import VideoRecorder

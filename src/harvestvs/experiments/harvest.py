@@ -24,13 +24,14 @@ import numpy as np
 
 from harvestvs.camera import Intrinsics
 from harvestvs.estimation.estimator import EstimatorConfig
-from harvestvs.experiments.closed_loop import estimator_for, true_cameras
+from harvestvs.estimation.factory import make_estimator
+from harvestvs.experiments.closed_loop import true_cameras
 from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
-from harvestvs.servo.controller import ControllerConfig, at_frame_rate, make_controller, with_camera_noise
+from harvestvs.servo.controller import ControllerConfig, make_controller
 from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
@@ -218,9 +219,7 @@ class HarvestEpisode:
             eih_true, fixed_true = true_cameras(o, self.data, k)
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
             ctrl = make_controller(
-                cfg.controller,
-                estimates_for(cal, cfg.uncertainty, rng),
-                with_camera_noise(at_frame_rate(cfg.gains, cfg.sensor.rate_hz), *cfg.sensor.noise),
+                cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains, cfg.sensor.camera
             )
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)
@@ -255,7 +254,8 @@ class HarvestEpisode:
     # -- building ---------------------------------------------------------------------------------
     def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
         cfg = self.cfg
-        return lambda: estimator_for(cfg.estimator, cfg.sensor, cfg.gains.dt, cal, cfg.controller)
+        camera, hybrid = cfg.sensor.camera, cfg.controller == "hybrid"
+        return lambda: make_estimator(cfg.estimator, cal, camera, cfg.gains.dt, needs_fixed=hybrid)
 
     def _place_pose(self, arm: int, xy: tuple[float, float] | None = None) -> Array:
         """Cup-down pose over the bin at ``xy`` [m, mobile-base frame] (default: the middle of the arm's half),

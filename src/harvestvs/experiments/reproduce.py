@@ -11,10 +11,10 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from harvestvs.experiments.batch import ERROR_FILE, BatchFailed, BatchInterrupted, Job, run_jobs
-from harvestvs.experiments.closed_loop import RunConfig
+from harvestvs.experiments.closed_loop import ControllerName, RunConfig
 from harvestvs.experiments.plots import comparison_figures
 from harvestvs.experiments.results import SUMMARY, aggregate, summary_columns
 from harvestvs.experiments.rundir import load_series, locked, write_json
@@ -36,7 +36,7 @@ class ReproduceConfig:
     """Seeds per (motion, controller)."""
     first_seed: int = bounded(0, ge=0, le=2**31 - 1)
     motions: tuple[MotionKind, ...] = ("circle", "rectangle")
-    controllers: tuple[Literal["hybrid", "reference", "oracle"], ...] = ("hybrid", "reference")
+    controllers: tuple[ControllerName, ...] = ("hybrid", "paper", "reference", "oracle")
     workers: int = bounded(0, ge=0, le=1024)
     """Processes; 0 uses every core."""
     run: RunConfig = field(default_factory=RunConfig)

@@ -56,28 +56,6 @@ def frame_regressor_hybrid(R, t, Jv, Jw, y, y_f, dq, dy_f):
 
 
 @njit(cache=True)
-def frame_regressor_eih(R, Jv, Jw, y, dq):
-    """``Y_eih(q, y, dq)`` (9 x 45) for three points."""
-    ve = R.T @ (Jv @ dq)
-    we = R.T @ (Jw @ dq)
-    out = np.empty((9, 45))
-    M = np.zeros((3, 45))
-    for i in range(3):
-        u, v, d = y[3 * i], y[3 * i + 1], y[3 * i + 2]
-        yb = (u * d, v * d, d)
-        for k in range(3):
-            base = 15 * k
-            for l in range(3):
-                M[k, base + l] = ve[l]
-                M[k, base + 12 + l] = we[l]
-                for cc in range(3):
-                    M[k, base + 3 + 3 * l + cc] = we[l] * yb[cc]
-        _dinv_rows(out, M, y, i, -1.0)
-        M[:] = 0.0
-    return out
-
-
-@njit(cache=True)
 def innovation_factor(Phi, PH, var, nu):
     """With ``S = Phi PH + diag(var)`` (9 x 9) and its Cholesky factor ``L``: ``(G, w, nis, ok)`` where
     ``G = L^-1 PH^T`` (9 x n), ``w = L^-1 nu`` and ``nis = w^T w = nu^T S^-1 nu``; so the gain times the innovation is

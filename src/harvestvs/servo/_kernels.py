@@ -356,41 +356,36 @@ def normalized_norm(P):
 
 
 @njit(cache=True)
-def adapt_packed(P, direction, dt, leak):
+def adapt_packed(P, direction, dt):
     """:meth:`harvestvs.servo.adaptation.AdaptiveParameter.step` on its packed rows ``P = [theta, gain, lo, hi,
-    theta0, scale]``: ``theta += dt gain direction``, the box, then the sigma-modification ``leak`` [1/s]:
-    ``theta -= min(1, dt leak) (theta - theta0)`` (in place)."""
+    theta0, scale]``: ``theta += dt gain direction``, then the box (in place)."""
     adapt(P[0], P[1], direction, dt, P[2], P[3])
-    if leak > 0:
-        f = min(1.0, dt * leak)
-        for j in range(P.shape[1]):
-            P[0, j] -= f * (P[0, j] - P[4, j])
 
 
 @njit(cache=True)
-def _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m, leaks):
+def _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m):
     """The image laws' step by ``dt`` [s]: eq18 and eq19 (HYBRID) or spec 6 (REFERENCE), in place."""
     if kind == HYBRID:
-        adapt_packed(P_img, kinematic_direction(Re, te, Jv, Jw, y, y_f, dq, K1_e), dt, leaks[0])  # eq18
-        adapt_packed(P_m, mapping_direction(Re, y, y_f, dy_f, K1_e), dt, leaks[1])  # eq19
+        adapt_packed(P_img, kinematic_direction(Re, te, Jv, Jw, y, y_f, dq, K1_e), dt)  # eq18
+        adapt_packed(P_m, mapping_direction(Re, y, y_f, dy_f, K1_e), dt)  # eq19
     else:
-        adapt_packed(P_img, eih_direction(Re, Jv, Jw, y, dq, K1_e), dt, leaks[0])  # spec 6
+        adapt_packed(P_img, eih_direction(Re, Jv, Jw, y, dq, K1_e), dt)  # spec 6
 
 
 @njit(cache=True)
-def frame_step(kind, q, dq, y, y_f, dy_f, e, dt, P_img, P_m, leaks, consts, placements):
-    """The image laws on one measured frame (``adapt_on = "frames"``), in one call: the chain at the capture-time
+def frame_step(kind, q, dq, y, y_f, dy_f, e, dt, P_img, P_m, consts, placements):
+    """The image laws on one measured frame, in one call: the chain at the capture-time
     joints ``q``, ``dq``, ``K1 e`` of the frame's error ``e = y(t_c) - y_d(t_c)``, then :func:`_adapt_image` by
     ``dt`` [s] (already normalized by the joint speed). ``y_f``, ``dy_f``: the fixed camera's estimates at the
     capture (ignored by REFERENCE)."""
     _, R, p = robot_kernels.chain_poses(q, placements[0:54].reshape(6, 3, 3), placements[54:72].reshape(6, 3))
     Re, te, Jv, Jw = robot_kernels.flange_jacobian(R, p, placements[72:81].reshape(3, 3), placements[81:84])
     K1_e = consts[C_K1 : C_K1 + 9] * e
-    _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m, leaks)
+    _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt, P_img, P_m)
 
 
 @njit(cache=True)
-def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, slot, P_img, P_m, P_d, leaks, dq_r_f,
+def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, slot, P_img, P_m, P_d, dq_r_f,
                init, may_adapt, image_now, diag_now, consts, placements, ws):  # fmt: skip
     """The control law of :meth:`harvestvs.servo.controller._ServoBase.step` in one call (plain variant; the same
     kernels in the same order as the step-by-step form, tested equal):
@@ -400,8 +395,8 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
         eq17  theta_d += dt Psi_d^-1 (-Y_d^T s)                       while adapting (not saturated, or not frozen)
         eq18/19 (or spec 6): the image laws on this observation, if ``image_now`` and above the dead-zone
 
-    ``kind``: HYBRID (``P_img`` = theta_k's packed rows, ``P_m`` theta_m's) or REFERENCE (``P_img`` = theta_e's);
-    ``leaks`` (image, mapping, dynamic) [1/s]. First the checks: non-finite joints return ``F_BAD_JOINTS``, then
+    ``kind``: HYBRID (``P_img`` = theta_k's packed rows, ``P_m`` theta_m's) or REFERENCE (``P_img`` = theta_e's).
+    First the checks: non-finite joints return ``F_BAD_JOINTS``, then
     ``(t, y_d)`` goes to the desired-image ring at ``slot``, then a lost feature (``valid`` False, a non-finite
     entry or a non-positive depth) returns ``F_LOST``, with nothing else changed. Otherwise updates ``dq_r_f``, the
     estimates and the workspace ``ws`` in place and returns ``(out, flags)``: ``out`` = (tau, e, K1 e, s, q_dot_r,
@@ -443,10 +438,10 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
     dt = consts[C_DT]
     flags = (F_SATURATED if sat else 0) | (F_ADAPTING if adapting else 0)
     if adapting:
-        adapt_packed(P_d, -(Yd.T @ s), dt, leaks[2])  # eq17
+        adapt_packed(P_d, -(Yd.T @ s), dt)  # eq17
         if image_now and pixel_sq(e) > consts[C_DEADZONE]:
             dt_i = dt / (1.0 + np.dot(dq, dq) / consts[C_SPEED2])  # normalized by the joint speed
-            _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt_i, P_img, P_m, leaks)  # eq18, eq19
+            _adapt_image(kind, Re, te, Jv, Jw, y, y_f, dy_f, dq, K1_e, dt_i, P_img, P_m)  # eq18, eq19
     out[O_TAU : O_TAU + 6] = tau
     out[O_E : O_E + 9] = e
     out[O_K1E : O_K1E + 9] = K1_e

@@ -3,7 +3,7 @@
 One :class:`AdaptiveParameter` per estimate vector. The adaptation gain is diagonal and
 normalized per parameter group:
 
-    Psi^-1 = gamma diag(s)^2,   s_j = max(|theta_j(0)|, floor * max_{i in group(j)} |theta_i(0)|)
+    Psi^-1 = gamma diag(s)^2,   s_j = max(|theta_j(0)|, SCALE_FLOOR * max_{i in group(j)} |theta_i(0)|)
 
 and the normalized estimate ``z = (theta - theta(0)) / s`` is kept in the box ``|z_j| <= beta``,
 which for a diagonal ``Psi`` is exactly the Psi-metric projection (so ``V_dot <= 0`` is kept).
@@ -19,6 +19,10 @@ from harvestvs.servo import _kernels as _k
 from harvestvs.transforms import Array
 from harvestvs.validation import bounded, check_fields
 
+SCALE_FLOOR = 0.1
+"""Relative scale floor within a parameter group: an entry whose initial estimate is near zero still adapts at a tenth
+of its group's largest scale."""
+
 
 @dataclass(frozen=True)
 class AdaptationConfig:
@@ -29,11 +33,6 @@ class AdaptationConfig:
     box: float = bounded(1.5, ge=0, allow_inf=True)
     """Half-width of the projection box as a multiple of the declared uncertainty's spread of each entry
     (see :class:`AdaptiveParameter`); 0 freezes the estimate, ``inf`` disables the projection."""
-    floor: float = bounded(0.1, gt=0, le=1)
-    """Relative scale floor within a parameter group."""
-    leak: float = bounded(0.0, ge=0, le=1000)
-    """sigma-modification [1/s]: ``theta_dot = Psi^-1 Y^T r - leak (theta - theta(0))``, a pull back toward the
-    initial estimate that keeps noisy regressors from drifting the estimates (0: the paper's law)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -66,7 +65,7 @@ class AdaptiveParameter:
         for g in np.unique(groups):
             m = groups == g
             top = float(np.max(np.abs(theta0[m]))) if m.any() else 0.0
-            scale[m] = np.maximum(scale[m], cfg.floor * top)
+            scale[m] = np.maximum(scale[m], SCALE_FLOOR * top)
         scale[scale == 0] = 1.0
         self.scale = self.packed[5]
         self.scale[:] = scale
@@ -85,9 +84,8 @@ class AdaptiveParameter:
         self.hi[:] = theta0 + width
 
     def step(self, direction: Array, dt: float) -> None:
-        """``theta += dt * Psi^-1 direction``, project onto the box, then the sigma-modification ``theta -= min(1,
-        dt leak) (theta - theta(0))`` (stays in the box). ``direction`` = e.g. ``Y^T K1 dy``."""
-        _k.adapt_packed(self.packed, np.ascontiguousarray(direction, dtype=float), dt, self.cfg.leak)
+        """``theta += dt * Psi^-1 direction``, then project onto the box. ``direction`` = e.g. ``Y^T K1 dy``."""
+        _k.adapt_packed(self.packed, np.ascontiguousarray(direction, dtype=float), dt)
 
     @property
     def at_bound(self) -> int:

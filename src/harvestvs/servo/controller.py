@@ -17,7 +17,7 @@ The reference (eye-in-hand only) controller drops the fixed camera: ``y_dot_r = 
 and ``Q_hat`` from the 45-parameter eye-in-hand regressor. Units: pixels and millimetres in
 ``y``, SI for joints and torques.
 
-Safeguards (all in :class:`ControllerConfig`): normalized and box-projected adaptation, damped
+Safeguards (in :class:`ControllerConfig` and the module constants): normalized and box-projected adaptation, damped
 pseudo-inverse, filtered ``q_ddot_r`` (dirty derivative, time constant ``ddq_r_tau``), joint
 reference speed limits, torque saturation at the UR5 ratings, adaptation frozen while saturated
 or while a feature is lost, a dead-zone on the kinematic adaptation. When a feature is lost
@@ -30,21 +30,22 @@ No MuJoCo here: a controller takes an :class:`Observation` and a desired sample 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
 
-from harvestvs.camera import features_valid
+from harvestvs.camera import CameraSpec, features_valid
 from harvestvs.robot.dynamics import DynamicsRegressor
 from harvestvs.robot.fast import ChainState, FastKinematics
 from harvestvs.robot.params import UR5, UR5Params
 from harvestvs.servo import _identify_kernels as identify_kernels
 from harvestvs.servo import _kernels as kernels
-from harvestvs.servo.adaptation import AdaptationConfig
+from harvestvs.servo.adaptation import AdaptationConfig, AdaptiveParameter
 from harvestvs.servo.estimates import Estimates
-from harvestvs.servo.identification import FrameIdentifier, IdentificationConfig, Regressor
-from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw, is_stock
+from harvestvs.servo.identification import FrameIdentifier
+from harvestvs.servo.laws import DynamicLaw, EyeInHandLaw, KinematicLaw, MappingLaw
 from harvestvs.servo.parameterization import ArmState
 from harvestvs.servo.trajectories import TrajectorySample
 from harvestvs.transforms import Array
@@ -54,9 +55,7 @@ from harvestvs.validation import FieldError, bounded, check_fields
 class Measurement(NamedTuple):
     """One eye-in-hand frame as the image laws use it: features ``y`` (9,) [px, px, mm] measured at capture
     time ``t`` [s], the joint state ``q`` [rad], ``dq`` [rad/s] (6,) at that time, and the fixed camera's
-    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use). ``innovation`` (9,): how far the
-    estimator's prediction was off, the measurement carried forward to now minus the prediction of now
-    (``~ y(t_c) - y_hat(t_c)``; None without a prediction to compare, e.g. the first frame after a loss)."""
+    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use)."""
 
     t: float
     q: Array
@@ -64,7 +63,6 @@ class Measurement(NamedTuple):
     y: Array
     y_f: Array | None = None
     dy_f: Array | None = None
-    innovation: Array | None = None
 
 
 class Observation(NamedTuple):
@@ -94,7 +92,7 @@ class Observation(NamedTuple):
 
 class Diagnostics(NamedTuple):
     """Per-step diagnostics. ``V`` is the measurable part of the Lyapunov function,
-    ``1/2 s^T H_hat s + 1/2 dy^T K1 dy`` (updated every ``diag_every`` steps, NaN before)."""
+    ``1/2 s^T H_hat s + 1/2 dy^T K1 dy`` (updated every :data:`DIAG_EVERY` steps, NaN before)."""
 
     t: float
     dy: Array
@@ -119,22 +117,25 @@ class Command(NamedTuple):
     diag: Diagnostics
 
 
+MAX_FRAME_GAP_S = 0.1
+"""Frames further apart than this [s] (after a loss) do not step the image laws nor pair in the identification."""
+DESIRED_HISTORY_S = 2.0
+"""How long the desired image is remembered [s], to compare a late frame with ``y_d`` at its capture time (longer
+than any camera latency; an older frame does not step the image laws)."""
+DIAG_EVERY = 10
+"""Control steps between updates of the logged ``cond(Q_hat)``, ``V`` and estimate norms."""
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and safeguards. Defaults are the spec's prototype gains (section 7) except the wrists' ``K2`` (8, not 4:
-    docs/DECISIONS.md, "Wrist damping")."""
+    docs/DECISIONS.md, "Wrist damping"), with the Kalman identification on (``identify``)."""
 
     lam: float = bounded(3.0, gt=0, le=100)
     """Image error feedback [1/s]."""
     K1: float | tuple[float, ...] = bounded(2e-4, gt=0, le=1e3)
     """Image-error stiffness (scalar or 9 diagonal entries, (u, v, depth) per feature) [N m per (px*px/rad)]; it
     also scales the image laws (eq18-19)."""
-    K1_frame_rate_hz: float = bounded(0.0, ge=0, le=1000)
-    """The camera frame rate [Hz] that ``K1`` is given for: a run with a slower camera uses ``K1 * rate /
-    K1_frame_rate_hz`` (:func:`at_frame_rate`; the image loop's delay margin shrinks with the frame interval), a
-    faster one ``K1`` as given; 0 (the default): ``K1`` at every rate. With ``K1 = [4e-4, 4e-4, 2e-4] * 3``, 30 and
-    ``normalize_speed = 0.354`` it is an option as good as the defaults or better on every line measured
-    (``configs/reproduce_stiff.toml``; docs/DECISIONS.md, "Converging from a start offset")."""
     K2: tuple[float, ...] = bounded((30.0, 30.0, 30.0, 8.0, 8.0, 8.0), gt=0, le=1e4, integer=False)
     """Sliding-vector gain [N m s/rad]. The spec's prototype has 4 on the wrists; at 15 Hz with the RealSense preset
     they chattered at ~50 Hz into saturation on 6 of 145 seeds (2 with 8)."""
@@ -153,61 +154,26 @@ class ControllerConfig:
     deadzone_px: float = bounded(0.5, ge=0, le=100)
     """No kinematic adaptation while the RMS pixel error is below this [px]."""
     freeze_when_saturated: bool = True
-    adapt_on: Literal["frames", "steps"] = "frames"
-    """What drives the image laws (kinematic and mapping; eye-in-hand for the reference) when the observation is
-    an estimator's prediction: ``frames``: each measured frame, with its error ``y(t_c) - y_d(t_c)`` and the
-    joint state at its capture time ``t_c``, stepped by the time between captures; ``steps``: the predicted
-    image at every control step (the paper's continuous law; under sensor noise the prediction's errors
-    correlate with the arm's own motion and drift the estimates, see docs/DECISIONS.md). A measured
-    observation (``predicted`` False) drives them at every step either way."""
-    image_error: Literal["tracking", "innovation", "both"] = "tracking"
-    """The error that steps the image laws on a frame (``adapt_on = "frames"``): ``tracking`` the frame's
-    ``y(t_c) - y_d(t_c)`` (the paper's law); ``innovation`` ``innovation_gain`` times the estimator's innovation
-    (``Measurement.innovation``: measurement minus prediction at the same time, so the camera's latency does
-    not bias it; a frame without one does not step the laws); ``both`` their sum (a frame without an innovation
-    steps on the tracking error). The dead-zone reads the tracking error. Options, docs/DECISIONS.md "Fast fruit
-    with latency": ``innovation`` keeps a fast swing seen with latency, ``both`` (gain 2) is better on slow fruit."""
-    innovation_gain: float = bounded(1.0, gt=0, le=100)
-    """Scale of the innovation when ``image_error`` is ``innovation`` or ``both`` (1: the innovation as measured)."""
+    """Freeze every adaptive law while a torque saturates (spec 5)."""
     normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
     """Normalized gradient for the image laws: their step is divided by ``1 + (||q_dot|| / normalize_speed)^2``
     [rad/s], so a jolt of the arm (a large regressor) cannot throw the estimates (``inf``: the plain law)."""
-    max_frame_gap_s: float = bounded(0.1, gt=0, le=10)
-    """Frames further apart than this [s] (after a loss) do not step the image laws (``adapt_on="frames"``)."""
-    desired_history_s: float = bounded(2.0, gt=0, le=60)
-    """How long the desired image is remembered [s], to compare late frames with ``y_d`` at their capture time
-    (longer than the latency; an older frame does not step the image laws)."""
     kinematic: AdaptationConfig = field(default_factory=AdaptationConfig)
+    """The kinematic law (eq18; the eye-in-hand law of the reference, spec 6)."""
     mapping: AdaptationConfig = field(default_factory=AdaptationConfig)
+    """The camera-to-camera mapping law (eq19)."""
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
-    identify: IdentificationConfig = field(default_factory=IdentificationConfig)
-    """Kalman identification of the image laws' parameters from each frame's image motion
-    (:mod:`harvestvs.servo.identification`; on by default, beside the paper's laws; ``kind = "off"``: the paper's
-    laws alone)."""
+    """The dynamics law (eq17)."""
+    identify: bool = True
+    """Kalman identification of the hybrid's image-law parameters from each frame's image motion, beside the paper's
+    gradient laws (:mod:`harvestvs.servo.identification`); False: the paper's laws alone (``configs/paper.toml``)."""
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
-    square: bool = False
-    """Rigorous square variant: servo ``z = L y`` (6 numbers for 6 joints) with ``L = Q_hat(0)^#`` and
-    ``K1_z = Q_hat(0)^T K1 Q_hat(0)``, so ``(L Q_hat)(L Q_hat)^-1 = I`` and ``V_dot <= 0`` holds."""
-    diag_every: int = bounded(10, ge=1, le=100_000)
-    """Steps between updates of the logged ``cond(Q_hat)``, ``V`` and estimate norms."""
 
     def __post_init__(self) -> None:
         check_fields(self)
         if np.size(self.K1) not in (1, 9):
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
-        if self.adapt_on not in ("frames", "steps"):
-            raise FieldError("ControllerConfig", "adapt_on", f"must be frames or steps, got {self.adapt_on!r}")
-        if self.image_error not in ("tracking", "innovation", "both"):
-            raise FieldError(
-                "ControllerConfig", "image_error", f"must be tracking, innovation or both, got {self.image_error!r}"
-            )
-        if self.image_error != "tracking" and self.adapt_on != "frames":
-            raise FieldError(
-                "ControllerConfig",
-                "image_error",
-                f'{self.image_error} needs adapt_on = "frames" (an innovation comes with a frame)',
-            )
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
                 raise FieldError(
@@ -228,67 +194,72 @@ def _spread(estimates: Estimates, name: str) -> Array | None:
     return None if estimates.spread is None else getattr(estimates.spread, name)
 
 
-def _identifier(
-    cfg: ControllerConfig,
-    laws: tuple[KinematicLaw | MappingLaw | EyeInHandLaw, ...],
-    spreads: tuple[Array | None, ...],
-    prior: Array | None,
-    regressor: Regressor,
-) -> FrameIdentifier | None:
-    """The Kalman identification of ``laws``' estimates (None when ``cfg.identify`` is off). Each entry's spread is
-    the calibration uncertainty's (``Estimates.spread``), else the law's normalization scale; ``prior`` the
-    uncertainty's second moment (``Estimates.covariance_*``), else the diagonal of the squared spreads."""
-    if not cfg.identify.on:
-        return None
-    spread = np.concatenate([law.param.scale if s is None else s for law, s in zip(laws, spreads, strict=True)])
-    return FrameIdentifier(tuple(law.param for law in laws), prior, spread, cfg.identify, regressor)
-
-
 class _ServoBase:
     """Everything the hybrid and reference controllers share (dynamics, safety, filtering).
 
     Names: ``e = y - y_d`` the image error (the paper's Delta y), ``K1_e = K1 e``; ``Q_hat``, ``J_hat`` the
     estimated image Jacobians; ``y_dot_r``, ``q_dot_r`` the reference rates; ``s = q_dot - q_dot_r``.
+
+    The step is chosen once, here, by the laws the controller is given: the stock classes of
+    :mod:`harvestvs.servo.laws` run as one compiled kernel (``_kernels.servo_step``), any other law (a subclass a user
+    writes, ``examples/custom_law.py``) runs the readable step, :meth:`readable_step`, which calls the law objects
+    (the two forms are held equal by ``tests/test_controller.py``).
     """
 
     kind: Literal["hybrid", "reference"]
+    _kind_id = kernels.HYBRID
 
-    def __init__(self, estimates: Estimates, config: ControllerConfig, params: UR5Params = UR5) -> None:
+    def __init__(
+        self,
+        estimates: Estimates,
+        config: ControllerConfig,
+        params: UR5Params,
+        dynamic: type[DynamicLaw],
+        camera: CameraSpec | None,
+    ) -> None:
         self.cfg = config
+        self.camera = camera
+        """The camera whose frame noise the identification assumes (None: its model-error floor alone)."""
         self.fk = FastKinematics(params)
         self.Yd = DynamicsRegressor(params)
         self.K1 = np.broadcast_to(np.asarray(config.K1, float), (9,)).copy()
         self.K2 = np.asarray(config.K2, float)
         self.tau_lim = np.asarray(config.torque_limit, float)
         self.v_lim = np.asarray(config.speed_limit, float)
-        self.dynamic = DynamicLaw(estimates.theta_d, config.dynamic, _spread(estimates, "theta_d"))
-        self.theta_d = self.dynamic.param
+        self._dynamic = dynamic(estimates.theta_d, config.dynamic, _spread(estimates, "theta_d"))
         self._dq_r_f: Array | None = None
         self._steps = 0
         self._cond = float("nan")
         self._V = float("nan")
         self._norms: tuple[float, ...] = (0.0, 0.0, 0.0)
-        self.L: Array | None = None
-        self.K1z: Array | None = None
-        n = max(2, int(np.ceil(config.desired_history_s / config.dt)) + 1)
+        n = max(2, int(np.ceil(DESIRED_HISTORY_S / config.dt)) + 1)
         self._yd_t = np.full(n, np.nan)
         self._yd = np.zeros((n, 9))
         self._last_frame_t: float | None = None
         self.frames_used = 0
-        """Frames that stepped the image laws (``adapt_on="frames"``)."""
+        """Frames that stepped the image laws."""
         self.adapt = config.adapt
         """Whether the adaptive laws run (``ControllerConfig.adapt`` at first); a phase layer may freeze and resume
         them without rebuilding the controller (the estimates are kept)."""
-        self.fused = not config.square
-        """Whether :meth:`step` may run the control law as one compiled kernel (``_kernels.servo_step``, equal to
-        the step-by-step form, tested): not in the square variant, and only while every law is the stock class of
-        :mod:`harvestvs.servo.laws` with its methods as defined there (a subclassed law, or a patched method, runs step
-        by step). Set False to force the step-by-step form (e.g. after editing a law's method in ``laws.py``)."""
-        self._patched: bool | None = None
-        self._adapt_steps = config.adapt_on == "steps"
         self.identifier: FrameIdentifier | None = None
         """The Kalman identification of the image laws' parameters (``ControllerConfig.identify``), or None."""
-        self._init_fused()
+        self._init_compiled()
+
+    def _choose_step(self, laws: tuple[object, ...], stock: tuple[type, ...]) -> None:
+        """``step`` is the compiled step when every law is its stock class, else the readable one (once, here)."""
+        compiled = all(type(law) is cls for law, cls in zip(laws, stock, strict=True))
+        self.compiled = compiled
+        """Whether :meth:`step` runs the compiled kernel (the stock laws) or :meth:`readable_step`."""
+        self.step = self._step_compiled if compiled else self.readable_step  # type: ignore[method-assign]
+
+    @property
+    def dynamic(self) -> DynamicLaw:
+        """The dynamics law (eq17); fixed when the controller is built."""
+        return self._dynamic
+
+    @property
+    def theta_d(self) -> AdaptiveParameter:
+        return self._dynamic.param
 
     # subclass hooks -------------------------------------------------------------------------
     def _reference(
@@ -312,24 +283,21 @@ class _ServoBase:
     def theta_norms(self) -> tuple[float, ...]:
         raise NotImplementedError
 
+    def _image_packed(self) -> tuple[Array, Array]:
+        """The image laws' packed estimates the compiled step updates: theta_k's and theta_m's, or theta_e's and a
+        placeholder."""
+        raise NotImplementedError
+
     # helpers --------------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the filter state and the square variant's ``L`` (call before a new run)."""
+        """Forget the filter state and the remembered desired images (call before a new run)."""
         self._dq_r_f = None
         self._steps = 0
-        self.L = self.K1z = None
         self._yd_t[:] = np.nan
         self._last_frame_t = None
         self.frames_used = 0
-        self._patched = None
         if self.identifier is not None:
             self.identifier.reset()
-
-    def _weighted(self, e: Array) -> Array:
-        """``K1 e``, or ``L^T K1_z L e`` in the square variant (enters the torque and the laws alike)."""
-        if self.cfg.square and self.L is not None and self.K1z is not None:
-            return np.ascontiguousarray(self.L.T @ (self.K1z @ (self.L @ e)))
-        return np.ascontiguousarray(self.K1 * e)
 
     def _desired_at(self, t: float) -> Array | None:
         """The desired image remembered nearest to time ``t`` [s] (None if older than the history)."""
@@ -341,26 +309,23 @@ class _ServoBase:
         return 1.0 + float(np.dot(dq, dq)) / self.cfg.normalize_speed**2
 
     def _image_laws(self, obs: Observation, arm: ArmState, e: Array, K1_e: Array, adapt: bool) -> None:
-        """When the image laws step (spec 5 safeguards, docs/DECISIONS.md): on the observation at every step, or on
-        the frame that arrived (``adapt_on``), above the dead-zone, normalized by the joint speed; ``adapt``
-        False only notes the frame's time (the next frame steps from it)."""
-        cfg = self.cfg
-        dz = 6.0 * cfg.deadzone_px**2  # dead-zone on the RMS over the 6 pixel coordinates
+        """When the image laws step (spec 5 safeguards, docs/DECISIONS.md): on a measured observation at every step,
+        or, when the observation is an estimator's prediction, on the frame that arrived; above the dead-zone,
+        normalized by the joint speed; ``adapt`` False only notes the frame's time (the next frame steps from it)."""
         m = obs.measurement
-        if not obs.predicted or cfg.adapt_on == "steps":
-            if adapt and kernels.pixel_sq(e) > dz:
-                self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, cfg.dt / self._norm(obs.dq))
-            if m is not None:
-                self._identify(m, adapt)  # every frame that arrived, whatever drives the gradient laws
-            return
+        if not obs.predicted:
+            if adapt and kernels.pixel_sq(e) > 6.0 * self.cfg.deadzone_px**2:
+                self._adapt_image_laws(arm, obs.y, obs.y_f, obs.dy_f, obs.dq, K1_e, self.cfg.dt / self._norm(obs.dq))
         if m is not None:
-            self._identify(m, adapt)
+            self._identify(m, adapt)  # every frame that arrived
+        if not obs.predicted:
+            return
         gated = None if m is None else self._frame_gate(m, adapt)
-        if m is None or gated is None or not cfg.identify.gradient:
+        if m is None or gated is None:
             return  # no frame, or one that does not step the laws
         e_c, dt_c = gated
         arm_c = _arm(self.fk.state(m.q))
-        self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, np.asarray(m.dq, float), self._weighted(e_c), dt_c)
+        self._adapt_image_laws(arm_c, m.y, m.y_f, m.dy_f, np.asarray(m.dq, float), self.K1 * e_c, dt_c)
         self.frames_used += 1
 
     def _identify(self, m: Measurement, adapt: bool) -> None:
@@ -372,44 +337,36 @@ class _ServoBase:
         if not self._measurement_ok(m):
             ident.reset()
             return
-        y_f = _ZERO9 if m.y_f is None or self.kind == "reference" else np.asarray(m.y_f, float)
-        idc = self.cfg.identify
+        cam = self.camera
         ident.update(
-            m.t, np.asarray(m.q, float), np.asarray(m.y, float), y_f, self.cfg.max_frame_gap_s, adapt,
-            idc.pixel_sigma or 0.0, idc.depth_coeff or 0.0,
+            m.t, np.asarray(m.q, float), np.asarray(m.y, float), np.asarray(m.y_f, float), MAX_FRAME_GAP_S, adapt,
+            0.0 if cam is None else cam.pixel_sigma, 0.0 if cam is None else cam.depth_coeff,
         )  # fmt: skip
 
     def _frame_gate(self, m: Measurement, adapt: bool) -> tuple[Array, float] | None:
         """Whether a frame steps the image laws: valid, its desired image remembered, ``adapt``, within
-        ``max_frame_gap_s`` of the previous frame (whose time it notes) and above the dead-zone. Returns its error
-        ``e_c = y(t_c) - y_d(t_c)`` (with ``image_error``: the innovation instead, or added) and the step [s] (time
-        since the previous frame over the speed normalization)."""
-        cfg = self.cfg
+        :data:`MAX_FRAME_GAP_S` of the previous frame (whose time it notes) and above the dead-zone. Returns its error
+        ``e_c = y(t_c) - y_d(t_c)`` and the step [s] (time since the previous frame over the speed normalization)."""
         if not self._measurement_ok(m):
             return None
         prev, self._last_frame_t = self._last_frame_t, m.t
         y_d = self._desired_at(m.t)
-        if not adapt or prev is None or y_d is None or not 0 < m.t - prev <= cfg.max_frame_gap_s:
+        if not adapt or prev is None or y_d is None or not 0 < m.t - prev <= MAX_FRAME_GAP_S:
             return None
         e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
-        if kernels.pixel_sq(e_c) <= 6.0 * cfg.deadzone_px**2:
+        if kernels.pixel_sq(e_c) <= 6.0 * self.cfg.deadzone_px**2:
             return None
-        if cfg.image_error != "tracking":  # measurement minus prediction, both at the same time
-            if m.innovation is not None and _finite9(m.innovation):
-                inn = cfg.innovation_gain * np.asarray(m.innovation, float)
-                e_c = inn if cfg.image_error == "innovation" else e_c + inn
-            elif cfg.image_error == "innovation":
-                return None
         return e_c, (m.t - prev) / self._norm(np.asarray(m.dq, float))
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:
-        """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref``."""
-        if self.fused and self._stock_laws():
-            if self._patched is None:  # once: a stock class whose methods were patched runs step by step
-                self._patched = not all(is_stock(law) for law in self._laws())
-            if not self._patched:
-                return self._step_fused(obs, ref)
+        """One control step: torque command and diagnostics for observation ``obs`` and desired ``ref`` (set when the
+        controller is built: the compiled step or :meth:`readable_step`)."""
+        raise NotImplementedError
+
+    def readable_step(self, obs: Observation, ref: TrajectorySample) -> Command:
+        """The control law line by line (eq15-eq19), calling the law objects: what runs for a law a user writes, and
+        the reference the compiled step is tested against."""
         q = np.asarray(obs.q, dtype=float)
         dq = np.asarray(obs.dq, dtype=float)
         if q.shape != (6,) or dq.shape != (6,) or not (kernels.all_finite(q) and kernels.all_finite(dq)):
@@ -425,19 +382,12 @@ class _ServoBase:
         arm = _arm(chain)
         e = np.asarray(obs.y, dtype=float) - ref.y  # Delta y = y - y_d                         (spec 5)
         y_dot_r, Q_hat, J_dyf = self._reference(obs, arm, ref, e)  # eq15: y_dot_r = y_dot_d - lam e - J_hat y_f_dot
-        if cfg.square:  # spec 5, square variant: z = L y, L = Q_hat(0)^#
-            if self.L is None or self.K1z is None:
-                self.L = np.asarray(np.linalg.pinv(Q_hat), dtype=float)
-                self.K1z = Q_hat.T @ (self.K1[:, None] * Q_hat)
-            Q_z, y_dot_r_z = self.L @ Q_hat, self.L @ y_dot_r
-        else:
-            Q_z, y_dot_r_z = Q_hat, y_dot_r
-        K1_e = self._weighted(e)
+        K1_e = np.ascontiguousarray(self.K1 * e)
         init = self._dq_r_f is None
         if self._dq_r_f is None:
             self._dq_r_f = np.zeros(6)
         dq_r, ddq_r, A = kernels.joint_reference(
-            np.ascontiguousarray(Q_z), np.ascontiguousarray(y_dot_r_z, dtype=float), cfg.pinv_damping, self.v_lim,
+            np.ascontiguousarray(Q_hat), np.ascontiguousarray(y_dot_r, dtype=float), cfg.pinv_damping, self.v_lim,
             self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau,
         )  # eq15: q_dot_r = Q_hat^# y_dot_r (damped, speed-limited); q_ddot_r by dirty derivative (spec 4)  # fmt: skip
         s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
@@ -457,9 +407,9 @@ class _ServoBase:
         )  # fmt: skip
         return Command(tau, diag)
 
-    def _step_fused(self, obs: Observation, ref: TrajectorySample) -> Command:
-        """:meth:`step` with the checks and eq15-eq19 in one compiled call (``_kernels.servo_step``); a frame that
-        arrived with a predicted observation steps the image laws here, as in the step-by-step form."""
+    def _step_compiled(self, obs: Observation, ref: TrajectorySample) -> Command:
+        """:meth:`readable_step` with the checks and eq15-eq19 in one compiled call (``_kernels.servo_step``); a frame
+        that arrived with a predicted observation steps the image laws here, as in the readable form."""
         c, k = np.ascontiguousarray, kernels
         q, dq = c(obs.q, dtype=float), c(obs.dq, dtype=float)
         if q.shape != (6,) or dq.shape != (6,):
@@ -477,12 +427,12 @@ class _ServoBase:
             self._dq_r_f = np.zeros(6)
         steps = self._steps
         self._steps = steps + 1
-        diag_now = steps % self.cfg.diag_every == 0  # the 1st, (n+1)th, ... step, as in _diagnose
-        image_now = obs.settled and (self._adapt_steps or not obs.predicted)
+        diag_now = steps % DIAG_EVERY == 0  # the 1st, (n+1)th, ... step, as in _diagnose
+        image_now = obs.settled and not obs.predicted
         P_img, P_m = self._image_packed()
         out, flags = k.servo_step(
             self._kind_id, obs.t, q, dq, y, y_f, dy_f, valid, c(ref.y, dtype=float), c(ref.dy, dtype=float),
-            self._yd_t, self._yd, steps % len(self._yd_t), P_img, P_m, self.dynamic.param.packed, self._leaks,
+            self._yd_t, self._yd, steps % len(self._yd_t), P_img, P_m, self.dynamic.param.packed,
             self._dq_r_f, init, self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed, self._ws,
         )  # fmt: skip
         if flags & k.F_BAD_JOINTS:
@@ -493,11 +443,11 @@ class _ServoBase:
         adapting = bool(flags & k.F_ADAPTING)
         e = out[k.O_E : k.O_K1E]
         m = obs.measurement
-        framed = m is not None and obs.predicted and not self._adapt_steps
         if m is not None:  # the Kalman identification on every frame that arrived (gains.identify)
             self._identify(m, adapting and obs.settled)
+        framed = m is not None and obs.predicted
         if m is not None and framed:  # eq18, eq19 on the frame that arrived
-            self._frame_fused(m, adapting and obs.settled)
+            self._frame_compiled(m, adapting and obs.settled)
         if diag_now:
             self._cond, self._V = float(out[k.O_COND]), float(out[k.O_V])
             stepped = framed or (m is not None and self.identifier is not None)  # estimates moved after the kernel
@@ -508,10 +458,10 @@ class _ServoBase:
         )  # fmt: skip
         return Command(out[k.O_TAU : k.O_E], diag)
 
-    def _frame_fused(self, m: Measurement, adapt: bool) -> None:
+    def _frame_compiled(self, m: Measurement, adapt: bool) -> None:
         """The frame branch of :meth:`_image_laws` with the laws' step in one compiled call (``_kernels.frame_step``)."""
         gated = self._frame_gate(m, adapt)
-        if gated is None or not self.cfg.identify.gradient:
+        if gated is None:
             return
         e_c, dt_c = gated
         c, hybrid = np.ascontiguousarray, self.kind == "hybrid"
@@ -519,12 +469,12 @@ class _ServoBase:
         P_img, P_m = self._image_packed()
         kernels.frame_step(
             self._kind_id, c(m.q, dtype=float), c(m.dq, dtype=float), c(m.y, dtype=float), y_f, dy_f, e_c, dt_c,
-            P_img, P_m, self._leaks, self._consts, self.fk.placements.packed,
+            P_img, P_m, self._consts, self.fk.placements.packed,
         )  # fmt: skip
         self.frames_used += 1
 
-    def _init_fused(self) -> None:
-        """The packed gains, leaks and workspace (with its chain and arm views) of the fused step."""
+    def _init_compiled(self) -> None:
+        """The packed gains and workspace (with its chain and arm views) of the compiled step."""
         cfg, k = self.cfg, kernels
         consts = np.zeros(k.N_CONSTS)
         consts[[k.C_LAM, k.C_DAMP, k.C_DT, k.C_TAU_F]] = cfg.lam, cfg.pinv_damping, cfg.dt, cfg.ddq_r_tau
@@ -534,41 +484,17 @@ class _ServoBase:
         consts[k.C_K1 : k.C_K1 + 9], consts[k.C_K2 : k.C_K2 + 6] = self.K1, self.K2
         consts[k.C_VLIM : k.C_VLIM + 6], consts[k.C_TLIM : k.C_TLIM + 6] = self.v_lim, self.tau_lim
         self._consts = consts
-        self._leaks = np.array([cfg.kinematic.leak, cfg.mapping.leak, cfg.dynamic.leak])
-        ws = self._ws = np.zeros(k.N_WS)
-        self._chain_ws = ChainState(
-            ws[k.W_RREL : k.W_R].reshape(6, 3, 3), ws[k.W_R : k.W_P].reshape(6, 3, 3), ws[k.W_P : k.W_RE].reshape(6, 3),
-            ws[k.W_RE : k.W_TE].reshape(3, 3), ws[k.W_TE : k.W_JV], ws[k.W_JV : k.W_JW].reshape(3, 6),
-            ws[k.W_JW : k.W_A].reshape(3, 6),
-        )  # fmt: skip
-        self._arm_ws = _arm(self._chain_ws)
-        self._A_ws = ws[k.W_A : k.N_WS].reshape(6, 6)
-
-    def _stock_laws(self) -> bool:
-        """Whether every law is the stock class (the fused step hard-codes their equations; checked at every step,
-        cheaply: whether the classes' methods were patched is checked once, at the first step, by ``is_stock``)."""
-        raise NotImplementedError
-
-    def _laws(self) -> tuple[object, ...]:
-        """The law objects."""
-        raise NotImplementedError
-
-    def _image_packed(self) -> tuple[Array, Array]:
-        """The image laws' packed estimates the fused step updates: theta_k's and theta_m's, or theta_e's and a
-        placeholder."""
-        raise NotImplementedError
-
-    _kind_id = kernels.HYBRID
+        self._ws = np.zeros(k.N_WS)
 
     def _diagnose(self, chain: ChainState, A: Array, e: Array, K1_e: Array, s: Array) -> None:
-        """Every ``diag_every`` steps: ``cond(Q_hat)`` from ``A = Q_hat^T Q_hat``, ``V``, the estimate norms."""
-        if self._steps % self.cfg.diag_every == 1 or self.cfg.diag_every == 1:
+        """Every :data:`DIAG_EVERY` steps: ``cond(Q_hat)`` from ``A = Q_hat^T Q_hat``, ``V``, the estimate norms."""
+        if self._steps % DIAG_EVERY == 1:
             ev = np.linalg.eigvalsh(A)
             self._cond = float(np.sqrt(ev[-1] / max(ev[0], 1e-300)))
             zero = np.zeros(6)
             at = self.Yd.at
             Hs = (at(chain.R_rel, chain.R, chain.p, zero, zero, s) - at(chain.R_rel, chain.R, chain.p, zero, zero, zero)) @ self.dynamic.theta  # fmt: skip
-            self._V = float(0.5 * s @ Hs + 0.5 * e @ K1_e)  # = 1/2 dz^T K1_z dz in the square variant
+            self._V = float(0.5 * s @ Hs + 0.5 * e @ K1_e)
             self._norms = self.theta_norms()
 
     def _hold(self, obs: Observation, q: Array, dq: Array) -> Command:
@@ -595,37 +521,62 @@ def _norm_of(law: DynamicLaw | KinematicLaw | MappingLaw | EyeInHandLaw) -> floa
 
 
 class HybridController(_ServoBase):
-    """The paper's hybrid (eye-in-hand + fixed camera) adaptive tracking controller."""
+    """The paper's hybrid (eye-in-hand + fixed camera) adaptive tracking controller.
+
+    ``camera``: the eye-in-hand camera's frame noise, for the identification (``config.identify``); the law classes
+    default to the stock ones (the compiled step); pass subclasses to try another law (the readable step)."""
 
     kind = "hybrid"
 
-    def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
+    def __init__(
+        self,
+        estimates: Estimates,
+        config: ControllerConfig | None = None,
+        params: UR5Params = UR5,
+        camera: CameraSpec | None = None,
+        *,
+        kinematic: type[KinematicLaw] = KinematicLaw,
+        mapping: type[MappingLaw] = MappingLaw,
+        dynamic: type[DynamicLaw] = DynamicLaw,
+    ) -> None:
         cfg = config or ControllerConfig()
-        super().__init__(estimates, cfg, params)
-        self.kinematic = KinematicLaw(estimates.theta_k, cfg.kinematic, _spread(estimates, "theta_k"))
-        self.mapping = MappingLaw(estimates.theta_m, cfg.mapping, _spread(estimates, "theta_m"))
-        self.theta_k = self.kinematic.param
-        self.theta_m = self.mapping.param
-        self.identifier = _identifier(
-            cfg, (self.kinematic, self.mapping), (_spread(estimates, "theta_k"), _spread(estimates, "theta_m")),
-            estimates.covariance_km, self._frame_regressor,
-        )  # fmt: skip
+        super().__init__(estimates, cfg, params, dynamic, camera)
+        sk, sm = _spread(estimates, "theta_k"), _spread(estimates, "theta_m")
+        self._kinematic = kinematic(estimates.theta_k, cfg.kinematic, sk)
+        self._mapping = mapping(estimates.theta_m, cfg.mapping, sm)
+        if cfg.identify:
+            laws = (self._kinematic, self._mapping)
+            spread = np.concatenate(
+                [law.param.scale if sp is None else sp for law, sp in zip(laws, (sk, sm), strict=True)]
+            )
+            self.identifier = FrameIdentifier(
+                (self._kinematic.param, self._mapping.param), estimates.covariance_km, spread, self._frame_regressor
+            )
+        self._choose_step((self._kinematic, self._mapping, self._dynamic), (KinematicLaw, MappingLaw, DynamicLaw))
+
+    @property
+    def kinematic(self) -> KinematicLaw:
+        """The kinematic law (eq18); fixed when the controller is built."""
+        return self._kinematic
+
+    @property
+    def mapping(self) -> MappingLaw:
+        """The camera-to-camera mapping law (eq19); fixed when the controller is built."""
+        return self._mapping
+
+    @property
+    def theta_k(self) -> AdaptiveParameter:
+        return self._kinematic.param
+
+    @property
+    def theta_m(self) -> AdaptiveParameter:
+        return self._mapping.param
 
     def _frame_regressor(self, q: Array, y: Array, y_f: Array, dq: Array, dy_f: Array) -> Array:
         """``[Y(q, y, y_f, dq) W(q, y, y_f, dy_f)]`` (9x198): a frame pair's image motion is this times
         ``(theta_k, theta_m)`` (:mod:`harvestvs.servo.identification`)."""
         a, c = _arm(self.fk.state(q)), np.ascontiguousarray
         return identify_kernels.frame_regressor_hybrid(a.R, a.t, a.Jv, a.Jw, c(y), c(y_f), c(dq), c(dy_f))
-
-    def _stock_laws(self) -> bool:
-        return (
-            type(self.kinematic) is KinematicLaw
-            and type(self.mapping) is MappingLaw
-            and type(self.dynamic) is DynamicLaw
-        )
-
-    def _laws(self) -> tuple[object, ...]:
-        return self.kinematic, self.mapping, self.dynamic
 
     def _image_packed(self) -> tuple[Array, Array]:
         return self.kinematic.param.packed, self.mapping.param.packed
@@ -656,38 +607,37 @@ class HybridController(_ServoBase):
 
 
 class ReferenceController(_ServoBase):
-    """Eye-in-hand-only adaptive controller (the paper's comparison), same gains and safeguards."""
+    """Eye-in-hand-only adaptive controller (the paper's comparison), same gains and safeguards. It does not identify
+    (its frames carry the fruit's own motion, which its model cannot tell from the camera's: with the identification
+    it was at 3.81 | 1.60 px against 2.50 | 1.72, docs/DECISIONS.md), whatever ``config.identify`` says."""
 
     kind = "reference"
-
-    def __init__(self, estimates: Estimates, config: ControllerConfig | None = None, params: UR5Params = UR5) -> None:
-        cfg = config or ControllerConfig()
-        super().__init__(estimates, cfg, params)
-        self.eye_in_hand = EyeInHandLaw(estimates.theta_e, cfg.kinematic, _spread(estimates, "theta_e"))
-        self.theta_e = self.eye_in_hand.param
-        if cfg.identify.reference:  # off by default: see IdentificationConfig.reference
-            self.identifier = _identifier(
-                cfg,
-                (self.eye_in_hand,),
-                (_spread(estimates, "theta_e"),),
-                estimates.covariance_e,
-                self._frame_regressor,
-            )
-
-    def _frame_regressor(self, q: Array, y: Array, y_f: Array, dq: Array, dy_f: Array) -> Array:
-        """``Y_eih(q, y, dq)`` (9x45): a frame pair's image motion for a static target (the fruit's own motion is
-        not in the eye-in-hand model; it is the reference's blind spot, here as in its gradient law)."""
-        a = _arm(self.fk.state(q))
-        return identify_kernels.frame_regressor_eih(a.R, a.Jv, a.Jw, np.ascontiguousarray(y), np.ascontiguousarray(dq))
-
-    def _stock_laws(self) -> bool:
-        return type(self.eye_in_hand) is EyeInHandLaw and type(self.dynamic) is DynamicLaw
-
-    def _laws(self) -> tuple[object, ...]:
-        return self.eye_in_hand, self.dynamic
-
     _kind_id = kernels.REFERENCE
     _no_mapping = np.ones((6, 81))
+
+    def __init__(
+        self,
+        estimates: Estimates,
+        config: ControllerConfig | None = None,
+        params: UR5Params = UR5,
+        camera: CameraSpec | None = None,
+        *,
+        eye_in_hand: type[EyeInHandLaw] = EyeInHandLaw,
+        dynamic: type[DynamicLaw] = DynamicLaw,
+    ) -> None:
+        cfg = config or ControllerConfig()
+        super().__init__(estimates, cfg, params, dynamic, camera)
+        self._eye_in_hand = eye_in_hand(estimates.theta_e, cfg.kinematic, _spread(estimates, "theta_e"))
+        self._choose_step((self._eye_in_hand, self._dynamic), (EyeInHandLaw, DynamicLaw))
+
+    @property
+    def eye_in_hand(self) -> EyeInHandLaw:
+        """The eye-in-hand law (spec 6); fixed when the controller is built."""
+        return self._eye_in_hand
+
+    @property
+    def theta_e(self) -> AdaptiveParameter:
+        return self._eye_in_hand.param
 
     def _image_packed(self) -> tuple[Array, Array]:
         return self.eye_in_hand.param.packed, self._no_mapping
@@ -706,45 +656,25 @@ class ReferenceController(_ServoBase):
         return (_norm_of(self.eye_in_hand), 0.0, _norm_of(self.dynamic))
 
 
-def at_frame_rate(config: ControllerConfig, rate_hz: float) -> ControllerConfig:
-    """``config`` for a camera at ``rate_hz`` [Hz]: below ``K1_frame_rate_hz``, ``K1 <- K1 * rate_hz /
-    K1_frame_rate_hz`` (and ``K1_frame_rate_hz <- rate_hz``, so applying it twice changes nothing); ``config``
-    itself at or above that rate, or when ``K1_frame_rate_hz`` is 0. The image stiffness, and the image laws' gain
-    it carries (eq16, eq18-19), scale down with a slower camera because a frame's hold and latency lag the loop by
-    a fixed number of frame intervals; a faster camera does not make it stiffer (at 60 Hz with the RealSense preset
-    twice the 30 Hz ``K1`` saturated the torques and lost a seed)."""
-    if not np.isfinite(rate_hz) or rate_hz <= 0:
-        raise ValueError(f"the camera frame rate must be a positive number of Hz, got {rate_hz!r}")
-    if config.K1_frame_rate_hz == 0 or rate_hz >= config.K1_frame_rate_hz:
-        return config
-    f = rate_hz / config.K1_frame_rate_hz
-    K1 = config.K1 * f if isinstance(config.K1, (int, float)) else tuple(float(k) * f for k in config.K1)
-    return replace(config, K1=K1, K1_frame_rate_hz=float(rate_hz))
-
-
-def with_camera_noise(config: ControllerConfig, pixel_sigma: float, depth_coeff: float) -> ControllerConfig:
-    """``config`` with the camera's feature noise (``pixel_sigma`` [px], ``depth_coeff`` [mm per m^2]) filled in where
-    the identification (``config.identify``) leaves it None; ``config`` itself when the identification is off."""
-    idc = config.identify
-    if not idc.on or (idc.pixel_sigma is not None and idc.depth_coeff is not None):
-        return config
-    for name, v in (("pixel_sigma", pixel_sigma), ("depth_coeff", depth_coeff)):
-        if not np.isfinite(v) or v < 0:
-            raise ValueError(f"the camera's {name} must be a finite, non-negative number, got {v!r}")
-    filled = replace(
-        idc,
-        pixel_sigma=float(pixel_sigma) if idc.pixel_sigma is None else idc.pixel_sigma,
-        depth_coeff=float(depth_coeff) if idc.depth_coeff is None else idc.depth_coeff,
-    )
-    return replace(config, identify=filled)
-
-
 def make_controller(
-    kind: Literal["hybrid", "reference"], estimates: Estimates, config: ControllerConfig | None = None
+    kind: Literal["hybrid", "reference"],
+    estimates: Estimates,
+    config: ControllerConfig | None = None,
+    camera: CameraSpec | None = None,
+    params: UR5Params = UR5,
+    laws: Mapping[str, type] | None = None,
 ) -> HybridController | ReferenceController:
-    """Controller by name, with a clear error for unknown names."""
+    """Controller by name, with a clear error for unknown names. ``camera``: the frames' noise, for the
+    identification (:func:`harvestvs.estimation.factory.build_servo` passes it; without it the identification assumes
+    noiseless frames and learns their noise from the innovations). ``laws``: law classes by the constructor's name
+    for them (``{"kinematic": MyLaw}``), to try another law (``examples/custom_law.py``)."""
+    laws = dict(laws or {})
+    allowed = ("kinematic", "mapping", "dynamic") if kind == "hybrid" else ("eye_in_hand", "dynamic")
+    unknown = sorted(set(laws) - set(allowed))
+    if kind in ("hybrid", "reference") and unknown:
+        raise ValueError(f"the {kind} controller has no law {unknown[0]!r}; its laws: {', '.join(allowed)}")
     if kind == "hybrid":
-        return HybridController(estimates, config)
+        return HybridController(estimates, config, params, camera, **laws)
     if kind == "reference":
-        return ReferenceController(estimates, config)
+        return ReferenceController(estimates, config, params, camera, **laws)
     raise ValueError(f"unknown controller {kind!r}; choose 'hybrid' or 'reference'")

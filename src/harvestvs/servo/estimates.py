@@ -78,8 +78,8 @@ class Estimates:
 
     ``spread`` (optional): per entry, how far the truth may lie from this estimate under the declared
     uncertainty (absolute half-widths, same layout); it sizes the adaptation boxes. ``covariance_km`` (198x198,
-    ``theta_k`` then ``theta_m``) and ``covariance_e`` (45x45), optional: the second moment of the truth about this
-    estimate over the same draws, the prior of the Kalman identification (:mod:`harvestvs.servo.identification`).
+    ``theta_k`` then ``theta_m``), optional: the second moment of the truth about this estimate over the same draws,
+    the prior of the Kalman identification (:mod:`harvestvs.servo.identification`).
     """
 
     theta_k: Array
@@ -88,7 +88,6 @@ class Estimates:
     theta_d: Array
     spread: Estimates | None = None
     covariance_km: Array | None = None
-    covariance_e: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -126,8 +125,8 @@ def perturbed_calibration(
 
 def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Generator, samples: int = 128) -> Estimates:
     """Per entry, the largest ``|theta - theta_hat|`` over ``samples`` draws of where the truth may lie, with the
-    second moments ``E[(theta - theta_hat)(theta - theta_hat)^T]`` of ``(theta_k, theta_m)`` and ``theta_e`` over
-    the same draws (``covariance_km``, ``covariance_e``).
+    second moment ``E[(theta - theta_hat)(theta - theta_hat)^T]`` of ``(theta_k, theta_m)`` over the same draws
+    (``covariance_km``).
 
     The truth, seen from an estimate made with ``unc``, is the estimate perturbed the inverse way
     (relative errors divide, poses rotate and shift back by up to the same amount); the entries of
@@ -137,7 +136,6 @@ def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Genera
     top = [np.zeros_like(v) for v in (nominal.theta_k, nominal.theta_m, nominal.theta_e, nominal.theta_d)]
     n_k, n_m = nominal.theta_k.size, nominal.theta_m.size
     M_km = np.zeros((n_k + n_m, n_k + n_m))
-    M_e = np.zeros((nominal.theta_e.size,) * 2)
     for _ in range(samples):
         draw = pack_estimates(
             perturb_camera(cal.eih, rng, unc, inverse=True),
@@ -152,11 +150,9 @@ def uncertainty_spread(cal: Calibration, unc: Uncertainty, rng: np.random.Genera
         ):
             np.maximum(acc, np.abs(a - b), out=acc)
         d_km = np.concatenate([draw.theta_k - nominal.theta_k, draw.theta_m - nominal.theta_m])
-        d_e = draw.theta_e - nominal.theta_e
         M_km += np.outer(d_km, d_km)
-        M_e += np.outer(d_e, d_e)
     n = max(samples, 1)
-    return Estimates(top[0], top[1], top[2], top[3], covariance_km=M_km / n, covariance_e=M_e / n)
+    return Estimates(top[0], top[1], top[2], top[3], covariance_km=M_km / n)
 
 
 def estimates_for(cal: Calibration, unc: Uncertainty, rng: np.random.Generator, spread_samples: int = 128) -> Estimates:
@@ -166,9 +162,7 @@ def estimates_for(cal: Calibration, unc: Uncertainty, rng: np.random.Generator, 
     if spread_samples <= 0:
         return est
     spread = uncertainty_spread(cal, unc, np.random.default_rng(rng.integers(2**63)), spread_samples)
-    return Estimates(
-        est.theta_k, est.theta_m, est.theta_e, est.theta_d, spread, spread.covariance_km, spread.covariance_e
-    )
+    return Estimates(est.theta_k, est.theta_m, est.theta_e, est.theta_d, spread, spread.covariance_km)
 
 
 def initial_estimates(

@@ -1,4 +1,4 @@
-"""Kalman identification of the image laws' parameters from the image motion between frames (an option).
+r"""Kalman identification of the image laws' parameters from the image motion between frames (the default).
 
 The image laws' parameters enter the image motion linearly (spec 3, Properties 1 and 2): between two frames
 captured at ``t_0`` and ``t_1`` the features move by
@@ -14,18 +14,19 @@ measurement ``z = Phi theta + noise`` of the constant ``theta`` (``theta_k`` and
 
 - the prior ``N(theta(0), P_0)``: the second moment of ``theta`` over draws of where the truth may lie under the
   declared calibration uncertainty (:class:`~harvestvs.servo.estimates.Estimates`' ``covariance``, from the same
-  draws as the adaptation boxes), times ``prior_scale``, plus ``prior_floor`` times the squared spread on the
-  diagonal. The draws span the ~24 physical parameters' directions, so a frame moves the 117 products together, as
+  draws as the adaptation boxes), plus :data:`PRIOR_FLOOR` times the squared spread on the diagonal. The draws span the ~24 physical parameters' directions, so a frame moves the 117 products together, as
   the physics does;
 - ``R``: twice the features' noise variance (a difference of two frames: ``pixel_sigma`` [px], stereo depth
-  ``depth_coeff z^2`` [mm, z in m]) plus ``floor_px^2`` / ``floor_mm^2`` for what the model leaves out (the midpoint
+  ``depth_coeff z^2`` [mm, z in m], from the :class:`~harvestvs.camera.CameraSpec`) plus the squares of
+  :data:`FLOOR_PX` / :data:`FLOOR_MM` for what the model leaves out (the midpoint
   rule, the fruit filter's error in ``dy_f``);
 - ``R`` is scaled by ``r >= 1``, learnt from the normalized innovations squared ``NIS = nu^T S^-1 nu`` (chi^2, 9
-  dof when the model is right) over ``noise_adapt`` frames, and a frame whose NIS exceeds ``gate`` is rejected.
+  dof when the model is right) over :data:`NOISE_ADAPT_FRAMES` frames, and a frame whose NIS exceeds the 99.9 %
+  chi^2 quantile is rejected.
 
-It runs on each frame the estimator hands the controller (``Observation.measurement``, whatever ``adapt_on`` says
-drives the gradient laws), beside the paper's gradient laws (eq18-19) or instead of them (``gradient``: on measured
-frames, ``adapt_on = "frames"``). Not a Lyapunov law: the box projection keeps the estimates where the
+It runs on each frame the estimator hands the hybrid controller (``Observation.measurement``), beside the paper's
+gradient laws (eq18-19), which step on the same frames (``gains.identify``; the eye-in-hand-only reference does not
+identify: its frames carry the fruit's own motion, which its model cannot tell from the camera's). Not a Lyapunov law: the box projection keeps the estimates where the
 gradient laws' analysis holds. docs/DECISIONS.md, "Identifying the cameras from the image motion".
 """
 
@@ -34,15 +35,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from harvestvs.servo import _identify_kernels as kernels
 from harvestvs.servo.adaptation import AdaptiveParameter
 from harvestvs.transforms import Array
-from harvestvs.validation import FieldError, bounded, check_fields
 
 CHI2_9DOF_999 = 27.877
 """The 99.9 % quantile of chi^2 with 9 degrees of freedom (one frame's three (u, v, d) points)."""
@@ -51,60 +49,22 @@ NIS_CAP = 100.0
 blow ``R`` up)."""
 
 
-@dataclass(frozen=True)
-class IdentificationConfig:
-    """The Kalman identification of the image laws' parameters (module docstring)."""
-
-    kind: Literal["off", "kalman"] = "kalman"
-    """``kalman`` (the default since 2026-12-20): identify ``theta`` from each frame's image motion, beside the paper's
-    gradient laws; ``off``: the paper's gradient laws alone (the default before; docs/DECISIONS.md, "Identifying
-    the cameras from the image motion")."""
-    gradient: bool = True
-    """Keep the paper's gradient laws (eq18-19, driven by the tracking error) stepping on measured frames beside the
-    identification (with ``adapt_on = "steps"`` they step at every control step either way)."""
-    prior_scale: float = bounded(1.0, gt=0, le=1e6)
-    """Scale of the prior covariance (the calibration uncertainty's draws)."""
-    prior_floor: float = bounded(1e-4, ge=0, le=1e6)
-    """Diagonal added to the prior, as a fraction of each entry's squared spread: lets the estimate leave the span
-    of the draws (the linearized physical directions)."""
-    pixel_sigma: float | None = bounded(None, ge=0, le=50)
-    """The features' pixel noise [px]; None: the sensor model's (a real arm: its camera's)."""
-    depth_coeff: float | None = bounded(None, ge=0, le=100)
-    """The features' depth noise ``sigma_d = depth_coeff z^2`` [mm per m^2]; None: the sensor model's."""
-    floor_px: float = bounded(0.1, gt=0, le=100)
-    """Model error of a frame's image motion on the pixel rows [px] (midpoint rule, the fruit filter's error)."""
-    floor_mm: float = bounded(0.1, gt=0, le=100)
-    """Model error of a frame's image motion on the depth rows [mm]."""
-    gate: float = bounded(CHI2_9DOF_999, gt=0, allow_inf=True)
-    """Reject a frame whose normalized innovation squared exceeds this (chi^2, 9 dof; default the 99.9 % quantile;
-    inf: none)."""
-    noise_adapt: float = bounded(30.0, ge=0, le=1e6)
-    """Frames over which ``R`` is scaled to what the innovations show (0: ``R`` as declared): ``log r += (min(NIS,
-    NIS_CAP) / 9 - 1) / noise_adapt`` per tested frame, ``r >= 1`` (never below the declared noise). What the noise
-    model leaves out (the fruit filter's error in ``dy_f`` through ``J``, a slow camera's larger midpoint error) then
-    widens ``R`` instead of throwing the estimate: with the RealSense preset the mean NIS was 16 at 30 Hz and 30-78 at
-    15 Hz with ``R`` as declared."""
-    reference: bool = False
-    """Identify the eye-in-hand-only reference controller's ``theta_e`` too. Off: its frames carry the fruit's own
-    motion, which its model cannot tell from the camera's, so the filter learns a biased ``theta_e`` (with the
-    RealSense preset, circle: 7.15 px against 6.50 with its gradient law alone; docs/DECISIONS.md)."""
-    min_pair_s: float = bounded(0.03, ge=0, le=1)
-    """Pair each frame with the newest earlier frame at least this long before it [s] (0: the previous frame). With
-    a fast camera consecutive pairs share a frame and move little: the default pairs a 60 Hz camera's frames two
-    apart (through the RealSense preset 2.05 | 1.91 px against 2.24 | 1.98 with consecutive pairs) and leaves a 30 or
-    15 Hz camera's as they are. Pairs further apart than ``gains.max_frame_gap_s`` are not taken."""
-    process: float = bounded(0.0, ge=0, le=1e6)
-    """Random walk of ``theta`` [1/s] as a fraction of each entry's squared spread per second (0: constant
-    parameters, the estimate settles)."""
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("off", "kalman"):
-            raise FieldError("IdentificationConfig", "kind", f"must be off or kalman, got {self.kind!r}")
-        check_fields(self)
-
-    @property
-    def on(self) -> bool:
-        return self.kind == "kalman"
+PRIOR_FLOOR = 1e-4
+"""Diagonal added to the prior, as a fraction of each entry's squared spread: lets the estimate leave the span of the
+draws (the linearized physical directions)."""
+FLOOR_PX = 0.1
+"""Model error of a frame's image motion on the pixel rows [px] (midpoint rule, the fruit filter's error)."""
+FLOOR_MM = 0.1
+"""Model error of a frame's image motion on the depth rows [mm]."""
+NOISE_ADAPT_FRAMES = 30.0
+"""Frames over which ``R`` is scaled to what the innovations show: ``log r += (min(NIS, NIS_CAP) / 9 - 1) / 30`` per
+tested frame, ``r >= 1`` (never below the declared noise). What the noise model leaves out (the fruit filter's error
+in ``dy_f`` through ``J``, a slow camera's larger midpoint error) then widens ``R`` instead of throwing the estimate:
+with the RealSense preset the mean NIS was 16 at 30 Hz and 30-78 at 15 Hz with ``R`` as declared."""
+MIN_PAIR_S = 0.03
+"""Pair each frame with the newest earlier frame at least this long before it [s]: a 60 Hz camera's frames two apart
+(through the RealSense preset 2.05 | 1.91 px against 2.24 | 1.98 with consecutive pairs), a 30 or 15 Hz camera's
+consecutive ones."""
 
 
 Regressor = Callable[[Array, Array, Array, Array, Array], Array]
@@ -123,8 +83,11 @@ class FrameIdentifier:
         params: tuple[AdaptiveParameter, ...],
         prior_cov: Array | None,
         spread: Array,
-        cfg: IdentificationConfig,
         regressor: Regressor,
+        *,
+        gate: float = CHI2_9DOF_999,
+        noise_adapt: float = NOISE_ADAPT_FRAMES,
+        min_pair_s: float = MIN_PAIR_S,
     ) -> None:
         self.params = params
         self.sizes = [p.theta.size for p in params]
@@ -135,17 +98,18 @@ class FrameIdentifier:
         base = np.diag(spread**2) if prior_cov is None else np.asarray(prior_cov, float)
         if base.shape != (n, n) or not np.all(np.isfinite(base)):
             raise ValueError(f"the identification's prior covariance must be finite and {n}x{n}, got {base.shape}")
-        self.cfg = cfg
+        self.gate, self.noise_adapt, self.min_pair_s = gate, noise_adapt, min_pair_s
+        """The chi^2 gate on a frame pair's NIS, the frames of the noise adaptation (0: ``R`` as declared) and the
+        shortest pairing interval [s] (module constants by default)."""
         self.regressor = regressor
-        self.P = cfg.prior_scale * base + np.diag(cfg.prior_floor * spread**2)
-        self._walk = cfg.process * spread**2
+        self.P = base + np.diag(PRIOR_FLOOR * spread**2)
         self._recent: deque[tuple[float, Array, Array, Array]] = deque(maxlen=16)
         self.frames = 0
         """Frame pairs that updated the estimate."""
         self.rejected = 0
         """Frame pairs the gate rejected."""
         self.noise_scale = 1.0
-        """``r``: the factor on ``R`` learnt from the innovations (``IdentificationConfig.noise_adapt``)."""
+        """``r``: the factor on ``R`` learnt from the innovations (:data:`NOISE_ADAPT_FRAMES`)."""
         self.nis_sum = 0.0
         """Sum of the normalized innovations squared of the frame pairs tested (9 dof each when consistent)."""
         self.tested = 0
@@ -158,8 +122,8 @@ class FrameIdentifier:
     def noise(self, y: Array, pixel_sigma: float, depth_coeff: float) -> Array:
         """``R`` (9,), the variance of a frame pair's image motion: ``2 sigma^2 + floor^2`` per coordinate."""
         var = np.empty(9)
-        var[0::3] = var[1::3] = 2 * pixel_sigma**2 + self.cfg.floor_px**2
-        var[2::3] = 2 * (depth_coeff * (np.asarray(y, float)[2::3] * 1e-3) ** 2) ** 2 + self.cfg.floor_mm**2
+        var[0::3] = var[1::3] = 2 * pixel_sigma**2 + FLOOR_PX**2
+        var[2::3] = 2 * (depth_coeff * (np.asarray(y, float)[2::3] * 1e-3) ** 2) ** 2 + FLOOR_MM**2
         return var
 
     def update(
@@ -176,11 +140,11 @@ class FrameIdentifier:
         """One valid frame captured at ``t`` [s] with joints ``q`` [rad], features ``y`` and the fixed camera's
         ``y_f`` (9,) (zeros without one): with the previous frame, within ``max_gap`` [s] and with ``adapt``, update
         ``theta`` and ``P``. Returns whether the estimate changed."""
-        prev = next((f for f in reversed(self._recent) if t - f[0] >= self.cfg.min_pair_s), None)
+        prev = next((f for f in reversed(self._recent) if t - f[0] >= self.min_pair_s), None)
         self._recent.append((t, q.copy(), y.copy(), y_f.copy()))
         if prev is None or not adapt or not 0 < t - prev[0] <= max_gap:
             return False
-        t0, q0, y0, yf0 = prev
+        _, q0, y0, yf0 = prev
         Phi = self.regressor(0.5 * (q + q0), 0.5 * (y + y0), 0.5 * (y_f + yf0), q - q0, y_f - yf0)
         theta = np.concatenate([p.theta for p in self.params])
         nu = (y - y0) - Phi @ theta
@@ -194,11 +158,9 @@ class FrameIdentifier:
             return False
         self.nis_sum += nis
         self.tested += 1
-        if self.cfg.noise_adapt > 0 and math.isfinite(nis):
-            self.noise_scale = max(
-                1.0, self.noise_scale * math.exp((min(nis, NIS_CAP) / 9.0 - 1.0) / self.cfg.noise_adapt)
-            )
-        if not math.isfinite(nis) or nis > self.cfg.gate:
+        if self.noise_adapt > 0 and math.isfinite(nis):
+            self.noise_scale = max(1.0, self.noise_scale * math.exp((min(nis, NIS_CAP) / 9.0 - 1.0) / self.noise_adapt))
+        if not math.isfinite(nis) or nis > self.gate:
             self.rejected += 1
             return False
         theta += G.T @ w  # + P Phi^T S^-1 nu
@@ -207,8 +169,6 @@ class FrameIdentifier:
         if self.frames % 64 == 0:  # keep P symmetric against rounding
             self.P += self.P.T
             self.P *= 0.5
-        if self._walk.any():
-            self.P[np.diag_indices_from(self.P)] += self._walk * (t - t0)
         i = 0
         for p, n in zip(self.params, self.sizes, strict=True):
             np.clip(theta[i : i + n], p.lo, p.hi, out=p.theta)

@@ -12,12 +12,12 @@ the weighted image error ``K1 (y - y_d)`` and ``s = q_dot - q_dot_r``:
     EyeInHandLaw   Q_hat = [Y_eih(q, y, e_j) theta_e]_j,  theta_e_dot = +Psi_e^-1 Y_eih(q, y, q_dot)^T K1_e   [spec 6]
 
 ``direction(...)`` is the law's right-hand side without the gain; ``update(direction, dt)`` applies the gain
-``Psi^-1 = gamma diag(s)^2``, the box projection and the sigma-modification (:class:`AdaptiveParameter`).
-*When* a law steps (dead-zone, frozen while saturated, holding or settling, once per frame) is the
-controller's business (:mod:`harvestvs.servo.controller`). To try another law, subclass it (or patch a method):
-the controller then runs its step-by-step form, which calls these objects. The default, fused step hard-codes
-the stock equations in compiled form (``servo._kernels``): after editing a method *here*, set the controller's
-``fused = False`` (or change the kernel too; ``tests/test_controller.py`` holds the two forms equal).
+``Psi^-1 = gamma diag(s)^2`` and the box projection (:class:`AdaptiveParameter`). *When* a law steps (dead-zone,
+frozen while saturated, holding or settling, once per frame) is the controller's business
+(:mod:`harvestvs.servo.controller`). To try another law, subclass it and give the class to the controller
+(``HybridController(..., kinematic=MyLaw)``, ``examples/custom_law.py``): it then runs its readable step, which calls
+these objects. With the stock classes it runs a compiled step that hard-codes their equations (``servo._kernels``):
+an edit of a method *here* must go into the kernel too (``tests/test_controller.py`` holds the two forms equal).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class _Law:
         return self.param.theta
 
     def update(self, direction: Array, dt: float) -> None:
-        """``theta += dt Psi^-1 direction``, projected onto the box, with the leak (spec 5, safeguards)."""
+        """``theta += dt Psi^-1 direction``, projected onto the box (spec 5, safeguards)."""
         self.param.step(direction, dt)
 
 
@@ -109,17 +109,3 @@ class DynamicLaw(_Law):
     def direction(self, Yd: Array, s: Array) -> Array:
         """``-Y_d^T s`` (72,)  (eq17, spec 5)."""
         return np.asarray(-(Yd.T @ s))
-
-
-_STOCK: dict[type, tuple[tuple[str, object], ...]] = {
-    cls: tuple((name, f) for c in (cls, _Law) for name, f in vars(c).items() if callable(f) and name != "__init__")
-    for cls in (KinematicLaw, MappingLaw, EyeInHandLaw, DynamicLaw)
-}
-
-
-def is_stock(law: object) -> bool:
-    """Whether ``law`` is one of the four classes above with its methods as defined here (not a subclass, no
-    patched method): the fused control step may stand in for it."""
-    cls = type(law)
-    stock = _STOCK.get(cls)
-    return stock is not None and all(getattr(cls, name) is f for name, f in stock)

@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from harvestvs.camera import RGBDCamera, features_valid
+from harvestvs.camera import CameraSpec, RGBDCamera, features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
 from harvestvs.sim.config import eih_cam
@@ -125,8 +125,6 @@ class SensorConfig:
     """``projected``: marker sites through the true cameras; ``rendered``: detected in rendered RGB-D images."""
     detector: DetectorName = "classical"
     """The apple detector of the ``rendered`` source: ``classical`` (colour + depth) or ``yolo`` (the ONNX model)."""
-    dyf_tau: float = bounded(0.05, ge=0, le=10)
-    """Time constant [s] of the low-pass on the fixed camera's frame differences (``dy_f``) of the ``zoh`` estimator."""
     margin_px: float = bounded(2.0, ge=0, le=200)
     """A feature closer than this to the image border [px] counts as lost."""
 
@@ -153,12 +151,15 @@ class SensorConfig:
             raise FieldError("SensorConfig", "jitter_s", f"must be below a quarter frame period, got {self.jitter_s}")
 
     @property
-    def noise(self) -> tuple[float, float]:
-        """``(pixel_sigma [px], depth_coeff [mm per m^2])`` of the features this sensor delivers, for the estimator."""
+    def camera(self) -> CameraSpec:
+        """The description of the frames this sensor delivers (rate, the features' pixel and depth noise, latency),
+        what the estimator and the identification are told (a rendered source's features are at least
+        ``RENDERED_PIXEL_SIGMA`` / ``RENDERED_DEPTH_COEFF`` noisy)."""
         m = self.model
+        pixel, depth = m.pixel_noise, m.depth_noise
         if self.source == "rendered":
-            return max(m.pixel_noise, RENDERED_PIXEL_SIGMA), max(m.depth_noise, RENDERED_DEPTH_COEFF)
-        return m.pixel_noise, m.depth_noise
+            pixel, depth = max(pixel, RENDERED_PIXEL_SIGMA), max(depth, RENDERED_DEPTH_COEFF)
+        return CameraSpec(self.rate_hz, pixel, depth, m.latency_frames / self.rate_hz)
 
     @property
     def model(self) -> SensorModel:
