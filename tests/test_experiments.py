@@ -125,8 +125,8 @@ def test_reproduce_tiny_gives_a_complete_summary(tmp_path):
     assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == 0
     rows = json.loads((out / "summary.json").read_text())
     assert {(r["motion"], r["controller"]) for r in rows} == {
-        (m, c) for m in ("circle", "rectangle") for c in ("hybrid", "reference")
-    }
+        (m, c) for m in ("circle", "rectangle") for c in ("hybrid", "paper", "reference", "oracle")
+    }  # the default: the project's hybrid, the paper's method as published, the reference and the oracle
     for r in rows:
         assert set(r) >= {"motion", "controller", "seeds", "steady_rms_px_mean", "steady_rms_px_max", "steady_rms_depth_mm_mean",
                           "convergence_time_s_mean", "saturation_fraction_max", "stable_runs"}  # fmt: skip
@@ -302,7 +302,7 @@ def test_reproduce_with_a_failing_run_summarizes_the_others_and_retries_it(tmp_p
         return real(cfg, *a, **k)
 
     monkeypatch.setattr(batch, "run_closed_loop", failing)
-    cfg = _tiny_toml(tmp_path, "[reproduce]\nseeds = 2\nworkers = 1\n")
+    cfg = _tiny_toml(tmp_path, '[reproduce]\nseeds = 2\nworkers = 1\ncontrollers = ["hybrid", "reference"]\n')
     out = tmp_path / "rep"
     assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == cli.EXIT_FAILED_RUNS
     err = capsys.readouterr().err

@@ -121,11 +121,10 @@ def _metrics(out: Path) -> dict[str, dict]:
 
 @pytest.mark.slow
 def test_ctrl_c_stops_reproduce_fast_with_a_partial_summary_and_resume_matches(tmp_path):
-    # runs long enough (~0.5 s each) that Ctrl-C lands while most are still to do, however fast the loop gets
+    # runs long enough (~0.3 s each) that Ctrl-C lands while most are still to do, however fast the loop gets
     cfg = tmp_path / "rep.toml"
-    cfg.write_text(
-        _tiny(tmp_path, "[reproduce]\nseeds = 3\nworkers = 2\n").read_text().replace("duration = 1.2", "duration = 6.0")
-    )
+    table = '[reproduce]\nseeds = 2\nworkers = 2\ncontrollers = ["hybrid", "reference"]\n'
+    cfg.write_text(_tiny(tmp_path, table).read_text().replace("duration = 1.2", "duration = 3.5"))
     out = tmp_path / "rep"
     proc = _spawn(["reproduce", str(cfg), "--out", str(out), "--quiet"])
     assert _wait_for(lambda: len(list((out / "runs").glob("*/metrics.json"))) >= 2, 120), proc.stderr
@@ -140,14 +139,14 @@ def test_ctrl_c_stops_reproduce_fast_with_a_partial_summary_and_resume_matches(t
     assert "partial summary" in err and "Traceback" not in err
     partial = _summary(out)
     finished = sum(r["seeds"] for r in partial.values())
-    assert 2 <= finished < 12 and all(r["seeds_planned"] == 3 for r in partial.values())
+    assert 2 <= finished < 8 and all(r["seeds_planned"] == 2 for r in partial.values())
     assert "Partial" in (out / "summary.md").read_text()
     assert _wait_for(lambda: not _group(proc.pid), 5)
     # resume, and compare with an uninterrupted reproduction
     assert cli.main(["reproduce", str(cfg), "--out", str(out), "--quiet"]) == 0
     ref = tmp_path / "ref"
     assert cli.main(["reproduce", str(cfg), "--out", str(ref), "--quiet"]) == 0
-    assert _metrics(out) == _metrics(ref) and len(_metrics(out)) == 12
+    assert _metrics(out) == _metrics(ref) and len(_metrics(out)) == 8
     drop = {"wall_time_s"}
     assert {k: {c: v for c, v in r.items() if c not in drop} for k, r in _summary(out).items()} == {
         k: {c: v for c, v in r.items() if c not in drop} for k, r in _summary(ref).items()

@@ -59,12 +59,19 @@ class Intrinsics:
     """Pinhole intrinsics: ``fu = f k_u``, ``fv = f k_v`` [px], principal point [px], skew angle [rad]."""
 
     fu: float = bounded(615.0, gt=0, le=1e5)
+    """Horizontal focal length ``f k_u`` [px]."""
     fv: float = bounded(615.0, gt=0, le=1e5)
+    """Vertical focal length ``f k_v`` [px]."""
     u0: float = bounded(320.0, ge=-1e5, le=1e5)
+    """Principal point, u [px]."""
     v0: float = bounded(240.0, ge=-1e5, le=1e5)
+    """Principal point, v [px]."""
     skew: float = bounded(HALF_PI, gt=0, lt=float(np.pi))
+    """Angle between the pixel axes [rad] (pi/2: no skew)."""
     width: int = bounded(640, ge=16, le=8192)
+    """Image width [px]."""
     height: int = bounded(480, ge=16, le=8192)
+    """Image height [px]."""
 
     def __post_init__(self) -> None:
         check_fields(self)

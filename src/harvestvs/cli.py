@@ -9,6 +9,7 @@ harvestvs view       [CONFIG]
 harvestvs dataset    --split train|test --scenes N --seed S --out DIR
 harvestvs eval-detector --detector classical|yolo --scenes N --seed S --out DIR
 harvestvs train-detector --data DIR --out DIR [--epochs N --imgsz S]   (needs the train extra)
+harvestvs config     [CONFIG] [--set key=value ...] [--harvest] [--dump] [--grep TEXT]
 """
 
 from __future__ import annotations
@@ -206,6 +207,33 @@ def _harvest_config(args: argparse.Namespace) -> Any:
         f"{k}={toml_value(getattr(args, k))}" for k in ("controller", "seed", "stops") if getattr(args, k) is not None
     ]
     return from_dict(HarvestConfig, apply_overrides(base, sets + list(args.set or []), where), where)
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    """Every key of a run (or, with ``--harvest`` or a harvest file, a harvest): default, range, unit, meaning; or
+    with ``--dump`` the complete TOML of the config given (defaults, file and ``--set`` applied)."""
+    from harvestvs.experiments import keys
+    from harvestvs.experiments.harvest import is_harvest
+
+    base, _ = _base_dict(args.config)
+    harvest = args.harvest or is_harvest(base)
+    if harvest:
+        for flag in ("controller", "seed", "stops"):
+            setattr(args, flag, None)
+        cfg = _harvest_config(args)
+    else:
+        for flag in ("controller", "seed", "duration", "trajectory", "motion"):
+            setattr(args, flag, None)
+        cfg = _run_config(args)
+    if args.dump:
+        print(keys.commented_toml(cfg), end="")
+        return 0
+    items = keys.leaves(type(cfg), cfg)
+    if args.grep:
+        items = [leaf for leaf in items if args.grep in leaf.key]
+    print(keys.table(items), end="")
+    print(f"\n{len(items)} keys ({'harvest' if harvest else 'run'}); `--dump` writes them as a TOML file")
+    return 0
 
 
 def cmd_harvest(args: argparse.Namespace) -> int:
@@ -567,6 +595,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--batch", type=_number(int, 1, 1024), default=16)
     tr.add_argument("--seed", type=_number(int, 0, 2**31 - 1), default=0, help="training seed")
     tr.set_defaults(func=cmd_train_detector)
+
+    cf = sub.add_parser("config", help="every config key with its default, range, unit and meaning (--dump: TOML)")
+    cf.add_argument("config", nargs="?", default=None, help="a TOML whose values to show (defaults if omitted)")
+    cf.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
+    cf.add_argument("--harvest", action="store_true", help="the keys of a harvest episode instead of a run")
+    cf.add_argument("--dump", action="store_true", help="print the complete config as TOML (replayable)")
+    cf.add_argument("--grep", default=None, metavar="TEXT", help="only the keys containing TEXT")
+    cf.set_defaults(func=cmd_config)
 
     v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
     run_flags(v)

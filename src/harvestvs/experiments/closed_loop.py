@@ -82,7 +82,7 @@ class RunConfig:
     """Everything one closed-loop run needs; a pure value (the run directory stores it)."""
 
     controller: ControllerName = "hybrid"
-    """``hybrid`` (the default: the paper's control law and gradient laws with the Kalman identification), ``paper``
+    """Which controller servoes: ``hybrid`` (the default: the paper's control law and gradient laws with the Kalman identification), ``paper``
     (the paper's method as published: the same without the identification), ``reference`` (eye-in-hand only, the
     paper's comparison) or ``oracle`` (the hybrid with the true parameters, not adapting: an upper bound)."""
     seed: int = bounded(0, ge=0, le=2**31 - 1)
@@ -90,6 +90,7 @@ class RunConfig:
     duration: float = bounded(20.0, ge=0.01, le=3600)
     """Simulated time [s]."""
     trajectory: Literal["spiral", "static"] = "spiral"
+    """The desired image: ``spiral`` (the paper's cylindrical spiral onto the apple) or ``static`` (the first image)."""
     spiral: SpiralConfig = field(default_factory=SpiralConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)

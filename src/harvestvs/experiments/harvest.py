@@ -72,6 +72,7 @@ class HarvestConfig:
     """One harvest episode (a pure value: the run directory stores it)."""
 
     controller: Literal["hybrid", "reference"] = "hybrid"
+    """Which controller approaches each fruit: ``hybrid`` (both cameras) or ``reference`` (eye-in-hand only)."""
     seed: int = bounded(0, ge=0, le=2**31 - 1)
     """Seed of the estimates and sensor noise; also of the row layout unless ``scene.seed`` is set."""
     stops: int = bounded(6, ge=1, le=100)

@@ -31,21 +31,24 @@ class SceneConfig:
     """Layout seed (trees, branches, apples). None: 0 for a scene alone; in a run, the run's ``seed``."""
     # fruit wall
     n_trees: int = bounded(3, ge=1, le=30)
+    """Trees in the row."""
     tree_spacing: float = bounded(0.9, gt=0, le=10)
     """Distance between trees along the row [m]."""
     tree_height: float = bounded(2.4, gt=0.5, le=10)
-    """[m]"""
+    """Height of each trunk [m]."""
     wire_heights: tuple[float, ...] = bounded((0.6, 1.0, 1.4, 1.8), gt=0, le=10, integer=False)
     """Trellis wire heights [m]."""
     branches_per_tree: int = bounded(6, ge=0, le=50)
+    """Fruiting branches on each trunk."""
     branch_heights: tuple[float, float] | None = bounded(None, ge=0, le=10, integer=False)
     """Range [m] of the heights branches leave the trunk at (the fruiting zone); None: 0.7 m to
     ``tree_height - 0.3``."""
     apples_per_tree: int = bounded(5, ge=0, le=50)
+    """Apples hanging on each tree's branches."""
     apple_radius: float = bounded(0.04, ge=0.01, le=0.2)
     """Mean apple radius [m]."""
     apple_radius_std: float = bounded(0.004, ge=0, le=0.05)
-    """[m]"""
+    """Standard deviation of the apple radius [m]."""
     apple_mass_per_volume: float = bounded(800.0, gt=0, le=5000)
     """Apple density [kg/m^3] (fresh apple flesh ~ 800)."""
     target_apple_pos: tuple[float, float, float] = bounded((0.35, -0.06, 1.25), ge=-10, le=10)
@@ -59,7 +62,7 @@ class SceneConfig:
     """No branch or other apple comes closer than this to the target apple's centre [m]: room for
     its motion and for the approaching camera."""
     stem_length: float = bounded(0.035, gt=0, le=0.5)
-    """[m]"""
+    """Length of an apple's stem [m] (two spring-damped hinges)."""
     stem_stiffness: float = bounded(0.02, gt=0, le=100)
     """Bending stiffness of each stem hinge [N m/rad]."""
     stem_damping: float = bounded(0.002, ge=0, le=100)
@@ -68,11 +71,11 @@ class SceneConfig:
     """Pull on the stem-apple junction [N] above which the apple comes off."""
     # mobile base
     base_xy: tuple[float, float] = bounded((0.0, -1.0), ge=-100, le=100)
-    """[m, world]"""
+    """Position of the mobile base [m, world]."""
     base_yaw: float = bounded(0.0, ge=-7, le=7)
-    """[rad]"""
+    """Heading of the mobile base [rad] (0: facing the fruit wall)."""
     arm_mount_height: float = bounded(0.7, gt=0, le=3)
-    """[m]"""
+    """Height of the arms' bases above the ground [m]."""
     arm_spacing: float = bounded(0.7, gt=0, le=3)
     """Distance between the two arm bases [m]."""
     arm_q0: tuple[float, ...] | None = bounded(None, ge=-7, le=7, integer=False)
@@ -90,20 +93,22 @@ class SceneConfig:
     """A fruit bin on the back of the mobile base."""
     # cameras
     eih_intrinsics: Intrinsics = field(default_factory=Intrinsics.d435i)
+    """The true eye-in-hand camera (the controller never sees it; it starts from a perturbed one)."""
     fixed_intrinsics: Intrinsics = field(default_factory=Intrinsics.d435i)
+    """The true fixed camera."""
     eih_offset: tuple[float, float, float] = bounded((0.0, -0.065, 0.025), ge=-1, le=1)
     """Eye-in-hand optical centre in the flange frame [m]; optical axis along the flange z (see ``eih_pitch_deg``)."""
     eih_pitch_deg: float = bounded(0.0, ge=-45, le=45)
     """Eye-in-hand camera pitched toward the tool axis [deg] (about its x axis; positive turns the optical axis
     toward the flange's +y, where the tool axis is for the default ``eih_offset``). 0: parallel to the tool."""
     fixed_cam_height: float = bounded(1.7, gt=0, le=10)
-    """[m]"""
+    """Height of the fixed camera on its stand [m]."""
     fixed_cam_offset_y: float = bounded(0.3, ge=-10, le=10)
     """Stand position along +y from the base centre [m]."""
     fixed_cam_target: tuple[float, float, float] = bounded((0.2, 0.0, 1.1), ge=-10, le=10)
     """World point the fixed camera looks at [m] (given for the base at its nominal pose)."""
     overview_resolution: tuple[int, int] = bounded((960, 720), ge=16, le=4096)
-    """[px]"""
+    """Width and height of the overview camera (videos) [px]."""
     # physics
     timestep: float = bounded(1e-3, gt=0, le=2e-3)
     """Physics step [s] (<= 2 ms for the 1 kHz torque loop)."""

@@ -31,6 +31,8 @@ class FruitMotion(Protocol):
 @dataclass(frozen=True)
 class MotionConfig:
     kind: MotionKind = "circle"
+    """How the target apple's twig moves: ``circle`` (the paper's first experiment), ``rectangle`` (the base driving
+    along the wall, the second) or ``static``."""
     radius: float = bounded(0.05, ge=0, le=0.5)
     """Circle radius [m]."""
     frequency: float = bounded(0.2, ge=0, le=10)
