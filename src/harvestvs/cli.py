@@ -10,6 +10,7 @@ harvestvs dataset    --split train|test --scenes N --seed S --out DIR
 harvestvs eval-detector --detector classical|yolo --scenes N --seed S --out DIR
 harvestvs train-detector --data DIR --out DIR [--epochs N --imgsz S]   (needs the train extra)
 harvestvs config     [CONFIG] [--set key=value ...] [--harvest] [--dump] [--grep TEXT]
+harvestvs report     [MANIFEST] [--run] [--only NAME]
 """
 
 from __future__ import annotations
@@ -236,6 +237,25 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    """The docs' measured tables from run directories (``--run``: run the studies that have not finished first)."""
+    from harvestvs.experiments import report
+
+    m = report.load_manifest(args.manifest)
+    if args.only is not None and args.only not in {s.name for s in m.studies}:
+        raise ValueError(f"{args.manifest}: no study named {args.only!r} ({', '.join(s.name for s in m.studies)})")
+    if args.run:
+        failed = report.run_missing(m, main, args.only)
+        if failed:
+            print(f"harvestvs report: studies that did not finish: {', '.join(failed)}", file=sys.stderr)
+    page, n = report.write_page(m)
+    print(
+        f"wrote {page} ({n} of {len(m.studies)} studies measured)"
+        + (f" and the headline of {m.readme}" if m.readme else "")
+    )
+    return 0 if n == len(m.studies) or not args.run else EXIT_FAILED_RUNS
+
+
 def cmd_harvest(args: argparse.Namespace) -> int:
     """A harvest episode with both arms: DIR/config first, then series, tables, figures, metrics.json last."""
     from tqdm import tqdm
@@ -361,7 +381,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     base, where = _base_dict(args.config)
     base, rep, _ = _split_tables(base, where)
-    sets = list(args.set or [])
+    rep_sets = [s.removeprefix("reproduce.") for s in args.set or [] if s.startswith("reproduce.")]
+    sets = [s for s in args.set or [] if not s.startswith("reproduce.")]
+    rep = apply_overrides(rep, rep_sets, where)
     if args.duration is not None:
         sets.append(f"duration={args.duration!r}")
     run = from_dict(RunConfig, apply_overrides(base, sets, where), where)
@@ -547,7 +569,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=_number(float, 0.01, 3600), default=None, help="simulated seconds per run (default 20)"
     )
     rp.add_argument("--workers", type=_number(int, 0, 1024), default=None, help="processes (default 0: every core)")
-    rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a run-template key")
+    rp.add_argument(
+        "--set", action="append", metavar="KEY=VALUE",
+        help="override a run-template key, or a reproduce.* key (reproduce.controllers=[\"hybrid\"])",
+    )  # fmt: skip
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_reproduce)
 
@@ -604,13 +629,19 @@ def build_parser() -> argparse.ArgumentParser:
     cf.add_argument("--grep", default=None, metavar="TEXT", help="only the keys containing TEXT")
     cf.set_defaults(func=cmd_config)
 
+    rpt = sub.add_parser("report", help="regenerate the docs' measured tables from run directories")
+    rpt.add_argument("manifest", nargs="?", default="docs/results.toml", help="the studies (default docs/results.toml)")
+    rpt.add_argument("--run", action="store_true", help="run (or resume) the studies that have not finished first")
+    rpt.add_argument("--only", default=None, metavar="NAME", help="with --run: only this study")
+    rpt.set_defaults(func=cmd_report)
+
     v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
     run_flags(v)
     v.set_defaults(func=cmd_view)
     return p
 
 
-_COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "drive"})
+_COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "report"})
 """Commands that run the compiled control kernels (the first run after an install compiles them: said in one line)."""
 
 

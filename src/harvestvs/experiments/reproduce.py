@@ -8,6 +8,7 @@ DIR/summary.json, DIR/summary.md           one row per (motion, controller)
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from harvestvs.experiments.batch import ERROR_FILE, BatchFailed, BatchInterrupte
 from harvestvs.experiments.closed_loop import ControllerName, RunConfig
 from harvestvs.experiments.plots import comparison_figures
 from harvestvs.experiments.results import SUMMARY, aggregate, summary_columns
-from harvestvs.experiments.rundir import load_series, locked, write_json
+from harvestvs.experiments.rundir import load_series, locked, provenance, write_json
 from harvestvs.io import atomic_write_bytes
 from harvestvs.sim.motions import MotionKind
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -94,12 +95,19 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_summary(
-    cfg: ReproduceConfig, out: Path, results: dict[str, dict[str, Any]], failures: dict[str, str] | None = None
+    cfg: ReproduceConfig,
+    out: Path,
+    results: dict[str, dict[str, Any]],
+    failures: dict[str, str] | None = None,
+    wall_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """``summary.json`` and ``summary.md`` of what finished (partial when runs are missing; ``failures``, the reason
-    of each run that raised by name, listed in ``summary.md``)."""
+    of each run that raised by name, listed in ``summary.md``), and ``provenance.json`` (commit, date, machine, and
+    ``wall_s`` [s], this invocation's wall time)."""
     rows = summarize(cfg, results)
     write_json(out / "summary.json", rows)
+    stamp = provenance() | {"runs_finished": len(results), "runs_planned": len(cfg.jobs()), "wall_time_s": wall_s}
+    write_json(out / "provenance.json", stamp)
     done, planned = sum(r["seeds"] for r in rows), sum(r["seeds_planned"] for r in rows)
     note = (
         "" if done == planned else f"\nPartial: {done} of {planned} runs finished; rerun the same command to resume.\n"
@@ -123,6 +131,7 @@ def reproduce(
     failed, figures and summary of the others are written before :class:`BatchFailed` propagates.
     """
     out = Path(out)
+    t0 = time.perf_counter()
     with locked(out):
         failed: BatchFailed | None = None
         try:
@@ -130,7 +139,7 @@ def reproduce(
                 cfg.jobs(), out / "runs", workers=cfg.workers or None, on_done=on_done, on_failed=on_failed
             )
         except BatchInterrupted as stop:
-            write_summary(cfg, out, stop.results)
+            write_summary(cfg, out, stop.results, wall_s=time.perf_counter() - t0)
             raise
         except BatchFailed as err:
             results, failed = err.results, err
@@ -140,7 +149,7 @@ def reproduce(
             if all(n in results for n in names):  # both controllers asked for and finished
                 prop, ref = (load_series(out / "runs" / n) for n in names)
                 comparison_figures(prop, ref, motion, out / "figures")
-        rows = write_summary(cfg, out, results, failed.failures if failed else None)
+        rows = write_summary(cfg, out, results, failed.failures if failed else None, time.perf_counter() - t0)
         if failed is not None:
             raise failed
         return rows

@@ -77,6 +77,40 @@ def git_revision() -> str | None:
         return None
 
 
+def provenance() -> dict[str, Any]:
+    """Where and when a result was made: the package version, the source revision (None outside a checkout), the UTC
+    date, and the machine (CPU, cores, Python, numpy and MuJoCo versions)."""
+    import datetime
+    import os
+    import platform
+
+    import numpy as np
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import mujoco
+
+        mj = mujoco.__version__
+    except ImportError:  # pragma: no cover - a base dependency
+        mj = None
+    return {
+        "harvestvs_version": harvestvs.__version__,
+        "git_revision": git_revision(),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "mujoco": mj,
+    }
+
+
 def write_json(path: Path, payload: Any) -> None:
     atomic_write_bytes(path, (json.dumps(_jsonable(payload), indent=2, allow_nan=False) + "\n").encode())
 
