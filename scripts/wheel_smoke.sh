@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The plain install, as a newcomer gets it: build the wheel, install it with no extras into a fresh venv,
-# and run every command a user starts with from there (a run-time dependency missing from pyproject.toml
-# fails here). Used by .ci/run; takes about 2 minutes on 2 cores, most of it compiling the kernels once.
+# The plain install, as a newcomer gets it: build the wheel, install it with no extras into a fresh venv, and run a
+# short closed loop from there (a run-time dependency missing from pyproject.toml fails here). `--all` also runs
+# reproduce, harvest and eval-detector. Used by scripts/test.sh (and so .ci/run); about 1.5 min on one core, most of
+# it compiling the kernels once for the new install.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -10,17 +11,21 @@ trap 'rm -rf "$tmp"' EXIT
 "$PY" -m pip wheel -q --no-deps -w "$tmp/dist" . >/dev/null
 "$PY" -m venv "$tmp/venv"
 "$tmp/venv/bin/python" -m pip install -q "$tmp"/dist/harvestvs-*.whl 2>&1 | grep -v "^WARNING: Location" || true
-"$tmp/venv/bin/python" -c "import harvestvs" # the wheel installed
 cd "$tmp"
 export NUMBA_CACHE_DIR="$tmp/numba"
 hv="$tmp/venv/bin/harvestvs"
+"$hv" config --dump >/dev/null
 "$hv" run --duration 1 --set steady_from=0.5 --out run --quiet >/dev/null
 "$hv" run --duration 1 --set steady_from=0.5 --set 'sensor.preset="realsense_d435"' --out run_rs --quiet >/dev/null
 test -f run/metrics.json && test -f run_rs/metrics.json
-"$hv" reproduce --seeds 1 --duration 1 --set steady_from=0.5 --out rep --quiet >/dev/null
-test -f rep/summary.json
-"$hv" harvest --set stops=1 --set max_duration=4 --out hv --quiet >/dev/null
-test -f hv/metrics.json
-"$hv" eval-detector --detector yolo --scenes 1 --out ev --quiet >/dev/null
-test -f ev/metrics.json
-echo "wheel smoke: run, reproduce, harvest and eval-detector ran from a plain install of the wheel"
+done="config and run"
+if [ "${1:-}" = "--all" ]; then
+  "$hv" reproduce --seeds 1 --duration 1 --set steady_from=0.5 --out rep --quiet >/dev/null
+  test -f rep/summary.json
+  "$hv" harvest --set stops=1 --set max_duration=4 --out hv --quiet >/dev/null
+  test -f hv/metrics.json
+  "$hv" eval-detector --detector yolo --scenes 1 --out ev --quiet >/dev/null
+  test -f ev/metrics.json
+  done="config, run, reproduce, harvest and eval-detector"
+fi
+echo "wheel smoke: $done ran from a plain install of the wheel (no extras)"

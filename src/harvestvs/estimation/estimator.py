@@ -89,7 +89,7 @@ class EstimatorConfig:
     rigid apple, and their stereo depth noise is independent (:mod:`~harvestvs.estimation.fruit_filter`). With
     ``imm`` it is the calm model's rate; the harmonic models' rates are shrunk toward it by how far they stand out of
     their noise, and the swinging model keeps each point's (a swinging apple turns). With the
-    RealSense preset it takes the hybrid's error from 3.2 to 2.4 px (circle) and keeps every 15 Hz run (README,
+    RealSense preset it takes the hybrid's error from 3.2 to 2.4 px (circle) and keeps every 15 Hz run (docs/measurements-2026-12.md,
     "Robustness")."""
     complete_markers: bool = False
     """Fill a marker one camera lost but the other saw, through the estimated calibration

@@ -68,11 +68,20 @@ def _jsonable(x: Any) -> Any:
 
 
 def git_revision() -> str | None:
-    """The source checkout's revision, if the package runs from one."""
+    """The source checkout's revision, if the package runs from one (``+dirty`` when tracked files under ``src/``
+    differ from it)."""
     try:
         root = Path(harvestvs.__file__).resolve().parents[2]
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or None if out.returncode == 0 else None
+        rev = out.stdout.strip() or None if out.returncode == 0 else None
+        if rev is not None:
+            st = subprocess.run(
+                ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "src"],
+                capture_output=True, text=True, timeout=5,
+            )  # fmt: skip
+            if st.returncode == 0 and st.stdout.strip():
+                rev += "+dirty"
+        return rev
     except (OSError, subprocess.SubprocessError):
         return None
 
