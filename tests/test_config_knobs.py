@@ -1,19 +1,29 @@
-"""Every config leaf reaches what it configures: change it, and config.json and the run change.
+"""Every config leaf reaches what it configures: change it, and config.json and what it configures change.
 
-The leaves are walked from the dataclasses (``config_leaves.leaves``), so a knob added later is
-listed here automatically and this test fails until someone says what it changes.
+Most leaves are checked on the built objects (``build``: the orchard's compiled model, the controller's gains,
+boxes and identification, the estimator's filter, the sensor, the motion, the desired image): the state the run is
+made of, with the config values themselves left out, must change. The few read only while the run goes (the
+motion's speed, the estimator's coast and settle times, the duration, ...) are checked by a short simulation.
+The leaves are walked from the dataclasses (``config_leaves.leaves``), so a knob added later is listed here
+automatically and this test fails until someone says what it changes.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import inspect
 import json
+import typing
 from functools import cache
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 
 from config_leaves import leaves
+from harvestvs.camera import Intrinsics
 from harvestvs.estimation.frames import Frame
 from harvestvs.experiments.closed_loop import RunConfig, RunResult, build, run_closed_loop
 from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
@@ -37,124 +47,125 @@ LEFT_SCENE = {"scene.target_apple_pos": [-0.35, -0.06, 1.25], "scene.fixed_cam_t
 Q0 = [2.54, -2.6, 1.85, 0.75, -0.6, 3.14]  # near the right arm's default aim (must see the apple)
 
 # leaf -> (overrides that change it, overrides shared with the baseline it is compared to, what must change)
-# what: "series" (the simulated time series), "metrics", "orchard" (the compiled model), "breaker" (detachment)
+# what: "built" (the built objects' state), "series" (the simulated time series), "metrics", "orchard" (the compiled
+# model), "breaker" (detachment), "cup", "estimator" (a partial frame's validity)
 CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
-    "controller": ({"controller": "paper"}, {}, "series"),
-    "seed": ({"seed": 1}, {}, "series"),
+    "controller": ({"controller": "paper"}, {}, "built"),
+    "seed": ({"seed": 1}, {}, "built"),
     "duration": ({"duration": 0.25}, {}, "series"),
-    "trajectory": ({"trajectory": "static"}, {}, "series"),
-    "spiral.radius_px": ({"spiral.radius_px": 20.0}, {}, "series"),
-    "spiral.period_s": ({"spiral.period_s": 2.0}, {}, "series"),
-    "spiral.depth_start_mm": ({"spiral.depth_start_mm": 560.0}, {}, "series"),
-    "spiral.depth_end_mm": ({"spiral.depth_end_mm": 350.0}, {}, "series"),
-    "spiral.approach_s": ({"spiral.approach_s": 0.5}, {}, "series"),
-    "spiral.start_offset_px": ({"spiral.start_offset_px": 20.0}, {}, "series"),
-    "spiral.blend_s": ({"spiral.blend_s": 0.2}, {}, "series"),
-    "motion.kind": ({"motion.kind": "rectangle"}, {}, "series"),
+    "trajectory": ({"trajectory": "static"}, {}, "built"),
+    "spiral.radius_px": ({"spiral.radius_px": 20.0}, {}, "built"),
+    "spiral.period_s": ({"spiral.period_s": 2.0}, {}, "built"),
+    "spiral.depth_start_mm": ({"spiral.depth_start_mm": 560.0}, {}, "built"),
+    "spiral.depth_end_mm": ({"spiral.depth_end_mm": 350.0}, {}, "built"),
+    "spiral.approach_s": ({"spiral.approach_s": 0.5}, {}, "built"),
+    "spiral.start_offset_px": ({"spiral.start_offset_px": 20.0}, {}, "built"),
+    "spiral.blend_s": ({"spiral.blend_s": 0.2}, {}, "built"),
+    "motion.kind": ({"motion.kind": "rectangle"}, {}, "built"),
     "motion.radius": ({"motion.radius": 0.08}, {}, "series"),
     "motion.frequency": ({"motion.frequency": 0.5}, {}, "series"),
-    "motion.width": ({"motion.width": 0.04}, RECT | {"motion.speed": 0.3}, "series"),
-    "motion.height": ({"motion.height": 0.04}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "series"),
+    "motion.width": ({"motion.width": 0.04}, RECT | {"motion.speed": 0.3}, "built"),
+    "motion.height": ({"motion.height": 0.04}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "built"),
     "motion.speed": ({"motion.speed": 0.2}, RECT, "series"),
-    "motion.corner": ({"motion.corner": 0.0}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "series"),
+    "motion.corner": ({"motion.corner": 0.0}, RECT | {"motion.width": 0.04, "motion.speed": 0.3}, "built"),
     "motion.ramp": ({"motion.ramp": 0.2}, {}, "series"),
-    "sensor.rate_hz": ({"sensor.rate_hz": 60.0}, {}, "series"),
-    "sensor.latency_frames": ({"sensor.latency_frames": 1}, {}, "series"),
-    "sensor.pixel_noise": ({"sensor.pixel_noise": 0.5}, {}, "series"),
-    "sensor.depth_noise": ({"sensor.depth_noise": 1.0}, {}, "series"),
-    "sensor.dropout": ({"sensor.dropout": 0.5}, {}, "series"),
-    "sensor.preset": ({"sensor.preset": "realsense_d435"}, {}, "series"),
-    "sensor.dropout_burst": ({"sensor.dropout_burst": 4.0}, {"sensor.dropout": 0.3}, "series"),
-    "sensor.jitter_s": ({"sensor.jitter_s": 0.005}, {}, "series"),
-    "sensor.depth_holes": ({"sensor.depth_holes": 0.3}, {}, "series"),
-    "sensor.source": ({"sensor.source": "rendered"}, {}, "series"),
-    "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "series"),
-    "sensor.detector": ({"sensor.detector": "yolo"}, {"sensor.source": "rendered"}, "series"),
-    "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "series"),
+    "sensor.rate_hz": ({"sensor.rate_hz": 60.0}, {}, "built"),
+    "sensor.latency_frames": ({"sensor.latency_frames": 1}, {}, "built"),
+    "sensor.pixel_noise": ({"sensor.pixel_noise": 0.5}, {}, "built"),
+    "sensor.depth_noise": ({"sensor.depth_noise": 1.0}, {}, "built"),
+    "sensor.dropout": ({"sensor.dropout": 0.5}, {}, "built"),
+    "sensor.preset": ({"sensor.preset": "realsense_d435"}, {}, "built"),
+    "sensor.dropout_burst": ({"sensor.dropout_burst": 4.0}, {"sensor.dropout": 0.3}, "built"),
+    "sensor.jitter_s": ({"sensor.jitter_s": 0.005}, {}, "built"),
+    "sensor.depth_holes": ({"sensor.depth_holes": 0.3}, {}, "built"),
+    "sensor.source": ({"sensor.source": "rendered"}, {}, "built"),
+    "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "built"),
+    "sensor.detector": ({"sensor.detector": "yolo"}, {"sensor.source": "rendered"}, "built"),
+    "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "built"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
-    "estimator.fruit_model": ({"estimator.fruit_model": "cv"}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.fruit_model": ({"estimator.fruit_model": "cv"}, {"sensor.pixel_noise": 0.5}, "built"),
     "estimator.swing_accel": (
         {"estimator.swing_accel": 5.0},
         {"sensor.pixel_noise": 0.5},
         "series",
     ),
-    "estimator.swing_hz": ({"estimator.swing_hz": 0.0}, {"sensor.pixel_noise": 0.5}, "series"),
-    "estimator.swing_bank_hz": ({"estimator.swing_bank_hz": []}, {"sensor.pixel_noise": 0.5}, "series"),
-    "estimator.swing_bank_noise": ({"estimator.swing_bank_noise": 5.0}, {"sensor.pixel_noise": 0.5}, "series"),
+    "estimator.swing_hz": ({"estimator.swing_hz": 0.0}, {"sensor.pixel_noise": 0.5}, "built"),
+    "estimator.swing_bank_hz": ({"estimator.swing_bank_hz": []}, {"sensor.pixel_noise": 0.5}, "built"),
+    "estimator.swing_bank_noise": ({"estimator.swing_bank_noise": 5.0}, {"sensor.pixel_noise": 0.5}, "built"),
     "estimator.settle_s": ({"estimator.settle_s": 0.2}, {"gains.deadzone_px": 0.0}, "series"),
     "estimator.complete_markers": ({"estimator.complete_markers": True}, {}, "estimator"),
-    "estimator.common_velocity": ({"estimator.common_velocity": False}, {"sensor.depth_noise": 4.0}, "series"),
+    "estimator.common_velocity": ({"estimator.common_velocity": False}, {"sensor.depth_noise": 4.0}, "built"),
     "sensor.margin_px": ({"sensor.margin_px": 200.0}, {}, "series"),
-    "gains.lam": ({"gains.lam": 5.0}, {}, "series"),
-    "gains.K1": ({"gains.K1": 4e-4}, {}, "series"),
-    "gains.K2": ({"gains.K2": [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]}, {}, "series"),
-    "gains.dt": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
-    "gains.pinv_damping": ({"gains.pinv_damping": 0.3}, {}, "series"),
-    "gains.ddq_r_tau": ({"gains.ddq_r_tau": 0.05}, {}, "series"),
-    "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "series"),
-    "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "series"),
-    "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "series"),  # above these runs' errors: no image steps
-    "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.identify": ({"gains.identify": False}, {}, "series"),
-    "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "series"),
-    "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.mapping.gamma": ({"gains.mapping.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.mapping.box": ({"gains.mapping.box": 0.0}, {"gains.deadzone_px": 0.0}, "series"),
-    "gains.dynamic.gamma": ({"gains.dynamic.gamma": 5.0}, {}, "series"),
-    "gains.dynamic.box": ({"gains.dynamic.box": 0.0}, {}, "series"),
-    "gains.adapt": ({"gains.adapt": False}, {}, "series"),
-    "uncertainty.intrinsics": ({"uncertainty.intrinsics": 0.1}, {}, "series"),
-    "uncertainty.rotation_deg": ({"uncertainty.rotation_deg": 4.0}, {}, "series"),
-    "uncertainty.translation_m": ({"uncertainty.translation_m": 0.01}, {}, "series"),
-    "uncertainty.inertial": ({"uncertainty.inertial": 0.2}, {}, "series"),
-    "scene.seed": ({"scene.seed": 5}, {}, "series"),
+    "gains.lam": ({"gains.lam": 5.0}, {}, "built"),
+    "gains.K1": ({"gains.K1": 4e-4}, {}, "built"),
+    "gains.K2": ({"gains.K2": [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]}, {}, "built"),
+    "gains.dt": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "built"),
+    "gains.pinv_damping": ({"gains.pinv_damping": 0.3}, {}, "built"),
+    "gains.ddq_r_tau": ({"gains.ddq_r_tau": 0.05}, {}, "built"),
+    "gains.speed_limit": ({"gains.speed_limit": [0.01] * 6}, {}, "built"),
+    "gains.torque_limit": ({"gains.torque_limit": [5.0] * 6}, {}, "built"),
+    "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "built"),  # above these runs' errors: no image steps
+    "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.identify": ({"gains.identify": False}, {}, "built"),
+    "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "built"),
+    "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.mapping.gamma": ({"gains.mapping.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.mapping.box": ({"gains.mapping.box": 0.0}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.dynamic.gamma": ({"gains.dynamic.gamma": 5.0}, {}, "built"),
+    "gains.dynamic.box": ({"gains.dynamic.box": 0.0}, {}, "built"),
+    "gains.adapt": ({"gains.adapt": False}, {}, "built"),
+    "uncertainty.intrinsics": ({"uncertainty.intrinsics": 0.1}, {}, "built"),
+    "uncertainty.rotation_deg": ({"uncertainty.rotation_deg": 4.0}, {}, "built"),
+    "uncertainty.translation_m": ({"uncertainty.translation_m": 0.01}, {}, "built"),
+    "uncertainty.inertial": ({"uncertainty.inertial": 0.2}, {}, "built"),
+    "scene.seed": ({"scene.seed": 5}, {}, "built"),
     "scene.n_trees": ({"scene.n_trees": 2}, {}, "orchard"),
     "scene.tree_spacing": ({"scene.tree_spacing": 1.1}, {}, "orchard"),
     "scene.tree_height": ({"scene.tree_height": 2.8}, {}, "orchard"),
     "scene.wire_heights": ({"scene.wire_heights": [0.7, 1.1]}, {}, "orchard"),
     "scene.branches_per_tree": ({"scene.branches_per_tree": 3}, {}, "orchard"),
     "scene.apples_per_tree": ({"scene.apples_per_tree": 3}, {}, "orchard"),
-    "scene.apple_radius": ({"scene.apple_radius": 0.045}, {}, "series"),
-    "scene.apple_radius_std": ({"scene.apple_radius_std": 0.0}, {}, "series"),
-    "scene.apple_mass_per_volume": ({"scene.apple_mass_per_volume": 900.0}, {}, "series"),
-    "scene.target_apple_pos": ({"scene.target_apple_pos": [0.36, -0.06, 1.25]}, {}, "series"),
+    "scene.apple_radius": ({"scene.apple_radius": 0.045}, {}, "built"),
+    "scene.apple_radius_std": ({"scene.apple_radius_std": 0.0}, {}, "built"),
+    "scene.apple_mass_per_volume": ({"scene.apple_mass_per_volume": 900.0}, {}, "built"),
+    "scene.target_apple_pos": ({"scene.target_apple_pos": [0.36, -0.06, 1.25]}, {}, "built"),
     "scene.target_clearance": ({"scene.target_clearance": 0.25}, {}, "orchard"),
-    "scene.stem_length": ({"scene.stem_length": 0.05}, {}, "series"),
-    "scene.stem_stiffness": ({"scene.stem_stiffness": 0.05}, {}, "series"),
-    "scene.stem_damping": ({"scene.stem_damping": 0.01}, {}, "series"),
+    "scene.stem_length": ({"scene.stem_length": 0.05}, {}, "built"),
+    "scene.stem_stiffness": ({"scene.stem_stiffness": 0.05}, {}, "built"),
+    "scene.stem_damping": ({"scene.stem_damping": 0.01}, {}, "built"),
     "scene.detach_force": ({"scene.detach_force": 5.0}, {}, "breaker"),
-    "scene.base_xy": ({"scene.base_xy": [0.02, -1.0]}, {}, "series"),
-    "scene.base_yaw": ({"scene.base_yaw": 0.03}, {}, "series"),
-    "scene.arm_mount_height": ({"scene.arm_mount_height": 0.72}, {}, "series"),
-    "scene.arm_spacing": ({"scene.arm_spacing": 0.75}, {}, "series"),
-    "scene.arm_q0": ({"scene.arm_q0": Q0}, {}, "series"),
-    "scene.approach_distance": ({"scene.approach_distance": 0.5}, {}, "series"),
-    "scene.eih_intrinsics.fu": ({"scene.eih_intrinsics.fu": 600.0}, {}, "series"),
-    "scene.eih_intrinsics.fv": ({"scene.eih_intrinsics.fv": 600.0}, {}, "series"),
-    "scene.eih_intrinsics.u0": ({"scene.eih_intrinsics.u0": 330.0}, {}, "series"),
-    "scene.eih_intrinsics.v0": ({"scene.eih_intrinsics.v0": 250.0}, {}, "series"),
+    "scene.base_xy": ({"scene.base_xy": [0.02, -1.0]}, {}, "built"),
+    "scene.base_yaw": ({"scene.base_yaw": 0.03}, {}, "built"),
+    "scene.arm_mount_height": ({"scene.arm_mount_height": 0.72}, {}, "built"),
+    "scene.arm_spacing": ({"scene.arm_spacing": 0.75}, {}, "built"),
+    "scene.arm_q0": ({"scene.arm_q0": Q0}, {}, "built"),
+    "scene.approach_distance": ({"scene.approach_distance": 0.5}, {}, "built"),
+    "scene.eih_intrinsics.fu": ({"scene.eih_intrinsics.fu": 600.0}, {}, "built"),
+    "scene.eih_intrinsics.fv": ({"scene.eih_intrinsics.fv": 600.0}, {}, "built"),
+    "scene.eih_intrinsics.u0": ({"scene.eih_intrinsics.u0": 330.0}, {}, "built"),
+    "scene.eih_intrinsics.v0": ({"scene.eih_intrinsics.v0": 250.0}, {}, "built"),
     "scene.eih_intrinsics.width": ({"scene.eih_intrinsics.width": 800}, {}, "orchard"),
     "scene.eih_intrinsics.height": ({"scene.eih_intrinsics.height": 600}, {}, "orchard"),
-    "scene.fixed_intrinsics.fu": ({"scene.fixed_intrinsics.fu": 600.0}, {}, "series"),
-    "scene.fixed_intrinsics.fv": ({"scene.fixed_intrinsics.fv": 600.0}, {}, "series"),
-    "scene.fixed_intrinsics.u0": ({"scene.fixed_intrinsics.u0": 330.0}, {}, "series"),
-    "scene.fixed_intrinsics.v0": ({"scene.fixed_intrinsics.v0": 250.0}, {}, "series"),
+    "scene.fixed_intrinsics.fu": ({"scene.fixed_intrinsics.fu": 600.0}, {}, "built"),
+    "scene.fixed_intrinsics.fv": ({"scene.fixed_intrinsics.fv": 600.0}, {}, "built"),
+    "scene.fixed_intrinsics.u0": ({"scene.fixed_intrinsics.u0": 330.0}, {}, "built"),
+    "scene.fixed_intrinsics.v0": ({"scene.fixed_intrinsics.v0": 250.0}, {}, "built"),
     "scene.fixed_intrinsics.width": ({"scene.fixed_intrinsics.width": 800}, {}, "orchard"),
     "scene.fixed_intrinsics.height": ({"scene.fixed_intrinsics.height": 600}, {}, "orchard"),
-    "scene.eih_offset": ({"scene.eih_offset": [0.0, -0.06, 0.025]}, {}, "series"),
-    "scene.fixed_cam_height": ({"scene.fixed_cam_height": 1.6}, {}, "series"),
-    "scene.fixed_cam_offset_y": ({"scene.fixed_cam_offset_y": 0.35}, {}, "series"),
-    "scene.fixed_cam_target": ({"scene.fixed_cam_target": [0.25, 0.0, 1.1]}, {}, "series"),
+    "scene.eih_offset": ({"scene.eih_offset": [0.0, -0.06, 0.025]}, {}, "built"),
+    "scene.fixed_cam_height": ({"scene.fixed_cam_height": 1.6}, {}, "built"),
+    "scene.fixed_cam_offset_y": ({"scene.fixed_cam_offset_y": 0.35}, {}, "built"),
+    "scene.fixed_cam_target": ({"scene.fixed_cam_target": [0.25, 0.0, 1.1]}, {}, "built"),
     "scene.overview_resolution": ({"scene.overview_resolution": [640, 480]}, {}, "orchard"),
-    "scene.timestep": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "series"),
+    "scene.timestep": ({"gains.dt": 5e-4, "scene.timestep": 5e-4}, {}, "built"),
     "scene.sleep": ({"scene.sleep": False}, {}, "orchard"),
     "scene.branch_heights": ({"scene.branch_heights": [0.8, 1.5]}, {}, "orchard"),
     "scene.end_effector": ({"scene.end_effector": "suction_cup"}, {}, "orchard"),
     "scene.bin": ({"scene.bin": True}, {}, "orchard"),
     "scene.suction_force": ({"scene.suction_force": 30.0}, {"scene.end_effector": "suction_cup"}, "cup"),
-    "scene.eih_pitch_deg": ({"scene.eih_pitch_deg": 3.0}, {}, "series"),
-    "scene.target_arm": ({"scene.target_arm": 0}, LEFT_SCENE, "series"),
+    "scene.eih_pitch_deg": ({"scene.eih_pitch_deg": 3.0}, {}, "built"),
+    "scene.target_arm": ({"scene.target_arm": 0}, LEFT_SCENE, "built"),
     "log_every": ({"log_every": 5}, {}, "series"),
     "steady_from": ({"steady_from": 0.2}, {}, "metrics"),
     "converge_px": ({"converge_px": 0.01}, {}, "metrics"),
@@ -179,6 +190,71 @@ def run(overrides: dict[str, Any]) -> RunResult:
     return _run(json.dumps(overrides, sort_keys=True))
 
 
+def _config_types(cls: type = RunConfig, found: set[type] | None = None) -> set[type]:
+    """The config dataclasses a run is made from (left out of the built state: a value, not what was built of it);
+    ``Intrinsics`` stays in, the true cameras' geometry is part of what is built."""
+    found = set() if found is None else found
+    found.add(cls)
+    for f in dataclasses.fields(cls):
+        tp = typing.get_type_hints(cls)[f.name]
+        for t in (tp, *typing.get_args(tp)):
+            if dataclasses.is_dataclass(t) and isinstance(t, type) and t is not Intrinsics and t not in found:
+                _config_types(t, found)
+    return found
+
+
+CONFIG_TYPES = tuple(_config_types())
+
+
+def _state(obj: Any, path: str, out: dict[str, str], seen: set[int], depth: int = 0) -> None:
+    """Digests of every array and scalar reachable from ``obj`` through harvestvs objects (configs left out)."""
+    if depth > 7:
+        return
+    if isinstance(obj, np.ndarray):
+        out[path] = hashlib.sha1(np.ascontiguousarray(obj).tobytes()).hexdigest() + str(obj.shape)
+        return
+    if isinstance(obj, (bool, int, float, str, type(None), np.generic)):
+        out[path] = repr(obj)
+        return
+    if id(obj) in seen or isinstance(obj, CONFIG_TYPES):
+        return
+    seen.add(id(obj))
+    if isinstance(obj, np.random.Generator):
+        out[path] = repr(obj.bit_generator.state)
+    elif isinstance(obj, mujoco.MjModel):
+        buf = np.empty(mujoco.mj_sizeModel(obj), dtype=np.uint8)
+        mujoco.mj_saveModel(obj, None, buf)
+        out[path] = hashlib.sha1(buf.tobytes()).hexdigest()
+    elif isinstance(obj, mujoco.MjData):
+        for f in ("qpos", "qvel", "ctrl", "xpos", "xquat"):
+            _state(getattr(obj, f), f"{path}.{f}", out, seen, depth + 1)
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj[:64]):
+            _state(v, f"{path}[{i}]", out, seen, depth + 1)
+    elif isinstance(obj, dict):
+        for k in sorted(obj, key=str)[:64]:
+            _state(obj[k], f"{path}[{k!r}]", out, seen, depth + 1)
+    elif type(obj).__module__.startswith("harvestvs"):
+        for k, v in sorted(vars(obj).items()) if hasattr(obj, "__dict__") else ():
+            if not inspect.isroutine(v):
+                _state(v, f"{path}.{k}", out, seen, depth + 1)
+
+
+@cache
+def _built_state(key: str) -> dict[str, str]:
+    rig = build(_config(json.loads(key)))
+    try:
+        out: dict[str, str] = {}
+        _state(rig, "rig", out, set())
+        return out
+    finally:
+        rig.sensor.close()
+
+
+def built_state(overrides: dict[str, Any]) -> dict[str, str]:
+    return _built_state(json.dumps(overrides, sort_keys=True))
+
+
 def _differs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
     return a.keys() != b.keys() or any(not np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
@@ -201,7 +277,10 @@ def test_changing_a_leaf_changes_config_json_and_the_run(key, tmp_path):
     for part in key.split("."):
         node_a, node_b = node_a[part], node_b[part]
     assert node_a != node_b, f"config.json does not record {key}"
-    if what == "series":
+    if what == "built":
+        a, b = built_state(shared), built_state(shared | change)
+        assert any(a.get(k) != b.get(k) for k in set(a) | set(b)), f"{key} does not change the built objects"
+    elif what == "series":
         assert _differs(run(shared).series, run(shared | change).series), f"{key} does not change the run"
     elif what == "metrics":
         assert run(shared).metrics != run(shared | change).metrics

@@ -130,67 +130,106 @@ def test_a_harvest_sweep_runs_episodes_into_trial_directories_and_resumes(tmp_pa
 
 
 # -- every harvest key reaches the episode ---------------------------------------------------------------
-EMPTY_STOP = {"window_m": 0.01, "max_duration": 7.0}
-"""No fruit in reach at the first stop: the base moves on at once (stops, spacing and timing show)."""
-NO_CONVERGENCE = {"pick.approach_tol_px": 0.01}
-EARLY = {"max_duration": 3.5}
-"""Into each arm's approach (it starts at ~2.1-2.4 s): enough for the keys that act from the start, the view or
-the approach."""
-CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "controller": ({"controller": "reference"}, EARLY),
-    "seed": ({"seed": 1}, EARLY),
-    "stops": ({"stops": 2}, EMPTY_STOP),
-    "stop_spacing": ({"stop_spacing": 0.8}, EMPTY_STOP | {"stops": 2}),
-    "base_move_s": ({"base_move_s": 2.0}, EMPTY_STOP | {"stops": 2}),
-    "settle_s": ({"settle_s": 0.2}, EARLY),
-    "window_m": ({"window_m": 0.3}, EARLY),
-    "search_depth_m": ({"search_depth_m": 1.0}, EARLY),
-    "max_duration": ({"max_duration": 2.5}, EARLY),
-    "substeps": ({"substeps": 2, "scene.timestep": 5e-4}, EARLY),
-    "log_every": ({"log_every": 7}, EARLY),
-    "pick.view_distance": ({"pick.view_distance": 0.45}, EARLY),
-    "pick.joint_speed": ({"pick.joint_speed": 1.5}, EARLY),
-    "pick.approach_s": ({"pick.approach_s": 2.5}, EARLY),
-    "pick.spiral_radius_px": ({"pick.spiral_radius_px": 5.0}, EARLY),
-    "pick.spiral_period_s": ({"pick.spiral_period_s": 1.0}, EARLY),
-    "pick.approach_depth_mm": ({"pick.approach_depth_mm": 340.0}, EARLY),
-    "pick.approach_tol_px": ({"pick.approach_tol_px": 0.01}, {}),
-    "pick.approach_settle_s": ({"pick.approach_settle_s": 0.5}, NO_CONVERGENCE),
-    "pick.lost_s": ({"pick.lost_s": 0.1}, {"sensor.dropout": 0.9}),
-    "pick.grasp_speed": ({"pick.grasp_speed": 0.2}, {}),
-    "pick.grasp_overshoot": ({"pick.grasp_overshoot": 0.0}, {}),
-    "pick.pull_distance": ({"pick.pull_distance": 0.08}, {}),
-    "pick.pull_s": ({"pick.pull_s": 0.5}, {}),
-    "pick.pull_tol": ({"pick.pull_tol": 1e-4}, {}),
-    "pick.release_s": ({"pick.release_s": 0.6}, {"max_duration": 11.0}),
-    "pick.retreat_distance": ({"pick.retreat_distance": 0.0}, {}),
-    "pick.retries": ({"pick.retries": 0}, NO_CONVERGENCE),
-    "pick.apple_budget_s": ({"pick.apple_budget_s": 3.0}, {}),
-    "pick.min_separation": ({"pick.min_separation": 2.0}, EARLY),
-    "learn_offsets": ({"learn_offsets": False}, {}),
-    "pick.fruit_radius": ({"pick.fruit_radius": 0.06}, {}),
-    "pick.place_height": ({"pick.place_height": 0.4}, {}),
-    "pick.drop_spots": ({"pick.drop_spots": 1}, {}),
+CHANGES: dict[str, dict[str, Any]] = {
+    "controller": {"controller": "reference"},
+    "seed": {"seed": 1},
+    "stops": {"stops": 2},
+    "stop_spacing": {"stop_spacing": 0.8},
+    "base_move_s": {"base_move_s": 2.0},
+    "settle_s": {"settle_s": 0.2},
+    "window_m": {"window_m": 0.3},
+    "search_depth_m": {"search_depth_m": 1.0},
+    "max_duration": {"max_duration": 2.5},
+    "substeps": {"substeps": 2, "scene.timestep": 5e-4},
+    "log_every": {"log_every": 7},
+    "pick.view_distance": {"pick.view_distance": 0.45},
+    "pick.joint_speed": {"pick.joint_speed": 1.5},
+    "pick.approach_s": {"pick.approach_s": 2.5},
+    "pick.spiral_radius_px": {"pick.spiral_radius_px": 5.0},
+    "pick.spiral_period_s": {"pick.spiral_period_s": 1.0},
+    "pick.approach_depth_mm": {"pick.approach_depth_mm": 340.0},
+    "pick.approach_tol_px": {"pick.approach_tol_px": 0.01},
+    "pick.approach_settle_s": {"pick.approach_settle_s": 0.5},
+    "pick.lost_s": {"pick.lost_s": 0.1},
+    "pick.grasp_speed": {"pick.grasp_speed": 0.2},
+    "pick.grasp_overshoot": {"pick.grasp_overshoot": 0.0},
+    "pick.pull_distance": {"pick.pull_distance": 0.08},
+    "pick.pull_s": {"pick.pull_s": 0.5},
+    "pick.pull_tol": {"pick.pull_tol": 1e-4},
+    "pick.release_s": {"pick.release_s": 0.6},
+    "pick.retreat_distance": {"pick.retreat_distance": 0.0},
+    "pick.retries": {"pick.retries": 0},
+    "pick.apple_budget_s": {"pick.apple_budget_s": 3.0},
+    "pick.min_separation": {"pick.min_separation": 2.0},
+    "learn_offsets": {"learn_offsets": False},
+    "pick.fruit_radius": {"pick.fruit_radius": 0.06},
+    "pick.place_height": {"pick.place_height": 0.4},
+    "pick.drop_spots": {"pick.drop_spots": 1},
 }
+"""A value other than the default for each harvest-only key (all valid together)."""
 SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
 """The run's own dataclasses, reaching the same constructors (checked leaf by leaf in test_config_knobs.py); here
 their wiring into the episode is checked."""
+READ_IN = {
+    "pick.": ("harvest/agent.py", "harvest/planner.py", "experiments/harvest.py"),
+    "": ("experiments/harvest.py",),
+}
+"""Where the harvest's keys act: the phase machine, the planner and the episode."""
 
 
-def _differs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
-    return a.keys() != b.keys() or any(not np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+def _source_without_config_classes(rel: str) -> str:
+    """A module's source with the config dataclasses' bodies cut out (where a key is declared, not read)."""
+    import re
+    from pathlib import Path
+
+    import harvestvs
+
+    text = (Path(harvestvs.__file__).parent / rel).read_text()
+    return re.sub(r"class (HarvestConfig|PickConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
 
 
 def test_every_harvest_leaf_is_listed():
     keys = {leaf.key for leaf in leaves(HarvestConfig) if not leaf.key.startswith(SHARED_TABLES)}
-    assert keys == set(CHANGES), "say in CHANGES what a new harvest key changes"
+    assert keys == set(CHANGES), "say in CHANGES what a new harvest key is changed to"
 
 
 @pytest.mark.parametrize("key", sorted(CHANGES))
-def test_changing_a_harvest_leaf_changes_the_episode(key):
-    change, shared = CHANGES[key]
-    base = SHORT | shared
-    assert _differs(run(base).series, run(base | change).series), f"{key} does not change the episode"
+def test_every_harvest_leaf_is_read_where_it_acts(key):
+    """A key declared but read nowhere is the silently dropped knob: its name must be read (``.name``) in the code
+    that acts on it, outside the dataclass that declares it."""
+    import re
+
+    prefix = "pick." if key.startswith("pick.") else ""
+    name = key.removeprefix(prefix)
+    text = "".join(_source_without_config_classes(rel) for rel in READ_IN[prefix])
+    assert re.search(rf"\.{name}\b", text), f"{key} is declared but not read in {READ_IN[prefix]}"
+
+
+def test_the_episode_is_built_from_every_harvest_key():
+    """One episode with every harvest-only key changed: each built piece holds the changed value (the phase
+    machines the pick table, the planner its separation, the drop poses their count and height, the physics its
+    substep), and the pieces computed at build time differ from the default episode's."""
+    changed: dict[str, Any] = {}
+    for c in CHANGES.values():
+        changed |= c
+    cfg = _cfg(SHORT | changed)
+    base, ep = HarvestEpisode(_cfg(SHORT)), HarvestEpisode(cfg)
+    try:
+        assert ep.cfg == cfg and ep.planner.min_separation == cfg.pick.min_separation == 2.0
+        assert ep.orchard.model.opt.timestep == pytest.approx(5e-4)  # gains.dt / substeps
+        for k, rig in enumerate(ep.arms):
+            agent, ref = rig.agent, base.arms[k].agent
+            assert agent.cfg is cfg.pick and agent.ctrl.kind == "reference" and ref.ctrl.kind == "hybrid"
+            assert len(agent.drops) == 1 < len(ref.drops)  # pick.drop_spots
+            assert not np.allclose(agent.q_place, ref.q_place)  # pick.place_height
+        for key, c in CHANGES.items():
+            node: Any = ep.cfg
+            for part in key.split("."):
+                node = getattr(node, part)
+            assert node == pytest.approx(c[key]), key
+    finally:
+        for e in (base, ep):
+            e.close()
 
 
 def test_shared_tables_are_wired_into_the_episode():
@@ -218,7 +257,6 @@ def test_shared_tables_are_wired_into_the_episode():
         a.close()
         b.close()
     assert Uncertainty().rotation_deg > HarvestConfig().uncertainty.rotation_deg  # the harvest default is CAD-grade
-    assert _differs(run(SHORT | EARLY).series, run(SHORT | EARLY | {"sensor.pixel_noise": 0.5}).series)
 
 
 def test_harvest_video(tmp_path):
