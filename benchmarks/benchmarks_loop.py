@@ -14,11 +14,11 @@ from run import median_time  # type: ignore[import-not-found]
 
 def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     sys.path.insert(0, "tests")
-    from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
     from harvestvs.servo.controller import HybridController, Observation, ReferenceController
     from harvestvs.servo.estimates import initial_estimates
     from harvestvs.servo.laws import KinematicLaw
     from harvestvs.servo.trajectories import TrajectorySample
+    from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
     from servo_fixtures import make_setup  # type: ignore[import-not-found]
 
     rng = np.random.default_rng(0)
@@ -64,7 +64,7 @@ def stage_rows(duration: float) -> Iterator[tuple[str, float, str, str]]:
     against the physics alone on the same scene, each ``duration`` simulated seconds, back to back."""
     import mujoco
 
-    from harvestvs.experiments.closed_loop import RunConfig, StageTimes, build, simulate
+    from harvestvs.trials.closed_loop import RunConfig, StageTimes, build, simulate
 
     cfg = RunConfig(duration=duration, steady_from=1.0)
     n = round(duration / cfg.gains.dt)

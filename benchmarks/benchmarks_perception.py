@@ -15,13 +15,13 @@ from run import median_time  # type: ignore[import-not-found]
 
 def rows(quick: bool) -> Iterator[tuple[str, float, str, str]]:
     from harvestvs.camera import Intrinsics
-    from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
     from harvestvs.perception import ClassicalDetector
     from harvestvs.sim.config import SceneConfig
     from harvestvs.sim.holding import hold_arms
     from harvestvs.sim.render import SensorRenderer
     from harvestvs.sim.scene import build_orchard
     from harvestvs.sim.stereo import stereo_frame
+    from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 
     orchard = build_orchard(SceneConfig())
     data = orchard.make_data()

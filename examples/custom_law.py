@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 
-from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
 from harvestvs.servo.laws import KinematicLaw
 from harvestvs.servo.parameterization import ArmState
 from harvestvs.transforms import Array
+from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 
 SCALE = 3.0
 """How much faster than eq18 the variant adapts theta_k."""

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from harvestvs.experiments import keys
-from harvestvs.experiments.closed_loop import RunConfig
+from harvestvs import keys
+from harvestvs.trials.closed_loop import RunConfig
 
 Leaf = keys.Leaf
 

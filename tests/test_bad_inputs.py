@@ -19,7 +19,8 @@ import pytest
 
 from config_leaves import Leaf, leaves
 from harvestvs import cli
-from harvestvs.experiments import batch, closed_loop
+from harvestvs.batches import batch
+from harvestvs.trials import closed_loop
 
 TINY = "duration = 1.2\nsteady_from = 0.5\n[spiral]\napproach_s = 1.0\n[scene]\napples_per_tree = 1\nn_trees = 1\n"
 

@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from harvestvs.experiments.closed_loop import RunConfig, build, run_closed_loop
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import ArmHolder
 from harvestvs.sim.motions import CircleMotion, MotionConfig, RectangleMotion
 from harvestvs.sim.scene import build_orchard
 from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+from harvestvs.trials.closed_loop import RunConfig, build, run_closed_loop
 
 SMALL = SceneConfig(apples_per_tree=1, n_trees=2)
 
@@ -233,7 +233,7 @@ def test_a_users_kinematic_law_changes_the_run_through_the_readable_step():
 def test_the_loop_reads_the_arm_the_same_through_index_arrays(monkeypatch):
     """Joint and actuator addresses that are not consecutive are indexed at every step: the same run as through
     the views of consecutive ones."""
-    from harvestvs.experiments import closed_loop
+    from harvestvs.trials import closed_loop
 
     cfg = RunConfig(duration=0.3, steady_from=0.1, scene=SMALL)
     base = run_closed_loop(cfg)
@@ -245,7 +245,7 @@ def test_the_loop_reads_the_arm_the_same_through_index_arrays(monkeypatch):
 
 
 def test_joint_addresses_index_as_a_slice_only_when_consecutive():
-    from harvestvs.experiments.closed_loop import _as_slice
+    from harvestvs.trials.closed_loop import _as_slice
 
     x = np.arange(20.0)
     for idx in (np.array([3, 4, 5, 6]), np.array([3, 5, 6]), np.array([6, 5, 4])):
@@ -343,7 +343,7 @@ def test_a_logged_truth_projects_later_to_what_the_sensor_saw_then(small):
 def test_the_first_image_is_the_first_look_with_all_three_markers():
     """A lost frame or a depth hole in the first look is noise (the RealSense preset: 5 of seeds 0-149): the run
     starts from the next complete look; only when none of ``START_LOOKS`` is complete is the target out of view."""
-    from harvestvs.experiments.closed_loop import START_LOOKS, first_look
+    from harvestvs.trials.closed_loop import START_LOOKS, first_look
 
     class Looks:
         def __init__(self, looks):
@@ -373,7 +373,7 @@ def test_the_harmonic_bank_keeps_a_half_hertz_swing_seen_through_a_realsense():
     (``estimator.swing_bank_hz = []``, the filter until 2026-12-15) the fixed camera's stereo depth noise reaches the
     fruit's rate (17 px on this seed, 12 s; 63 px and 2 of 10 lost on seeds 0-9, 20 s); the default, with it, is at
     4.3 px here (3.1 px on seeds 0-9, every one stable)."""
-    from harvestvs.experiments.config import from_dict, read_toml
+    from harvestvs.config import from_dict, read_toml
 
     base = read_toml(Path(__file__).resolve().parents[1] / "configs" / "reproduce_realsense.toml")
     base.pop("reproduce")

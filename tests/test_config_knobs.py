@@ -23,14 +23,14 @@ import numpy as np
 import pytest
 
 from config_leaves import leaves
+from harvestvs.batches.rundir import write_config
 from harvestvs.camera import Intrinsics
+from harvestvs.config import ConfigError, apply_overrides, from_dict
 from harvestvs.estimation.frames import Frame
-from harvestvs.experiments.closed_loop import RunConfig, RunResult, build, run_closed_loop
-from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
-from harvestvs.experiments.rundir import write_config
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.gripper import SuctionCup
 from harvestvs.sim.scene import build_orchard
+from harvestvs.trials.closed_loop import RunConfig, RunResult, build, run_closed_loop
 
 pytestmark = pytest.mark.slow  # whole simulations; `pytest -m "not slow"` skips them
 

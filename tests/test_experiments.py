@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from harvestvs import cli
-from harvestvs.experiments import batch, closed_loop, rundir
-from harvestvs.experiments.closed_loop import RunConfig
-from harvestvs.experiments.config import ConfigError, apply_overrides, dump_toml, from_dict, read_toml, to_dict
-from harvestvs.experiments.sweep import SweepSpec, run_sweep
+from harvestvs.batches import batch, rundir
+from harvestvs.config import ConfigError, apply_overrides, dump_toml, from_dict, read_toml, to_dict
+from harvestvs.studies.sweep import SweepSpec, run_sweep
+from harvestvs.trials import closed_loop
+from harvestvs.trials.closed_loop import RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {
@@ -25,7 +26,7 @@ TINY = {
 
 
 def test_shipped_configs_load():
-    from harvestvs.experiments.harvest import HarvestConfig
+    from harvestvs.trials.harvest import HarvestConfig
 
     for path in sorted((ROOT / "configs").glob("*.toml")):
         data = read_toml(path)
@@ -222,7 +223,7 @@ def test_one_at_a_time_sweep_trials_and_the_robustness_figure(tmp_path, capsys):
     out.mkdir()
     (out / "sweep.json").write_text(json.dumps({"oat": spec.oat, "grid": spec.grid, "trials": []}))
     rows = [dict(t.overrides, steady_rms_px=1.0 + i, stable=i % 3 != 0) for i, t in enumerate(trials)]
-    from harvestvs.experiments.sweep import write_table
+    from harvestvs.studies.sweep import write_table
 
     write_table(rows, out)
     assert cli.main(["plot", str(out)]) == 0
@@ -234,7 +235,7 @@ def test_one_at_a_time_sweep_trials_and_the_robustness_figure(tmp_path, capsys):
 def test_a_nested_table_keeps_its_parents_defaults():
     """``--set scene.seed=5`` changes the seed of the run's scene (2 apples per tree), not of SceneConfig()'s
     (5); a harvest's ``[scene]`` with one key is still the harvest's row."""
-    from harvestvs.experiments.harvest import HarvestConfig, harvest_scene
+    from harvestvs.trials.harvest import HarvestConfig, harvest_scene
 
     run = from_dict(RunConfig, apply_overrides({}, ["scene.seed=5"]))
     assert run.scene.seed == 5 and run.scene.apples_per_tree == RunConfig().scene.apples_per_tree == 2
@@ -323,8 +324,8 @@ def test_reproduce_with_a_failing_run_summarizes_the_others_and_retries_it(tmp_p
 def test_the_robustness_figure_draws_a_line_per_grid_value_but_the_seed(tmp_path):
     """A sweep whose grid crosses the controller with another axis (``configs/swing_realsense.toml``: the fruit
     filter's harmonic bank) gets one line per controller and value, the seed as the band."""
-    from harvestvs.experiments.plots import line_keys
-    from harvestvs.experiments.sweep import write_table
+    from harvestvs.studies.sweep import write_table
+    from harvestvs.trials.plots import line_keys
 
     grid = {"seed": [0, 1], "estimator.swing_bank_hz": [[], [0.5, 1.0, 1.5, 2.0]], "controller": ["hybrid", "oracle"]}
     spec = SweepSpec(grid=grid, oat={"motion.frequency": [0.2, 0.5]})

@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from harvestvs.experiments.harvest import harvest_scene
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.gripper import SEAL_LEAK_S, SuctionCup
 from harvestvs.sim.scene import BinInfo, build_orchard
+from harvestvs.trials.harvest import harvest_scene
 from harvestvs.validation import FieldError
 
 

@@ -13,9 +13,9 @@ import pytest
 
 from config_leaves import leaves
 from harvestvs.cli import main
-from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
-from harvestvs.experiments.harvest import HarvestConfig, HarvestEpisode, HarvestResult, run_harvest
+from harvestvs.config import ConfigError, apply_overrides, from_dict
 from harvestvs.servo.estimates import Uncertainty
+from harvestvs.trials.harvest import HarvestConfig, HarvestEpisode, HarvestResult, run_harvest
 
 pytestmark = pytest.mark.slow
 
@@ -171,8 +171,8 @@ SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
 """The run's own dataclasses, reaching the same constructors (checked leaf by leaf in test_config_knobs.py); here
 their wiring into the episode is checked."""
 READ_IN = {
-    "pick.": ("harvest/agent.py", "harvest/planner.py", "experiments/harvest.py"),
-    "": ("experiments/harvest.py",),
+    "pick.": ("harvest/agent.py", "harvest/planner.py", "trials/harvest.py"),
+    "": ("trials/harvest.py",),
 }
 """Where the harvest's keys act: the phase machine, the planner and the episode."""
 
@@ -275,8 +275,8 @@ def test_harvest_video(tmp_path):
 
 @pytest.mark.parametrize("n", [1, 2, 5, 8])
 def test_drop_points_spread_over_the_arms_half_of_the_bin(n):
-    from harvestvs.experiments.harvest import DROP_X_INNER, drop_points
     from harvestvs.sim.scene import BinInfo
+    from harvestvs.trials.harvest import DROP_X_INNER, drop_points
 
     b, r = BinInfo(), 0.04
     for side in (-1.0, 1.0):

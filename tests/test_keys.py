@@ -6,11 +6,11 @@ import tomllib
 
 import pytest
 
+from harvestvs import keys
 from harvestvs.cli import main
-from harvestvs.experiments import keys
-from harvestvs.experiments.closed_loop import RunConfig
-from harvestvs.experiments.config import from_dict
-from harvestvs.experiments.harvest import HarvestConfig
+from harvestvs.config import from_dict
+from harvestvs.trials.closed_loop import RunConfig
+from harvestvs.trials.harvest import HarvestConfig
 
 
 @pytest.mark.parametrize("cls", [RunConfig, HarvestConfig])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvestvs.experiments.metrics import MAX_LOSS_S, compute_metrics, longest_run, moving_rms
-from harvestvs.experiments.reproduce import ReproduceConfig, summarize
+from harvestvs.studies.reproduce import ReproduceConfig, summarize
+from harvestvs.trials.metrics import MAX_LOSS_S, compute_metrics, longest_run, moving_rms
 
 DT = 0.01
 

@@ -18,10 +18,23 @@ CONTROLLER_SIDE = (
 )  # fmt: skip
 
 
-def test_the_controller_side_never_imports_mujoco():
-    code = f"import sys\nfor m in {CONTROLLER_SIDE!r}: __import__(m)\nprint(sorted(k for k in sys.modules if k.startswith('mujoco')))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+def test_the_controller_side_never_imports_mujoco_nor_configures_opengl():
+    """No MuJoCo, no plotting, no OpenGL set-up on import: a real arm's process gets the controller and nothing of the
+    twin (``MUJOCO_GL`` and ``PYOPENGL_PLATFORM`` are set by :mod:`harvestvs.sim` only, when it is imported)."""
+    import os
+
+    code = (
+        f"import os, sys\nfor m in {CONTROLLER_SIDE!r}: __import__(m)\n"
+        "print(sorted(k for k in sys.modules if k.split('.')[0] in ('mujoco', 'matplotlib', 'OpenGL')))\n"
+        "print(os.environ.get('MUJOCO_GL'), os.environ.get('PYOPENGL_PLATFORM'))\n"
+        "import harvestvs.sim.scene\nprint(os.environ.get('MUJOCO_GL') is not None)"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True, env=env)
+    lines = out.stdout.strip().splitlines()
+    assert lines[0] == "[]", out.stdout
+    assert lines[1] == "None None", out.stdout
+    assert lines[2] == "True", out.stdout  # the twin picks its backend when it is imported
 
 
 def _example():

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from harvestvs.camera import CameraSpec
-from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
-from harvestvs.experiments.config import from_dict
+from harvestvs.config import from_dict
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.holding import hold_arms
 from harvestvs.sim.render import Renderer, SensorRenderer
 from harvestvs.sim.rendered_sensor import RenderedFeatureSensor, make_sensor
 from harvestvs.sim.scene import build_orchard
 from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 from harvestvs.validation import FieldError
 
 

@@ -10,8 +10,8 @@ import pytest
 
 import harvestvs
 from harvestvs import cli
-from harvestvs.experiments.results import METRICS, SCALAR_METRICS, RunResult
-from harvestvs.experiments.rundir import RunDirError
+from harvestvs.batches.rundir import RunDirError
+from harvestvs.trials.results import METRICS, SCALAR_METRICS, RunResult
 
 pytestmark = pytest.mark.slow  # runs a simulation
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from harvestvs import cli
-from harvestvs.experiments import rundir
+from harvestvs.batches import rundir
 from harvestvs.io import atomic_write_bytes
 
 pytestmark = pytest.mark.slow  # whole simulations; `pytest -m "not slow"` skips them
@@ -45,16 +45,14 @@ def test_a_full_disk_leaves_no_metrics_and_one_clear_line(tmp_path, capsys, monk
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         atomic_write_bytes(path, payload)
 
-    for module in ("harvestvs.experiments.rundir", "harvestvs.experiments.plots"):
+    for module in ("harvestvs.batches.rundir", "harvestvs.trials.plots"):
         monkeypatch.setattr(f"{module}.atomic_write_bytes", full)
     out = tmp_path / "r"
     code = cli.main(["run", str(_tiny(tmp_path)), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "No space left on device" in err and "trajectory.npz" in err and "\n" not in err
     assert (out / "config.json").is_file() and not (out / "metrics.json").exists()
-    monkeypatch.setattr(
-        "harvestvs.experiments.rundir.atomic_write_bytes", atomic_write_bytes
-    )  # npz fits, figures do not
+    monkeypatch.setattr("harvestvs.batches.rundir.atomic_write_bytes", atomic_write_bytes)  # npz fits, figures do not
     assert cli.main(["run", str(_tiny(tmp_path)), "--out", str(out), "--quiet"]) == 2
     assert (out / "trajectory.npz").is_file() and not (out / "metrics.json").exists()
 
@@ -191,8 +189,8 @@ def _finish_b_first(args):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="relies on fork inheriting the stand-in worker")
 def test_ctrl_c_keeps_a_run_that_finished_on_disk_before_its_result_arrived(tmp_path, monkeypatch):
-    from harvestvs.experiments import batch
-    from harvestvs.experiments.closed_loop import RunConfig
+    from harvestvs.batches import batch
+    from harvestvs.trials.closed_loop import RunConfig
 
     monkeypatch.setattr(batch, "_run_star", _finish_b_first)
 

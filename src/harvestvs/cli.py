@@ -71,7 +71,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
     """Build the orchard and write a PNG per camera (plus depth) and optionally the compiled XML."""
     import numpy as np
 
-    from harvestvs.experiments.rundir import RunDirError
+    from harvestvs.batches.rundir import RunDirError
     from harvestvs.io import atomic_write_bytes, write_png
     from harvestvs.sim.config import SceneConfig
     from harvestvs.sim.render import Renderer
@@ -111,7 +111,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
 
 
 def _base_dict(config: str | None) -> tuple[dict[str, Any], str]:
-    from harvestvs.experiments.config import read_toml
+    from harvestvs.config import read_toml
 
     if config is None:
         return {}, "<defaults>"
@@ -121,9 +121,9 @@ def _base_dict(config: str | None) -> tuple[dict[str, Any], str]:
 def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dict[str, Any], Any]:
     """A config file is a run template plus optional ``[reproduce]`` and ``[sweep]`` tables: split them,
     checking the extra tables' keys (so ``[reproduce] sedes = 3`` in any file is an error, not ignored)."""
-    from harvestvs.experiments.config import ConfigError, from_dict
-    from harvestvs.experiments.reproduce import ReproduceConfig
-    from harvestvs.experiments.sweep import spec_from_table
+    from harvestvs.config import ConfigError, from_dict
+    from harvestvs.studies.reproduce import ReproduceConfig
+    from harvestvs.studies.sweep import spec_from_table
 
     data = dict(data)
     rep = data.pop("reproduce", {})
@@ -140,9 +140,9 @@ def _split_tables(data: dict[str, Any], where: str) -> tuple[dict[str, Any], dic
 
 
 def _run_config(args: argparse.Namespace) -> Any:
-    from harvestvs.experiments.closed_loop import RunConfig
-    from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
-    from harvestvs.experiments.harvest import is_harvest
+    from harvestvs.config import ConfigError, apply_overrides, from_dict, toml_value
+    from harvestvs.trials.closed_loop import RunConfig
+    from harvestvs.trials.harvest import is_harvest
 
     base, where = _base_dict(args.config)
     if is_harvest(base):
@@ -169,10 +169,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     """One closed-loop run: DIR/config.json and config.toml first, then trajectory.npz, figures, metrics.json last."""
     from tqdm import tqdm
 
-    from harvestvs.experiments.closed_loop import run_closed_loop
-    from harvestvs.experiments.plots import run_figures
-    from harvestvs.experiments.results import HEADLINE_METRICS
-    from harvestvs.experiments.rundir import locked, prepare, write_config, write_metrics, write_series
+    from harvestvs.batches.rundir import locked, prepare, write_config, write_metrics, write_series
+    from harvestvs.trials.closed_loop import run_closed_loop
+    from harvestvs.trials.plots import run_figures
+    from harvestvs.trials.results import HEADLINE_METRICS
 
     cfg = _run_config(args)
     with locked(Path(args.out)) as out:
@@ -200,8 +200,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _harvest_config(args: argparse.Namespace) -> Any:
-    from harvestvs.experiments.config import apply_overrides, from_dict, toml_value
-    from harvestvs.experiments.harvest import HarvestConfig
+    from harvestvs.config import apply_overrides, from_dict, toml_value
+    from harvestvs.trials.harvest import HarvestConfig
 
     base, where = _base_dict(args.config)
     sets = [
@@ -213,8 +213,8 @@ def _harvest_config(args: argparse.Namespace) -> Any:
 def cmd_config(args: argparse.Namespace) -> int:
     """Every key of a run (or, with ``--harvest`` or a harvest file, a harvest): default, range, unit, meaning; or
     with ``--dump`` the complete TOML of the config given (defaults, file and ``--set`` applied)."""
-    from harvestvs.experiments import keys
-    from harvestvs.experiments.harvest import is_harvest
+    from harvestvs import keys
+    from harvestvs.trials.harvest import is_harvest
 
     base, _ = _base_dict(args.config)
     harvest = args.harvest or is_harvest(base)
@@ -239,7 +239,7 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """The docs' measured tables from run directories (``--run``: run the studies that have not finished first)."""
-    from harvestvs.experiments import report
+    from harvestvs.studies import report
 
     m = report.load_manifest(args.manifest)
     if args.only is not None and args.only not in {s.name for s in m.studies}:
@@ -260,9 +260,9 @@ def cmd_harvest(args: argparse.Namespace) -> int:
     """A harvest episode with both arms: DIR/config first, then series, tables, figures, metrics.json last."""
     from tqdm import tqdm
 
-    from harvestvs.experiments.harvest import run_harvest
-    from harvestvs.experiments.harvest_dir import finished_with, write_config, write_result
-    from harvestvs.experiments.rundir import locked, prepare
+    from harvestvs.batches.harvest_dir import finished_with, write_config, write_result
+    from harvestvs.batches.rundir import locked, prepare
+    from harvestvs.trials.harvest import run_harvest
 
     cfg = _harvest_config(args)
     with locked(Path(args.out)) as out:
@@ -292,8 +292,8 @@ def cmd_harvest(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Redraw figures from saved data (a run directory or a reproduce directory)."""
-    from harvestvs.experiments.plots import comparison_figures, run_figures
-    from harvestvs.experiments.rundir import RunDirError, load_config, load_series
+    from harvestvs.batches.rundir import RunDirError, load_config, load_series
+    from harvestvs.trials.plots import comparison_figures, run_figures
 
     root = Path(args.run_dir)
     if not root.is_dir():
@@ -325,8 +325,8 @@ def _sweep_figure(root: Path) -> Path:
     """The robustness figure of a one-at-a-time sweep, from its results.csv (no re-simulation)."""
     import csv
 
-    from harvestvs.experiments.plots import line_keys, robustness
-    from harvestvs.experiments.rundir import RunDirError
+    from harvestvs.batches.rundir import RunDirError
+    from harvestvs.trials.plots import line_keys, robustness
 
     try:
         spec = json.loads((root / "sweep.json").read_text())
@@ -373,10 +373,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from harvestvs.experiments.batch import BatchFailed, BatchInterrupted
-    from harvestvs.experiments.closed_loop import RunConfig
-    from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict
-    from harvestvs.experiments.reproduce import ReproduceConfig, markdown_table, reproduce
+    from harvestvs.batches.batch import BatchFailed, BatchInterrupted
+    from harvestvs.config import ConfigError, apply_overrides, from_dict
+    from harvestvs.studies.reproduce import ReproduceConfig, markdown_table, reproduce
+    from harvestvs.trials.closed_loop import RunConfig
     from harvestvs.validation import FieldError
 
     base, where = _base_dict(args.config)
@@ -423,9 +423,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from harvestvs.experiments.batch import BatchFailed, BatchInterrupted
-    from harvestvs.experiments.config import ConfigError, read_toml
-    from harvestvs.experiments.sweep import SweepSpec, parse_grid, parse_ranges, run_sweep
+    from harvestvs.batches.batch import BatchFailed, BatchInterrupted
+    from harvestvs.config import ConfigError, read_toml
+    from harvestvs.studies.sweep import SweepSpec, parse_grid, parse_ranges, run_sweep
 
     where = str(args.config)
     base, _, spec = _split_tables(read_toml(args.config), where)
@@ -458,7 +458,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from harvestvs.experiments.view import view
+    from harvestvs.trials.view import view
 
     view(_run_config(args))
     return 0
@@ -468,7 +468,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     """Render a labelled, domain-randomized dataset (YOLO layout, plus depth and 3-D truth)."""
     from tqdm import tqdm
 
-    from harvestvs.experiments.detector_eval import export_dataset
+    from harvestvs.studies.detector_eval import export_dataset
 
     out = Path(args.out)
     with tqdm(total=3 * args.scenes, desc=f"dataset {args.split}", unit="image", disable=args.quiet) as bar:
@@ -481,7 +481,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     """Evaluate a detector on held-out rendered scenes: DIR/metrics.json, pr_curve.png, examples.png."""
     from tqdm import tqdm
 
-    from harvestvs.experiments.detector_eval import evaluate_detector
+    from harvestvs.studies.detector_eval import evaluate_detector
 
     out = Path(args.out)
     with tqdm(total=3 * args.scenes, desc=f"eval {args.detector}", unit="image", disable=args.quiet) as bar:
@@ -494,7 +494,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
 
 def cmd_train_detector(args: argparse.Namespace) -> int:
     """Train YOLOv8n from scratch on a rendered dataset and export ONNX (the ``train`` extra)."""
-    from harvestvs.experiments.train_detector import train_detector
+    from harvestvs.studies.train_detector import train_detector
 
     onnx = train_detector(Path(args.data), Path(args.out), args.epochs, args.imgsz, args.batch, args.seed)
     print(f"wrote {onnx} (copy it to src/harvestvs/perception/models/ to make it the default)")
@@ -647,7 +647,7 @@ _COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "report"
 
 def main(argv: Sequence[str] | None = None) -> int:
     from harvestvs._gl import RenderBackendError
-    from harvestvs.experiments.view import NoDisplayError
+    from harvestvs.trials.view import NoDisplayError
 
     parser = build_parser()
     args = parser.parse_args(argv)

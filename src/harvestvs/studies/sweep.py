@@ -29,13 +29,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from harvestvs.experiments.batch import BatchFailed, BatchInterrupted, Job, RunFailure, finished, run_jobs
-from harvestvs.experiments.closed_loop import RunConfig
-from harvestvs.experiments.config import ConfigError, apply_overrides, from_dict, toml_value
-from harvestvs.experiments.harvest import HARVEST_METRICS, HarvestConfig, is_harvest
-from harvestvs.experiments.results import SCALAR_METRICS
-from harvestvs.experiments.rundir import locked
+from harvestvs.batches.batch import BatchFailed, BatchInterrupted, Job, RunFailure, finished, run_jobs
+from harvestvs.batches.rundir import locked
+from harvestvs.config import ConfigError, apply_overrides, from_dict, toml_value
 from harvestvs.io import atomic_write_bytes
+from harvestvs.trials.closed_loop import RunConfig
+from harvestvs.trials.harvest import HARVEST_METRICS, HarvestConfig, is_harvest
+from harvestvs.trials.results import SCALAR_METRICS
 
 METRIC_COLUMNS = SCALAR_METRICS
 
@@ -131,7 +131,7 @@ class SweepSpec:
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     """``key=v1,v2,...`` (TOML values) into a grid."""
-    from harvestvs.experiments.config import parse_value
+    from harvestvs.config import parse_value
 
     grid: dict[str, list[Any]] = {}
     for item in items:
@@ -147,7 +147,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
 
 def parse_ranges(items: Sequence[str]) -> dict[str, tuple[float, float]]:
     """``key=lo:hi`` into ranges."""
-    from harvestvs.experiments.config import parse_value
+    from harvestvs.config import parse_value
 
     out: dict[str, tuple[float, float]] = {}
     for item in items:
@@ -243,7 +243,7 @@ def _run_ray(
         import ray
     except ImportError as err:
         raise ConfigError("the Ray backend needs ray: pip install 'harvestvs[ray]'") from err
-    from harvestvs.experiments.batch import _run_one
+    from harvestvs.batches.batch import _run_one
 
     started = False
     if not ray.is_initialized():

@@ -10,7 +10,6 @@ metric of ``metrics.json``, its unit and its meaning), :class:`RunResult` and :f
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,7 +21,7 @@ from harvestvs.transforms import Array
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from harvestvs.experiments.closed_loop import RunConfig
+    from harvestvs.trials.closed_loop import RunConfig
 
 
 @dataclass(frozen=True)
@@ -165,38 +164,9 @@ class RunResult:
     def plot(self, out: str | Path | None = None, label: str = "") -> Figure | list[Path]:
         """An overview figure (image trajectories, feature-1 error, torques) to show or save; with ``out``,
         the run's figures as PNGs in that folder (as ``harvestvs run`` writes them) and their paths."""
-        from harvestvs.experiments import plots
+        from harvestvs.trials import plots
 
         label = label or f"{self.config.controller}, {self.config.motion.kind}"
         if out is not None:
             return plots.run_figures(self.series, Path(out), label)
         return plots.overview(self.series, label)
-
-
-def load_run(run_dir: str | Path) -> RunResult:
-    """The :class:`RunResult` of a finished run directory (``config.json``, ``trajectory.npz``, ``metrics.json``),
-    with a clear :class:`~harvestvs.experiments.rundir.RunDirError` when one is missing or corrupt."""
-    from harvestvs.experiments.closed_loop import RunConfig
-    from harvestvs.experiments.config import ConfigError, from_dict
-    from harvestvs.experiments.rundir import RunDirError, load_config, load_series
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise RunDirError(f"{run_dir}: not a directory")
-    path = run_dir / "metrics.json"
-    if not path.is_file():
-        raise RunDirError(f"{path}: not found (the run did not finish, or {run_dir} is not a run directory)")
-    try:
-        metrics = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise RunDirError(f"{path}: not valid JSON ({err})") from err
-    if not isinstance(metrics, dict):
-        raise RunDirError(f"{path}: not a metrics table")
-    data = load_config(run_dir)
-    if "run" not in data:
-        raise RunDirError(f"{run_dir / 'config.json'}: not found or without a 'run' table")
-    try:
-        cfg = from_dict(RunConfig, data["run"], where=str(run_dir / "config.json"))
-    except ConfigError as err:
-        raise RunDirError(str(err)) from err
-    return RunResult(cfg, load_series(run_dir), metrics)

@@ -21,8 +21,6 @@ import numpy as np
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig
 from harvestvs.estimation.factory import build_servo
-from harvestvs.experiments.metrics import compute_metrics
-from harvestvs.experiments.results import RunResult
 from harvestvs.servo._kernels import all_finite
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController
 from harvestvs.servo.estimates import (
@@ -47,6 +45,8 @@ from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import TARGET_APPLE, Orchard, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T
+from harvestvs.trials.metrics import compute_metrics
+from harvestvs.trials.results import RunResult
 from harvestvs.validation import FieldError, bounded, check_fields
 
 ControllerName = Literal["hybrid", "paper", "reference", "oracle"]
@@ -410,7 +410,7 @@ def run_closed_loop(
     rig = build(cfg, laws)
     recorder = None
     if video is not None:
-        from harvestvs.experiments.video import VideoRecorder
+        from harvestvs.trials.video import VideoRecorder
 
         recorder = VideoRecorder(rig.orchard, Path(video), fps=video_fps)
     try:

@@ -25,7 +25,6 @@ import numpy as np
 from harvestvs.camera import Intrinsics
 from harvestvs.estimation.estimator import EstimatorConfig
 from harvestvs.estimation.factory import make_estimator
-from harvestvs.experiments.closed_loop import true_cameras
 from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
@@ -36,11 +35,13 @@ from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, p
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
 from harvestvs.sim.config import SceneConfig
+from harvestvs.sim.fixed_camera import FixedCameraLook
 from harvestvs.sim.gripper import SuctionCup
 from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
-from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, SensorConfig
+from harvestvs.sim.sensors import FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T, make_T
+from harvestvs.trials.closed_loop import true_cameras
 from harvestvs.validation import FieldError, bounded, check_fields
 
 HOME_Q = (-1.87, -0.688, 2.428, -3.311, -1.571, 0.75)
@@ -211,7 +212,8 @@ class HarvestEpisode:
         o, m = self.orchard, self.orchard.model
         self.data = o.make_data()
         rng = np.random.default_rng(cfg.seed)
-        self.rng_sense = np.random.default_rng(cfg.seed + 20_000)
+        self.look = FixedCameraLook(o, cfg.sensor, cfg.search_depth_m, np.random.default_rng(cfg.seed + 20_000))
+        """The fixed camera's apple detections (simulated; what a camera would report)."""
         self.breaker = StemBreaker(o)
         self.collisions = CollisionMonitor(o)
         self.planner = Planner(cfg.pick.min_separation)
@@ -288,60 +290,8 @@ class HarvestEpisode:
 
     # -- the fixed camera's look ----------------------------------------------------------------------
     def _detect(self) -> list[tuple[float, float, float]]:
-        """Apple detections ``(u, v, depth [mm])`` in the fixed camera now."""
-        if self.cfg.sensor.source == "rendered":
-            return self._detect_rendered()
-        return self._detect_projected()
-
-    def _detect_projected(self) -> list[tuple[float, float, float]]:
-        o, d = self.orchard, self.data
-        cam = o.camera(FIXED_CAM).model
-        T_w_c = camera_pose_world(o, d, FIXED_CAM)
-        T_c_w = inv_T(T_w_c)
-        model = self.cfg.sensor.model
-        attached = self.breaker.attached(d)
-        base_body = o.model.body(o.base_body).id
-        out = []
-        geomid = np.zeros(1, np.int32)
-        for i, a in enumerate(o.apples):
-            if not attached[i]:
-                continue
-            p_w = d.body(a.body).xpos
-            x = T_c_w[:3, :3] @ p_w + T_c_w[:3, 3]
-            if x[2] <= 0.05 or x[2] > self.cfg.search_depth_m:
-                continue
-            u, v, _ = cam.project(x)
-            if not cam.in_image(np.array([[u, v, 1.0]]), 10.0)[0]:
-                continue
-            ray = p_w - T_w_c[:3, 3]
-            dist = float(np.linalg.norm(ray))
-            hit = mujoco.mj_ray(o.model, d, T_w_c[:3, 3], ray / dist, None, 1, base_body, geomid)
-            if hit < 0 or o.model.geom_bodyid[geomid[0]] != o.model.body(a.body).id:
-                continue  # occluded: the first thing on the line of sight is not this apple
-            z = x[2]
-            u += self.rng_sense.normal(0, model.pixel_noise) if model.pixel_noise > 0 else 0.0
-            v += self.rng_sense.normal(0, model.pixel_noise) if model.pixel_noise > 0 else 0.0
-            dz = self.rng_sense.normal(0, 1) * model.depth_noise * z**2 if model.depth_noise > 0 else 0.0
-            out.append((float(u), float(v), float(z * MM_PER_M + dz)))
-        return out
-
-    def _detect_rendered(self) -> list[tuple[float, float, float]]:
-        from harvestvs.perception import make_detector
-        from harvestvs.sim.render import SensorRenderer
-        from harvestvs.sim.stereo import stereo_frame
-
-        m = self.cfg.sensor.model
-        r = SensorRenderer(self.orchard.model, FIXED_CAM)
-        try:
-            frame = stereo_frame(r.render(self.data), m.depth_noise, m.depth_holes, m.image_noise, self.rng_sense)
-        finally:
-            r.close()
-        dets = make_detector(self.cfg.sensor.detector).detect(frame)
-        return [
-            (float(dd.centroid[0]), float(dd.centroid[1]), float(dd.depth * MM_PER_M))
-            for dd in dets
-            if np.isfinite(dd.depth) and dd.depth <= self.cfg.search_depth_m
-        ]
+        """Apple detections ``(u, v, depth [mm])`` in the fixed camera now (:mod:`harvestvs.sim.fixed_camera`)."""
+        return self.look.detect(self.data, self.breaker.attached(self.data))
 
     def _search(self, t: float) -> None:
         """Look, register new fruit, and decide which known fruit are in reach from this stop."""
@@ -721,7 +671,7 @@ def run_harvest(
     ep = HarvestEpisode(cfg)
     recorder = None
     if video is not None:
-        from harvestvs.experiments.video import HarvestVideo
+        from harvestvs.trials.video import HarvestVideo
 
         recorder = HarvestVideo(ep.orchard, Path(video), fps=video_fps)
     try:

@@ -115,7 +115,7 @@ def leaves(cls: type, obj: Any = None, prefix: str = "") -> list[Leaf]:
 
 
 def _shown(v: Any) -> str:
-    from harvestvs.experiments.config import toml_value
+    from harvestvs.config import toml_value
 
     if v is None:
         return "(from the preset / derived)"
@@ -140,7 +140,7 @@ def table(items: list[Leaf]) -> str:
 def commented_toml(obj: Any) -> str:
     """``obj`` (a config dataclass) as a complete TOML, each key with its meaning as a comment; keys without a value
     (taken from a preset) are shown commented out."""
-    from harvestvs.experiments.config import toml_value
+    from harvestvs.config import toml_value
 
     by_table: dict[str, list[Leaf]] = {}
     for leaf in leaves(type(obj), obj):

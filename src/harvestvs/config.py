@@ -1,6 +1,6 @@
 """Experiment configs in TOML, validated against the frozen dataclasses they fill.
 
-A config file holds a :class:`~harvestvs.experiments.closed_loop.RunConfig` (top-level keys and
+A config file holds a :class:`~harvestvs.trials.closed_loop.RunConfig` (top-level keys and
 tables ``[spiral]``, ``[motion]``, ``[sensor]``, ``[gains]``, ``[gains.kinematic]``, ...,
 ``[uncertainty]``, ``[scene]``) and, for ``reproduce`` and ``sweep``, extra tables of their own.
 Every key is checked: a mistyped key, a wrong type or an out-of-range value is one line naming

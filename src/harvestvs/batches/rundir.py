@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 
 import harvestvs
-from harvestvs.experiments.closed_loop import RunConfig, RunResult
-from harvestvs.experiments.config import dump_toml, to_dict
+from harvestvs.config import dump_toml, to_dict
 from harvestvs.io import atomic_write_bytes
+from harvestvs.trials.closed_loop import RunConfig, RunResult
 
 RUN_FILES = ("config.json", "config.toml", "trajectory.npz", "metrics.json", "run.mp4")
 SERIES_SHAPES: dict[str, tuple[int, ...]] = {
@@ -247,3 +247,31 @@ def load_config(run_dir: Path) -> dict[str, Any]:
     if not isinstance(data, dict) or not isinstance(data.get("run", {}), dict):
         raise RunDirError(f"{path}: not a harvestvs run config (no 'run' table)")
     return data
+
+
+def load_run(run_dir: str | Path) -> RunResult:
+    """The :class:`RunResult` of a finished run directory (``config.json``, ``trajectory.npz``, ``metrics.json``),
+    with a clear :class:`~harvestvs.batches.rundir.RunDirError` when one is missing or corrupt."""
+    from harvestvs.config import ConfigError, from_dict
+    from harvestvs.trials.results import RunResult
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: not a directory")
+    path = run_dir / "metrics.json"
+    if not path.is_file():
+        raise RunDirError(f"{path}: not found (the run did not finish, or {run_dir} is not a run directory)")
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunDirError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(metrics, dict):
+        raise RunDirError(f"{path}: not a metrics table")
+    data = load_config(run_dir)
+    if "run" not in data:
+        raise RunDirError(f"{run_dir / 'config.json'}: not found or without a 'run' table")
+    try:
+        cfg = from_dict(RunConfig, data["run"], where=str(run_dir / "config.json"))
+    except ConfigError as err:
+        raise RunDirError(str(err)) from err
+    return RunResult(cfg, load_series(run_dir), metrics)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harvestvs.experiments.config import ConfigError
+from harvestvs.config import ConfigError
 from harvestvs.io import atomic_write_bytes
 
 HEADLINE_START = "<!-- headline table: written by `harvestvs report docs/results.toml` -->"

@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 
 import harvestvs
-from harvestvs.experiments.config import dump_toml, to_dict
-from harvestvs.experiments.harvest import HarvestConfig, HarvestResult
-from harvestvs.experiments.rundir import _jsonable, git_revision, write_json
+from harvestvs.batches.rundir import _jsonable, git_revision, write_json
+from harvestvs.config import dump_toml, to_dict
 from harvestvs.io import atomic_write_bytes
+from harvestvs.trials.harvest import HarvestConfig, HarvestResult
 
 
 def _csv(rows: list[dict[str, Any]], columns: list[str]) -> bytes:
@@ -67,7 +67,7 @@ def write_result(out: Path, res: HarvestResult) -> None:
     atomic_write_bytes(out / "timeline.csv", _csv(timeline, ["t_s", "arm", "fruit", "event", "detail"]))
     hits = [{"t_s": t, "arm": a, "kind": k, "geom": g} for t, a, k, g in res.collisions]
     atomic_write_bytes(out / "collisions.csv", _csv(hits, ["t_s", "arm", "kind", "geom"]))
-    from harvestvs.experiments.plots import harvest_timeline
+    from harvestvs.trials.plots import harvest_timeline
 
     (out / "figures").mkdir(exist_ok=True)
     harvest_timeline(res.series, out / "figures" / "harvest_timeline.png")

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
 from harvestvs.sim.config import eih_cam
 from harvestvs.sim.scene import camera_pose_world
+from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 
 
 class NoDisplayError(RuntimeError):

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harvestvs.experiments.closed_loop import RunConfig, run_closed_loop
-from harvestvs.experiments.harvest import HarvestConfig
-from harvestvs.experiments.rundir import locked, prepare, write_config, write_result
+from harvestvs.batches.rundir import locked, prepare, write_config, write_result
 from harvestvs.io import atomic_write_bytes
+from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
+from harvestvs.trials.harvest import HarvestConfig
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +103,8 @@ def _run_one(job: Job, root: str) -> tuple[str, dict[str, Any] | RunFailure]:
 
 def _execute(job: Job, out: Path) -> dict[str, Any]:
     if isinstance(job.config, HarvestConfig):  # a harvest episode's run directory (harvest_dir.py)
-        from harvestvs.experiments import harvest_dir
-        from harvestvs.experiments.harvest import run_harvest
+        from harvestvs.batches import harvest_dir
+        from harvestvs.trials.harvest import run_harvest
 
         harvest_dir.write_config(out, job.config, None)
         episode = run_harvest(job.config)

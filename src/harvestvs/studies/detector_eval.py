@@ -118,12 +118,12 @@ def evaluate_detector(
 
 
 def _figures(out: Path, curve: dict[str, list[float]], examples: list[tuple[Sample, list[Any]]], name: str) -> None:
-    from harvestvs.experiments.plots import pr_curve
+    from harvestvs.trials.plots import pr_curve
 
     pr_curve(curve, out / "pr_curve.png", f"{name} detector, held-out set, IoU 0.5")
     if not examples:
         return
-    from harvestvs.experiments.video import draw_box
+    from harvestvs.trials.video import draw_box
 
     tiles = []
     for s, found in examples:

@@ -14,17 +14,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harvestvs.experiments.batch import ERROR_FILE, BatchFailed, BatchInterrupted, Job, run_jobs
-from harvestvs.experiments.closed_loop import ControllerName, RunConfig
-from harvestvs.experiments.plots import comparison_figures
-from harvestvs.experiments.results import SUMMARY, aggregate, summary_columns
-from harvestvs.experiments.rundir import load_series, locked, provenance, write_json
+from harvestvs.batches.batch import ERROR_FILE, BatchFailed, BatchInterrupted, Job, run_jobs
+from harvestvs.batches.rundir import load_series, locked, provenance, write_json
 from harvestvs.io import atomic_write_bytes
 from harvestvs.sim.motions import MotionKind
+from harvestvs.trials.closed_loop import ControllerName, RunConfig
+from harvestvs.trials.plots import comparison_figures
+from harvestvs.trials.results import SUMMARY, aggregate, summary_columns
 from harvestvs.validation import FieldError, bounded, check_fields
 
 SUMMARY_KEYS = ("motion", "controller", "seeds", *summary_columns())
-"""Columns of ``summary.md`` (the aggregates are :data:`~harvestvs.experiments.results.SUMMARY`).
+"""Columns of ``summary.md`` (the aggregates are :data:`~harvestvs.trials.results.SUMMARY`).
 ``convergence_time_s_mean`` and ``_max`` (the worst run) are over the ``converged_runs`` only; a run that never
 converged shows as ``converged_runs < seeds``."""
 

@@ -1,1 +1,0 @@
-"""Experiments: the closed loop, metrics, run directories, the paper reproduction."""

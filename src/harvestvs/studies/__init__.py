@@ -1,0 +1,1 @@
+"""Studies and reports: the paper reproduction, sweeps, the docs' measured tables, detector evaluation and training."""
