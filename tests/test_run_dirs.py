@@ -205,3 +205,29 @@ def test_ctrl_c_keeps_a_run_that_finished_on_disk_before_its_result_arrived(tmp_
     with pytest.raises(batch.BatchInterrupted) as stop:
         batch.run_jobs(jobs, tmp_path, workers=2, on_done=ctrl_c)
     assert stop.value.results == {"a": {"job": "a"}, "b": {"job": "b"}} and seen == ["a", "b"]
+
+
+def test_an_interrupt_inside_a_compiled_call_ends_as_an_interrupt(monkeypatch, capsys):
+    """Ctrl-C landing inside a numba call surfaces as ``SystemError`` with the KeyboardInterrupt as its cause: the
+    command still ends as an interrupt (exit 130, one line), not as an internal error."""
+
+    def interrupted(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as stop:
+            raise SystemError("CPUDispatcher(<function chain_poses>) returned a result with an exception set") from stop
+
+    monkeypatch.setattr(cli, "build_parser", _parser_with(cli.build_parser, "run", interrupted))
+    assert cli.main(["run", "--out", "x"]) == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err and "internal error" not in err
+
+
+def _parser_with(build, command, func):
+    def patched():
+        p = build()
+        for action in p._subparsers._group_actions:  # type: ignore[union-attr]
+            action.choices[command].set_defaults(func=func)
+        return p
+
+    return patched

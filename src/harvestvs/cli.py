@@ -641,6 +641,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interrupted_inside(err: BaseException) -> bool:
+    """Whether ``err`` is a KeyboardInterrupt in disguise: a compiled function interrupted by Ctrl-C returns with the
+    interrupt set, which CPython reports as ``SystemError: ... returned a result with an exception set`` whose cause
+    (or context) is the KeyboardInterrupt."""
+    seen: set[int] = set()
+    e: BaseException | None = err
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 _COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "report"})
 """Commands that run the compiled control kernels (the first run after an install compiles them: said in one line)."""
 
@@ -679,6 +693,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError as err:
         return fail(EXIT_USAGE, err)
     except Exception as err:
+        if _interrupted_inside(err):  # Ctrl-C that landed inside a compiled (numba) call surfaces as SystemError
+            print(f"harvestvs {args.command}: interrupted; finished runs are kept and a rerun resumes", file=sys.stderr)
+            return EXIT_INTERRUPTED
         if args.verbose:
             raise
         return fail(EXIT_INTERNAL, f"internal error ({type(err).__name__}: {err}); rerun with -v for the traceback")
