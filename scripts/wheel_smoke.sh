@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The plain install, as a newcomer gets it: build the wheel, install it with no extras into a fresh venv, and run a
 # short closed loop from there (a run-time dependency missing from pyproject.toml fails here). `--all` also runs
-# reproduce, harvest and eval-detector. Used by scripts/test.sh (and so .ci/run); about 1.5 min on one core, most of
-# it compiling the kernels once for the new install.
+# reproduce, harvest and eval-detector. Used by scripts/test.sh (and so .ci/run); the compiled kernels come from the
+# machine's cache when the same sources compiled before (harvestvs/_numba_locator.py), else they compile (~1 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -12,7 +12,6 @@ trap 'rm -rf "$tmp"' EXIT
 "$PY" -m venv "$tmp/venv"
 "$tmp/venv/bin/python" -m pip install -q "$tmp"/dist/harvestvs-*.whl 2>&1 | grep -v "^WARNING: Location" || true
 cd "$tmp"
-export NUMBA_CACHE_DIR="$tmp/numba"
 hv="$tmp/venv/bin/harvestvs"
 "$hv" config --dump >/dev/null
 "$hv" run --duration 1 --set steady_from=0.5 --out run --quiet >/dev/null

@@ -53,3 +53,21 @@ def test_a_cold_cache_is_announced_in_one_line_and_a_warm_one_is_not(tmp_path, m
     (tmp_path / "sub" / "k.f-1.py311.nbi").write_bytes(b"")
     out = io.StringIO()
     assert not nc.is_cold() and not nc.announce(out) and out.getvalue() == ""
+
+
+def test_the_package_locator_files_kernels_by_their_path_in_the_package(tmp_path, monkeypatch):
+    """The cache folder of a harvestvs kernel is its module's folder inside the package (the same for a clone or a
+    wheel elsewhere); a function outside the package is left to numba's locators; the locators are configured."""
+    from harvestvs import _numba_locator
+    from harvestvs.servo import _kernels
+
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path))
+    py_func = _kernels.adapt_packed.py_func
+    loc = _numba_locator.PackageCacheLocator.from_function(py_func, py_func.__code__.co_filename)
+    assert loc is not None and loc.get_cache_path() == str(tmp_path / "harvestvs" / "servo")
+    outside = tmp_path / "mod.py"
+    outside.write_text("def f():\n    pass\n")
+    ns: dict = {}
+    exec(compile(outside.read_text(), str(outside), "exec"), ns)
+    assert _numba_locator.PackageCacheLocator.from_function(ns["f"], str(outside)) is None
+    assert os.environ["NUMBA_CACHE_LOCATOR_CLASSES"].startswith("harvestvs._numba_locator.PackageCacheLocator")

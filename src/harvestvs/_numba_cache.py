@@ -5,6 +5,8 @@ calls from another file does: ``servo/_kernels.py`` compiles in ``robot/_kernels
 an edit of those the control step would go on running the old code. :func:`configure` points numba at a cache
 directory named by a hash of every source file that defines kernels, so any edit starts a fresh cache (the first
 run after it compiles, ~1 min). Set ``NUMBA_CACHE_DIR`` yourself to choose the directory (then this is off).
+Inside it, :class:`harvestvs._numba_locator.PackageCacheLocator` files each kernel by its module's path in the package,
+so another checkout or install of the same sources (a CI clone, the wheel in a fresh venv) reuses the machine code.
 """
 
 from __future__ import annotations
@@ -18,6 +20,11 @@ from pathlib import Path
 from typing import TextIO
 
 PACKAGE = Path(__file__).resolve().parent
+LOCATORS = ",".join(
+    ("harvestvs._numba_locator.PackageCacheLocator", "UserProvidedCacheLocator", "InTreeCacheLocator",
+     "UserWideCacheLocator", "IPythonCacheLocator", "ZipCacheLocator")
+)  # fmt: skip
+"""numba's cache locators, this package's first (``NUMBA_CACHE_LOCATOR_CLASSES``; numba's order after it)."""
 STALE_DAYS = 7.0
 """Cache directories of other kernel sources unused this long are removed."""
 
@@ -39,16 +46,22 @@ def cache_root() -> Path:
 
 
 def configure() -> Path | None:
-    """Use ``cache_root()/numba-<kernel_digest()>`` as numba's cache (before any kernel module is imported);
-    returns it, or None where ``NUMBA_CACHE_DIR`` was already set."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return None
+    """Use ``cache_root()/numba-<kernel_digest()>`` as numba's cache (before any kernel module is imported) and this
+    package's cache locator first (unless ``NUMBA_CACHE_LOCATOR_CLASSES`` is set); returns the cache, or None where
+    ``NUMBA_CACHE_DIR`` was already set (the user's directory is used as it is)."""
+    locators = os.environ.setdefault("NUMBA_CACHE_LOCATOR_CLASSES", LOCATORS)
+    user_dir = bool(os.environ.get("NUMBA_CACHE_DIR"))
     path = cache_root() / f"numba-{kernel_digest()}"
-    os.environ["NUMBA_CACHE_DIR"] = str(path)
+    if not user_dir:
+        os.environ["NUMBA_CACHE_DIR"] = str(path)
     if "numba" in sys.modules:  # imported before harvestvs: its config was read already
         from numba.core import config
 
-        config.CACHE_DIR = str(path)  # type: ignore[attr-defined]
+        config.CACHE_LOCATOR_CLASSES = locators  # type: ignore[attr-defined]
+        if not user_dir:
+            config.CACHE_DIR = str(path)  # type: ignore[attr-defined]
+    if user_dir:
+        return None
     try:
         path.mkdir(parents=True, exist_ok=True)
         os.utime(path)  # in use: not stale for another source's prune
