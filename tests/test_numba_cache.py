@@ -71,3 +71,13 @@ def test_the_package_locator_files_kernels_by_their_path_in_the_package(tmp_path
     exec(compile(outside.read_text(), str(outside), "exec"), ns)
     assert _numba_locator.PackageCacheLocator.from_function(ns["f"], str(outside)) is None
     assert os.environ["NUMBA_CACHE_LOCATOR_CLASSES"].startswith("harvestvs._numba_locator.PackageCacheLocator")
+
+
+def test_a_bad_key_stays_one_line_on_a_cold_cache(tmp_path, monkeypatch, capsys):
+    """The compile is announced once the input is good: a mistyped key on a fresh install is still one line."""
+    from harvestvs.cli import main
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # empty: cold
+    assert main(["run", "--set", "gains.lamda=2", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown key 'gains.lamda'" in err and "compiling" not in err

@@ -175,6 +175,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harvestvs.trials.results import HEADLINE_METRICS
 
     cfg = _run_config(args)
+    _announce_compile()
     with locked(Path(args.out)) as out:
         prepare(out)
         write_config(out, cfg, {"source": args.config})
@@ -271,6 +272,7 @@ def cmd_harvest(args: argparse.Namespace) -> int:
             return 0
         prepare(out)
         write_config(out, cfg, args.config)
+        _announce_compile()
         label = f"harvest {cfg.controller}/{cfg.sensor.source}/seed {cfg.seed}"
         with tqdm(total=100, desc=label, unit="%", disable=args.quiet,
                   bar_format="{l_bar}{bar}| {elapsed}<{remaining}") as bar:  # fmt: skip
@@ -399,6 +401,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise ConfigError(f"reproduce: --{err.key.replace('_', '-')} {err.reason}") from err
     out = Path(args.out)
     jobs = rep_cfg.jobs()
+    _announce_compile()
     with tqdm(total=len(jobs), desc="reproduce", unit="run", disable=args.quiet) as bar:
 
         def done(name: str, m: dict[str, Any]) -> None:
@@ -442,6 +445,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if spec is None:
         raise ConfigError(f"{where}: no [sweep] table, and neither --grid nor --random given")
     trials = spec.trials()
+    _announce_compile()
     with tqdm(total=len(trials), desc="sweep", unit="trial", disable=args.quiet) as bar:
         try:
             rows = run_sweep(base, spec, Path(args.out), where, args.backend, args.address, args.workers,
@@ -460,7 +464,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_view(args: argparse.Namespace) -> int:
     from harvestvs.trials.view import view
 
-    view(_run_config(args))
+    cfg = _run_config(args)
+    _announce_compile()
+    view(cfg)
     return 0
 
 
@@ -655,8 +661,12 @@ def _interrupted_inside(err: BaseException) -> bool:
     return False
 
 
-_COMPILING = frozenset({"run", "reproduce", "sweep", "harvest", "view", "report"})
-"""Commands that run the compiled control kernels (the first run after an install compiles them: said in one line)."""
+def _announce_compile() -> None:
+    """Say in one line that the kernels are about to compile (the first run after an install; about a minute), once
+    the command's input is known to be good (a bad key stays a one-line error)."""
+    from harvestvs import _numba_cache
+
+    _numba_cache.announce()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -674,10 +684,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"harvestvs {args.command}: error: {text}", file=sys.stderr)
         return code
 
-    if args.command in _COMPILING:
-        from harvestvs import _numba_cache
-
-        _numba_cache.announce()
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

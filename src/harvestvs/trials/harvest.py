@@ -24,13 +24,13 @@ import numpy as np
 
 from harvestvs.camera import Intrinsics
 from harvestvs.estimation.estimator import EstimatorConfig
-from harvestvs.estimation.factory import make_estimator
+from harvestvs.estimation.factory import build_servo, make_estimator
 from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
-from harvestvs.servo.controller import ControllerConfig, make_controller
+from harvestvs.servo.controller import ControllerConfig
 from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.collisions import CollisionMonitor
@@ -221,9 +221,8 @@ class HarvestEpisode:
         for k in range(2):
             eih_true, fixed_true = true_cameras(o, self.data, k)
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-            ctrl = make_controller(
-                cfg.controller, estimates_for(cal, cfg.uncertainty, rng), cfg.gains, cfg.sensor.camera
-            )
+            est = estimates_for(cal, cfg.uncertainty, rng)
+            ctrl = build_servo(cfg.controller, cal, est, cfg.sensor.camera, cfg.gains, cfg.estimator).controller
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)
             # the side of this arm's base frame away from the other arm (where its retries look from first)
@@ -256,6 +255,7 @@ class HarvestEpisode:
 
     # -- building ---------------------------------------------------------------------------------
     def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
+        """A fresh estimator for each approach (the factory's, for the sensor's camera)."""
         cfg = self.cfg
         camera, hybrid = cfg.sensor.camera, cfg.controller == "hybrid"
         return lambda: make_estimator(cfg.estimator, cal, camera, cfg.gains.dt, needs_fixed=hybrid)
