@@ -383,3 +383,17 @@ def test_the_harmonic_bank_keeps_a_half_hertz_swing_seen_through_a_realsense():
     before = run_closed_loop(from_dict(RunConfig, base)).metrics
     assert bank["stable"] and bank["steady_rms_px"] < 6.0, bank["steady_rms_px"]
     assert bank["steady_rms_px"] < 0.3 * before["steady_rms_px"], (bank["steady_rms_px"], before["steady_rms_px"])
+
+
+@pytest.mark.slow
+def test_the_custom_law_example_runs_its_law():
+    """``examples/custom_law.py``: the variant law runs (the readable step) and changes the run's error."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "custom_law.py"
+    spec = importlib.util.spec_from_file_location("custom_law", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.compare(duration=1.5, seed=0)
+    assert np.isfinite(r["stock_px"]) and np.isfinite(r["variant_px"]) and r["stock_px"] != r["variant_px"]
