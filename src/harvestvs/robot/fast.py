@@ -42,7 +42,7 @@ class Placements:
         self.gravity = np.ascontiguousarray(model.gravity.linear, dtype=float)
         self.nq = model.nq
         self.packed = np.concatenate([self.P_R.ravel(), self.P_p.ravel(), self.F_R.ravel(), self.F_p, self.gravity])
-        """All of the above in one vector (the fused control step's layout, ``servo._kernels.N_PLACEMENTS``)."""
+        """All of the above in one vector (the compiled control step's layout, ``servo._kernels.N_PLACEMENTS``)."""
 
 
 class FastKinematics:
