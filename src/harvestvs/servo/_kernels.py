@@ -387,7 +387,7 @@ def frame_step(kind, q, dq, y, y_f, dy_f, e, dt, P_img, P_m, consts, placements)
 @njit(cache=True)
 def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, slot, P_img, P_m, P_d, dq_r_f,
                init, may_adapt, image_now, diag_now, consts, placements, ws):  # fmt: skip
-    """The control law of :meth:`harvestvs.servo.controller._ServoBase.step` in one call (plain variant; the same
+    """The control law of :meth:`harvestvs.servo.controller._ServoBase.step` in one call (the same
     kernels in the same order as the readable step, tested equal):
 
         eq15  e = y - y_d,  y_dot_r = y_dot_d - lam e - J_hat y_f_dot,  q_dot_r = Q_hat^# y_dot_r,  s = dq - q_dot_r
