@@ -127,6 +127,12 @@ def print_table(rows: list[tuple[str, float, str, str]]) -> None:
         print(f"{name:<{w}}  {val:>12.4g}  {unit:<9}  {note}")
 
 
+def bench_harvest(quick: bool) -> list[tuple[str, float, str, str]]:
+    from benchmarks_harvest import rows as harvest_rows  # type: ignore[import-not-found]
+
+    return list(harvest_rows(quick))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
@@ -140,7 +146,7 @@ def main() -> int:
         print(json.dumps(bench_render_in_this_process(args.quick)))
         return 0
     rows = bench_physics(args.quick) + bench_render(args.quick) + bench_models(args.quick) + bench_loop(args.quick)
-    rows += bench_perception(args.quick)
+    rows += bench_perception(args.quick) + bench_harvest(args.quick)
     print_table(rows)
     return 0
 

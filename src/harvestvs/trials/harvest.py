@@ -203,6 +203,28 @@ def drop_points(b: BinInfo, side: float, n: int, radius: float) -> list[tuple[fl
     return pts[:n]
 
 
+class HarvestStageTimes:
+    """Wall time [s] per stage of a harvest episode's loop, accumulated by :meth:`HarvestEpisode.run` when given one."""
+
+    STAGES = (
+        "episode, base, planner", "sensors", "arms (phase machines, controller, estimator, paths)", "physics",
+        "stems and cups", "collisions", "logging",
+    )  # fmt: skip
+
+    def __init__(self) -> None:
+        self.total = dict.fromkeys(self.STAGES, 0.0)
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.total[stage] += now - self._t
+        self._t = now
+
+
+def _no_lap(stage: str) -> None:
+    """The stage clock when nobody times the loop."""
+
+
 class HarvestEpisode:
     """Builds and steps one episode (module docstring); :meth:`run` returns a :class:`HarvestResult`."""
 
@@ -421,9 +443,15 @@ class HarvestEpisode:
 
     # -- stepping ---------------------------------------------------------------------------------
     def run(
-        self, progress: Callable[[float], None] | None = None, recorder: Any = None, video_every: int = 100
+        self,
+        progress: Callable[[float], None] | None = None,
+        recorder: Any = None,
+        video_every: int = 100,
+        clock: HarvestStageTimes | None = None,
     ) -> HarvestResult:
+        """Step the episode to its end; ``clock`` (``benchmarks/``) accumulates the wall time of each stage."""
         cfg, d = self.cfg, self.data
+        lap = clock.lap if clock is not None else _no_lap
         dt = cfg.gains.dt
         n_max = round(cfg.max_duration / dt)
         log: dict[str, list[Any]] = {k: [] for k in SERIES}
@@ -432,10 +460,12 @@ class HarvestEpisode:
         k = 0
         for k in range(n_max + 1):
             t = k * dt
+            lap("logging")
             self._episode(t)
             if self.mode == "done":
                 break
             self._base(t)
+            lap("episode, base, planner")
             errs, taus = [], []
             for rig in self.arms:
                 agent = rig.agent
@@ -450,8 +480,10 @@ class HarvestEpisode:
                     frame = rig.sensor.update(d, t)
                     if rig.apple is None and frame is not None and cfg.sensor.source == "projected":
                         frame = replace(frame, y=None, y_f=None)  # a false detection: nothing there to see
+                lap("sensors")
                 inp = ArmInput(t, d.qpos[rig.qadr].copy(), d.qvel[rig.vadr].copy(), frame, rig.cup.holding is not None)
                 out = agent.step(inp)
+                lap("arms (phase machines, controller, estimator, paths)")
                 d.ctrl[rig.act] = out.tau
                 rig.cup.set_vacuum(d, out.vacuum)
                 errs.append(out.image_error_px)
@@ -459,6 +491,7 @@ class HarvestEpisode:
                 if agent.record is None and agent.target is None and rig.apple is not None:
                     rig.apple = None
             self._sync_planner()
+            lap("episode, base, planner")
             if k % cfg.log_every == 0:
                 log["t"].append(t)
                 log["base_x"].append(float(d.qpos[self.base_adr]))
@@ -472,9 +505,11 @@ class HarvestEpisode:
                     progress(self._progress(t))
             if recorder is not None and k % video_every == 0:
                 recorder.frame(d, self)
-            self._physics()
+            lap("logging")
+            self._physics(lap)
             if k % 10 == 0:
                 self.collisions.update(d, t)
+                lap("collisions")
             if not np.all(np.isfinite(d.qpos)):
                 break
         t_end = k * dt
@@ -499,14 +534,17 @@ class HarvestEpisode:
                 d.ctrl[rig.act] = rig.agent.hold(inp)
             self._physics()
 
-    def _physics(self) -> None:
+    def _physics(self, lap: Callable[[str], None] | None = None) -> None:
         """One control period of physics: ``substeps`` MuJoCo steps, each followed by the stems and the cups."""
         d, m = self.data, self.orchard.model
+        lap = lap or _no_lap
         for _ in range(self.cfg.substeps):
             mujoco.mj_step(m, d)
+            lap("physics")
             self.breaker.update(d)
             for rig in self.arms:
                 rig.cup.update(d)
+            lap("stems and cups")
 
     def _progress(self, t: float) -> float:
         done = self.stop + (1.0 if self.mode == "done" else 0.5 if self.mode == "work" else 0.0)
