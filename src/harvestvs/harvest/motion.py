@@ -13,6 +13,7 @@ joint's peak speed at most ``joint_speed``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -47,9 +48,9 @@ class JointPath:
         total = float(np.sum(np.max(np.abs(np.diff(w, axis=0)), axis=1)))  # max |dq/ds| is this
         return cls(w, t0, max(min_duration, QUINTIC_PEAK * total / joint_speed))
 
-    @property
+    @cached_property
     def knots(self) -> Array:
-        """Path parameter at each waypoint (0 ... 1)."""
+        """Path parameter at each waypoint (0 ... 1); computed once per path (it is read at every control step)."""
         seg = np.max(np.abs(np.diff(self.waypoints, axis=0)), axis=1)
         total = float(np.sum(seg))
         if total <= 0:
@@ -70,7 +71,7 @@ class JointPath:
     def __call__(self, t: float) -> tuple[Array, Array, Array]:
         """``q_d, q_dot_d, q_ddot_d`` (6,) at time ``t`` [s]."""
         T = self.duration
-        tau = float(np.clip((t - self.t0) / T, 0.0, 1.0))
+        tau = min(max((t - self.t0) / T, 0.0), 1.0)
         inside = 0.0 < tau < 1.0
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
         ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T if inside else 0.0
