@@ -12,6 +12,7 @@ joint's peak speed at most ``joint_speed``.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -68,6 +69,15 @@ class JointPath:
     def done(self, t: float) -> bool:
         return t >= self.t_end - 1e-9
 
+    @cached_property
+    def _segments(self) -> tuple[list[float], Array]:
+        """The knots as a list (for ``bisect``) and each segment's ``dq/ds`` (n-1, 6) (NaN where a segment is empty)."""
+        k = self.knots
+        span = np.diff(k)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slopes = np.diff(self.waypoints, axis=0) / span[:, None]
+        return k.tolist(), np.where(span[:, None] > 0, slopes, np.nan)
+
     def __call__(self, t: float) -> tuple[Array, Array, Array]:
         """``q_d, q_dot_d, q_ddot_d`` (6,) at time ``t`` [s]."""
         T = self.duration
@@ -76,12 +86,11 @@ class JointPath:
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
         ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T if inside else 0.0
         dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2 if inside else 0.0
-        k = self.knots
-        i = int(np.clip(np.searchsorted(k, s, side="right") - 1, 0, len(k) - 2))
-        span = k[i + 1] - k[i]
-        if span <= 0:
+        k, slopes = self._segments
+        i = min(max(bisect.bisect_right(k, s) - 1, 0), len(k) - 2)
+        if k[i + 1] - k[i] <= 0:
             return self.waypoints[i + 1].copy(), np.zeros(6), np.zeros(6)
-        slope = (self.waypoints[i + 1] - self.waypoints[i]) / span
+        slope = slopes[i]
         q = self.waypoints[i] + (s - k[i]) * slope
         return q, slope * ds, slope * dds
 
