@@ -263,9 +263,10 @@ detected target's box in the last eye-in-hand and fixed frame (NaN without a det
 
 
 class StageTimes:
-    """Wall time [s] per stage of the loop, accumulated by :func:`simulate` when given one (``benchmarks/``)."""
+    """Wall time [s] per stage of the loop, accumulated by :func:`simulate` when given one (``benchmarks/``); a subclass
+    names other stages (``STAGES``)."""
 
-    STAGES = ("scene", "sensor+estimator", "controller", "physics", "breaker", "logging")
+    STAGES: tuple[str, ...] = ("scene", "sensor+estimator", "controller", "physics", "breaker", "logging")
 
     def __init__(self) -> None:
         self.total = dict.fromkeys(self.STAGES, 0.0)

@@ -41,7 +41,7 @@ from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import FeatureSensor, SensorConfig
 from harvestvs.transforms import Array, inv_T, make_T
-from harvestvs.trials.closed_loop import true_cameras
+from harvestvs.trials.closed_loop import StageTimes, true_cameras
 from harvestvs.validation import FieldError, bounded, check_fields
 
 HOME_Q = (-1.87, -0.688, 2.428, -3.311, -1.571, 0.75)
@@ -203,22 +203,13 @@ def drop_points(b: BinInfo, side: float, n: int, radius: float) -> list[tuple[fl
     return pts[:n]
 
 
-class HarvestStageTimes:
+class HarvestStageTimes(StageTimes):
     """Wall time [s] per stage of a harvest episode's loop, accumulated by :meth:`HarvestEpisode.run` when given one."""
 
     STAGES = (
         "episode, base, planner", "sensors", "arms (phase machines, controller, estimator, paths)", "physics",
         "stems and cups", "collisions", "logging",
     )  # fmt: skip
-
-    def __init__(self) -> None:
-        self.total = dict.fromkeys(self.STAGES, 0.0)
-        self._t = time.perf_counter()
-
-    def lap(self, stage: str) -> None:
-        now = time.perf_counter()
-        self.total[stage] += now - self._t
-        self._t = now
 
 
 def _no_lap(stage: str) -> None:
