@@ -121,6 +121,11 @@ def test_a_harvest_sweep_runs_episodes_into_trial_directories_and_resumes(tmp_pa
     trials = sorted((out / "trials").iterdir())
     assert len(trials) == 2 and all((t / "events.csv").is_file() and (t / "metrics.json").is_file() for t in trials)
     assert json.loads((trials[1] / "config.json").read_text())["harvest"]["seed"] == 1
+    (row,) = json.loads((out / "summary.json").read_text())  # the study's summary: one condition, both seeds
+    ms = [json.loads((t / "metrics.json").read_text()) for t in trials]
+    assert row["condition"] == "base" and row["episodes"] == 2
+    assert row["apples_harvested"] == sum(m["apples_harvested"] for m in ms)
+    assert (out / "summary.md").read_text().count("\n") == 3 and (out / "figures" / "harvest_summary.png").is_file()
     stamps = [(t / "metrics.json").stat().st_mtime_ns for t in trials]
     assert main(args) == 0  # finished trials are not run again
     assert [(t / "metrics.json").stat().st_mtime_ns for t in trials] == stamps
@@ -304,3 +309,25 @@ def test_each_arm_drops_its_fruit_at_its_points_in_turn():
             assert np.ptp([p[2] for p in xs]) < 1e-6
     finally:
         ep.close()
+
+
+def test_the_harvest_summary_pools_episodes_per_condition():
+    from harvestvs.studies.harvest_summary import markdown, summarize
+
+    def m(reach, got, cycle, fail, seed):
+        return {"apples_in_row": 40, "apples_reachable": reach, "apples_harvested": got, "success_rate": got / reach,
+                "cycle_time_s_mean": cycle, "failures": fail, "collisions_total": seed, "dropped_outside_bin": 0}  # fmt: skip
+
+    rows = summarize([
+        ({"seed": 0, "wind.preset": "calm"}, m(30, 29, 7.0, {"not_in_view": 1}, 0)),
+        ({"seed": 1, "wind.preset": "calm"}, m(20, 20, 8.0, {}, 1)),
+        ({"seed": 0, "wind.preset": "gusty"}, m(25, 20, 9.0, {"lost_from_view": 3, "not_in_view": 2}, 0)),
+    ])  # fmt: skip
+    calm, gusty = rows
+    assert calm["condition"] == "wind.preset=calm" and calm["episodes"] == 2 and calm["apples_in_row"] == 80
+    assert calm["success_of_attempted"] == pytest.approx(49 / 50) and calm["success_min"] == pytest.approx(29 / 30)
+    assert calm["cycle_time_s_mean"] == pytest.approx(7.5) and calm["cycle_time_s_std"] == pytest.approx(0.5)
+    assert calm["failures"] == {"not_in_view": 1} and calm["collisions_total"] == 1
+    assert gusty["failures"] == {"lost_from_view": 3, "not_in_view": 2} and gusty["cycle_time_s_std"] is None
+    table = markdown(rows)
+    assert "98 %" in table and "lost_from_view 3, not_in_view 2" in table

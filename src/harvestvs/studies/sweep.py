@@ -329,13 +329,25 @@ def run_sweep(
                 results.update(_run_ray(todo, root, address, on_done, results, on_failed))
         except BatchInterrupted as stop:
             write_table(_rows(trials, stop.results), out)
+            _summary(base, trials, stop.results, out)
             raise
         except BatchFailed as failed:
             write_table(_rows(trials, failed.results, failed.failures), out)
+            _summary(base, trials, failed.results, out)
             raise
         rows = _rows(trials, results)
         write_table(rows, out)
+        _summary(base, trials, results, out)
         return rows
+
+
+def _summary(base: dict[str, Any], trials: list[Trial], results: dict[str, dict[str, Any]], out: Path) -> None:
+    """A harvest study's per-condition summary (:mod:`harvestvs.studies.harvest_summary`); nothing for a run sweep."""
+    if is_harvest(base):
+        from harvestvs.studies import harvest_summary
+
+        done = [(tr.overrides, results[tr.name]) for tr in trials if tr.name in results]
+        harvest_summary.write(out, done, len(trials))
 
 
 def spec_from_table(sw: Any, where: str = "<sweep>") -> SweepSpec:

@@ -1,0 +1,133 @@
+"""The summary a harvest study needs: per condition (a sweep's trial overrides without ``seed``), the episodes, the
+apples in the row, attempted and in the bin, the success of attempted apples, the cycle time per fruit per arm (mean
+over episodes and its spread), failures by reason, collisions and apples dropped outside the bin.
+
+``summary.json``, ``summary.md`` and ``figures/harvest_summary.png`` (success of attempted apples per condition, each
+episode a dot) beside the sweep's ``results.csv``; written from the trials' ``metrics.json`` (also for a partial
+sweep: the table says how many episodes each condition has).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harvestvs.io import atomic_write_bytes
+
+COLUMNS = (
+    ("condition", "condition"),
+    ("episodes", "episodes"),
+    ("apples_in_row", "apples in row"),
+    ("apples_attempted", "attempted"),
+    ("apples_harvested", "in the bin"),
+    ("success_of_attempted", "success of attempted"),
+    ("success_min", "worst episode"),
+    ("cycle_time_s_mean", "cycle time / fruit / arm [s]"),
+    ("cycle_time_s_std", "spread [s]"),
+    ("failures", "failures by reason"),
+    ("collisions_total", "collisions"),
+    ("dropped_outside_bin", "dropped"),
+)
+
+
+def condition_of(overrides: dict[str, Any]) -> str:
+    """A condition's label: its overrides but the seed (``k=v, ...``; ``base`` when only the seed varies)."""
+    items = [f"{k}={v}" for k, v in sorted(overrides.items()) if k != "seed"]
+    return ", ".join(items) or "base"
+
+
+def summarize(trials: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per condition from ``(overrides, metrics)`` of each finished episode, in the order first seen."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for overrides, m in trials:
+        groups.setdefault(condition_of(overrides), []).append(m)
+    rows = []
+    for label, ms in groups.items():
+        attempted = int(sum(m.get("apples_reachable") or 0 for m in ms))
+        harvested = int(sum(m.get("apples_harvested") or 0 for m in ms))
+        cycles = [m["cycle_time_s_mean"] for m in ms if m.get("cycle_time_s_mean") is not None]
+        per_episode = [
+            (m.get("apples_harvested") or 0) / m["apples_reachable"] if m.get("apples_reachable") else None for m in ms
+        ]  # an episode that attempted nothing has no success rate
+        failures: Counter[str] = Counter()
+        for m in ms:
+            failures.update(m.get("failures") or {})
+        rows.append(
+            {
+                "condition": label,
+                "episodes": len(ms),
+                "apples_in_row": int(sum(m.get("apples_in_row") or 0 for m in ms)),
+                "apples_attempted": attempted,
+                "apples_harvested": harvested,
+                "success_of_attempted": harvested / attempted if attempted else None,
+                "success_min": min((x for x in per_episode if x is not None), default=None),
+                "episode_success": per_episode,
+                "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
+                "cycle_time_s_std": float(np.std(cycles)) if len(cycles) > 1 else None,
+                "failures": dict(sorted(failures.items())),
+                "collisions_total": int(sum(m.get("collisions_total") or 0 for m in ms)),
+                "dropped_outside_bin": int(sum(m.get("dropped_outside_bin") or 0 for m in ms)),
+            }
+        )
+    return rows
+
+
+def _cell(key: str, v: Any) -> str:
+    if v is None:
+        return "–"
+    if key == "failures":
+        return ", ".join(f"{k} {n}" for k, n in v.items()) or "–"
+    if key.startswith("success"):
+        return f"{100 * v:.0f} %"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    return str(v)
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(_cell(k, r[k]) for k, _ in COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Success of attempted apples per condition: the pooled value as a bar, each episode as a dot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(rows) + 2), 3.6))
+    x = np.arange(len(rows))
+    ax.bar(x, [100 * (r["success_of_attempted"] or 0.0) for r in rows], color="#7aa6c2", width=0.6)
+    for i, r in enumerate(rows):
+        ys = [100 * s for s in r["episode_success"] if s is not None]
+        ax.plot(np.full(len(ys), i), ys, "k.", ms=5)
+    ax.set_xticks(x, [r["condition"] for r in rows], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("success of attempted [%]")
+    ax.set_ylim(0, 105)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write(out: Path, trials: list[tuple[dict[str, Any], dict[str, Any]]], planned: int) -> list[dict[str, Any]]:
+    """``summary.json``, ``summary.md`` and the figure in ``out`` from the finished episodes (``planned``: how many the
+    sweep holds; a partial summary says so)."""
+    rows = summarize(trials)
+    atomic_write_bytes(out / "summary.json", (json.dumps(rows, indent=1) + "\n").encode())
+    note = (
+        "" if len(trials) == planned else f"\nPartial: {len(trials)} of {planned} episodes finished; rerun to resume.\n"
+    )
+    atomic_write_bytes(out / "summary.md", (markdown(rows) + note).encode())
+    if rows:
+        figure(rows, out / "figures" / "harvest_summary.png")
+    return rows
