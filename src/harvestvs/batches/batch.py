@@ -154,6 +154,28 @@ def finished(root: Path, name: str) -> dict[str, Any] | None:
         return None
 
 
+def record_outcome(
+    name: str,
+    outcome: dict[str, Any] | RunFailure,
+    root: Path,
+    results: dict[str, dict[str, Any]],
+    failures: dict[str, str],
+    on_done: Callable[[str, dict[str, Any]], None] | None,
+    on_failed: Callable[[str, str], None] | None,
+) -> None:
+    """File one finished job's outcome: its metrics in ``results`` (and ``on_done``), or its one-line reason in
+    ``failures`` (logged, and ``on_failed``); the process pool and the Ray backend share it."""
+    if isinstance(outcome, RunFailure):
+        failures[name] = outcome.error
+        log.warning("run %s failed: %s (%s)", name, outcome.error, root / name / ERROR_FILE)
+        if on_failed:
+            on_failed(name, outcome.error)
+        return
+    results[name] = outcome
+    if on_done:
+        on_done(name, outcome)
+
+
 def run_jobs(
     jobs: Iterable[Job],
     root: Path,
@@ -184,15 +206,7 @@ def run_jobs(
     failures: dict[str, str] = {}
 
     def record(name: str, outcome: dict[str, Any] | RunFailure) -> None:
-        if isinstance(outcome, RunFailure):
-            failures[name] = outcome.error
-            log.warning("run %s failed: %s (%s)", name, outcome.error, root / name / ERROR_FILE)
-            if on_failed:
-                on_failed(name, outcome.error)
-            return
-        results[name] = outcome
-        if on_done:
-            on_done(name, outcome)
+        record_outcome(name, outcome, root, results, failures, on_done, on_failed)
 
     if n <= 1 or len(todo) <= 1:
         try:

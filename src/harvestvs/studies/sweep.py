@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from harvestvs.batches.batch import BatchFailed, BatchInterrupted, Job, RunFailure, finished, run_jobs
+from harvestvs.batches.batch import BatchFailed, BatchInterrupted, Job, finished, record_outcome, run_jobs
 from harvestvs.batches.rundir import locked
 from harvestvs.config import ConfigError, apply_overrides, from_dict, toml_value
 from harvestvs.io import atomic_write_bytes
@@ -262,14 +262,7 @@ def _run_ray(
                 for ref in done:
                     name, outcome = ray.get(ref)
                     pending.pop(ref)
-                    if isinstance(outcome, RunFailure):
-                        failures[name] = outcome.error
-                        if on_failed:
-                            on_failed(name, outcome.error)
-                        continue
-                    results[name] = outcome
-                    if on_done:
-                        on_done(name, outcome)
+                    record_outcome(name, outcome, root, results, failures, on_done, on_failed)
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref, force=True)
