@@ -24,6 +24,7 @@ a reason, and the machine always returns to idle.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -127,6 +128,16 @@ class PickRecord:
 EstimatorFactory = Callable[[], Estimator]
 
 
+def pixel_rms(e: Array) -> float:
+    """RMS [px] of the pixel rows ``(u, v)`` of three image points' error ``e = (u, v, depth) x 3`` (9,): the
+    ``u``s, then the ``v``s, summed in that order (the same number as ``sqrt(mean(r_[e[0::3], e[1::3]] ** 2))``)."""
+    x = e.tolist()
+    total = 0.0
+    for i in (0, 3, 6, 1, 4, 7):
+        total += x[i] * x[i]
+    return math.sqrt(total / 6)
+
+
 class PickAgent:
     """The phase machine of arm ``arm`` (module docstring).
 
@@ -179,6 +190,11 @@ class PickAgent:
         self._pull_end: Array | None = None
         self._plan: list[Array] = []
         """The current fruit's view poses in the order they are tried (:meth:`_views`)."""
+        self._handlers: dict[Phase, Callable[[ArmInput], ArmOutput]] = {
+            Phase.IDLE: self._idle, Phase.VIEW: self._view, Phase.APPROACH: self._approach, Phase.GRASP: self._grasp,
+            Phase.PULL: self._pull, Phase.PLACE: self._place, Phase.RELEASE: self._release,
+        }  # fmt: skip
+        """Each phase's step."""
         self.ctrl.adapt = False
 
     # -- bookkeeping -------------------------------------------------------------------------------
@@ -295,16 +311,7 @@ class PickAgent:
             self._event(t, "failed", "time_budget")
             self._finish(t, "skipped", "time_budget")
             self._go_home(t, q)
-        handler = {
-            Phase.IDLE: self._idle,
-            Phase.VIEW: self._view,
-            Phase.APPROACH: self._approach,
-            Phase.GRASP: self._grasp,
-            Phase.PULL: self._pull,
-            Phase.PLACE: self._place,
-            Phase.RELEASE: self._release,
-        }[self.phase]
-        return handler(inp)
+        return self._handlers[self.phase](inp)
 
     def _idle(self, inp: ArmInput) -> ArmOutput:
         return ArmOutput(self._track(inp), False)
@@ -352,10 +359,7 @@ class PickAgent:
         ref = self._traj(t - self._t_traj)
         cmd = self.ctrl.step(obs, ref)
         self._dy_hat = cmd.diag.dy_hat
-        err = float("nan")
-        if obs.valid:
-            e = np.asarray(obs.y) - ref.y
-            err = float(np.sqrt(np.mean(np.r_[e[0::3], e[1::3]] ** 2)))
+        err = pixel_rms(np.asarray(obs.y) - ref.y) if obs.valid else float("nan")
         t_rel = t - self._t_traj
         if t - self._last_valid > cfg.lost_s:
             self._fail(t, inp.q, "lost_from_view")

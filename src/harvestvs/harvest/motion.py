@@ -18,7 +18,8 @@ from functools import cached_property
 
 import numpy as np
 
-from harvestvs.robot.dynamics import DynamicsRegressor
+from harvestvs.robot import _kernels as kernels
+from harvestvs.robot.fast import Placements
 from harvestvs.robot.params import UR5
 from harvestvs.transforms import Array
 
@@ -104,11 +105,12 @@ class JointTracker:
     """Torques that follow a :class:`JointPath` on the estimated dynamics ``theta_d`` (module docstring).
 
     ``theta_d`` is read at every call (the visual servo's dynamic estimate, shared); ``Lam`` [1/s] and
-    ``K`` [N m s/rad] the gains; torques saturate at the UR5 ratings.
+    ``K`` [N m s/rad] the gains; torques saturate at the UR5 ratings. The law runs in one compiled call
+    (``robot._kernels.joint_tracking_torque``).
     """
 
     def __init__(self, theta_d: Array, lam: float = 10.0, K: tuple[float, ...] = (80, 80, 60, 10, 10, 6)) -> None:
-        self.Yd = DynamicsRegressor(UR5)
+        self.placements = Placements(UR5)
         self.theta_d = theta_d
         self.lam = lam
         self.K = np.asarray(K, float)
@@ -116,7 +118,8 @@ class JointTracker:
 
     def __call__(self, path: JointPath, t: float, q: Array, dq: Array) -> Array:
         q_d, dq_d, ddq_d = path(t)
-        dq_r = dq_d - self.lam * (q - q_d)
-        ddq_r = ddq_d - self.lam * (dq - dq_d)
-        tau = self.Yd(q, dq, dq_r, ddq_r) @ self.theta_d - self.K * (dq - dq_r)
-        return np.clip(tau, -self.lim, self.lim)
+        c, pl = np.ascontiguousarray, self.placements
+        return kernels.joint_tracking_torque(
+            c(q, dtype=float), c(dq, dtype=float), q_d, dq_d, ddq_d, float(self.lam), self.K, c(self.theta_d), self.lim,
+            pl.P_R, pl.P_p, pl.gravity,
+        )  # fmt: skip

@@ -244,6 +244,21 @@ def slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base):
 
 
 @njit(cache=True)
+def joint_tracking_torque(q, dq, q_d, dq_d, ddq_d, lam, K, theta_d, tau_lim, P_R, P_p, g_base):
+    """Slotine-Li joint-space tracking torque (``harvestvs.harvest.motion.JointTracker``) in one call::
+
+        q_dot_r = q_dot_d - lam (q - q_d),   q_ddot_r = q_ddot_d - lam (q_dot - q_dot_d)
+        tau = clip(Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - K (q_dot - q_dot_r), -tau_lim, tau_lim)   [N m]
+    """
+    dq_r = dq_d - lam * (q - q_d)
+    ddq_r = ddq_d - lam * (dq - dq_d)
+    R_rel, R, p = chain_poses(q, P_R, P_p)
+    Y = slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base)
+    tau = Y @ theta_d - K * (dq - dq_r)
+    return np.minimum(np.maximum(tau, -tau_lim), tau_lim)
+
+
+@njit(cache=True)
 def tool_ik(T_target, q0, T_e_tool, iters, damping2, tol, P_R, P_p, F_R, F_p):
     """Damped least squares on the pose of a tool frame ``T_e_tool`` on the flange: ``(q, residual)``.
 

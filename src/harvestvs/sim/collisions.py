@@ -1,7 +1,9 @@
 """Collision bookkeeping of a harvest: arm vs wires, posts, trunks, branches (contacts), arm vs arm (distance).
 
 Arm geoms touch the world and apples (their contact bits); the two arms never generate contacts with each
-other, so arm-arm clearance is measured with ``mj_geomDistance`` over every pair of colliding arm geoms.
+other, so arm-arm clearance is measured with ``mj_geomDistance`` over the pairs of colliding arm geoms whose
+bounding spheres come within ``ARM_ARM_CHECK_M`` (any other pair is farther than that, which is all
+``mj_geomDistance`` would say of it).
 A collision is counted once per contact episode of a geom pair (a pair touching over many steps is one).
 """
 
@@ -44,6 +46,7 @@ class CollisionMonitor:
             if kind is not None:
                 self.kind_of_geom[g] = kind
         self.arm_geoms = [np.flatnonzero(self.arm_of_geom == k) for k in range(2)]
+        self._rsum = m.geom_rbound[self.arm_geoms[0]][:, None] + m.geom_rbound[self.arm_geoms[1]][None, :]
         self.counts: Counter[str] = Counter()
         self.log: list[tuple[float, int, str, str]] = []
         """``(t, arm, kind, geom name)`` of each new contact."""
@@ -70,11 +73,13 @@ class CollisionMonitor:
             self.log.append((t, arm_id, kind, self.model.geom(pair[1]).name))
         self._touching = now
         if arm_arm:
-            closest = float("inf")
-            for ga in self.arm_geoms[0]:
-                for gb in self.arm_geoms[1]:
-                    d = mujoco.mj_geomDistance(self.model, data, int(ga), int(gb), ARM_ARM_CHECK_M, self._fromto)
-                    closest = min(closest, d)
+            closest = ARM_ARM_CHECK_M  # what mj_geomDistance returns for a pair farther apart than that
+            a, b = data.geom_xpos[self.arm_geoms[0]], data.geom_xpos[self.arm_geoms[1]]
+            gap = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)) - self._rsum  # bounding spheres
+            for i, j in zip(*np.nonzero(gap < ARM_ARM_CHECK_M), strict=True):
+                ga, gb = int(self.arm_geoms[0][i]), int(self.arm_geoms[1][j])
+                d = mujoco.mj_geomDistance(self.model, data, ga, gb, ARM_ARM_CHECK_M, self._fromto)
+                closest = min(closest, d)
             self.min_arm_arm = min(self.min_arm_arm, closest)
             touching = closest <= 0.0
             if touching and not self._arm_arm_touching:

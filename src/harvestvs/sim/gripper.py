@@ -5,7 +5,7 @@ vacuum is on and nothing is held, :meth:`SuctionCup.update` looks for a contact 
 an apple geom; on one it makes that apple's weld with the relative pose *of that moment* (no teleporting:
 the constraint starts with zero violation). The seal lets go when the weld's translational force exceeds
 ``SceneConfig.suction_force`` [N] for ``SEAL_LEAK_S`` (a pull the stem resists harder than the cup) or when the vacuum is
-switched off. What a real cup reports is :attr:`SuctionCup.holding` (its vacuum sensor) and
+switched off. What a real cup reports is :attr:`SuctionCup.holding` (its vacuum sensor) and, while it seeks,
 :attr:`SuctionCup.touching` (a contact switch on the lip).
 """
 
@@ -15,6 +15,7 @@ import logging
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from harvestvs.sim.scene import Orchard
 from harvestvs.transforms import Array
@@ -28,6 +29,29 @@ SEAL_LEAK_S = 0.005
 ends sooner, like a stem going taut and breaking, does not unseal it)."""
 SEAL_TORQUE = 0.3
 """Weld torque scale of a sealed cup: the bellows lets the apple tilt (a rigid weld would be 1)."""
+
+
+@njit(cache=True)
+def _lip_contact(geom: Array, dist: Array, cup: int, apple_of_geom: Array) -> int:
+    """Row of the first contact (in MuJoCo's order, the cup as either geom) of the cup geom ``cup`` with an apple
+    geom closer than ``CONTACT_DIST``, or -1."""
+    for col in range(2):
+        for j in range(geom.shape[0]):
+            if dist[j] <= CONTACT_DIST and geom[j, col] == cup and apple_of_geom[geom[j, 1 - col]] >= 0:
+                return j
+    return -1
+
+
+@njit(cache=True)
+def _weld_force(efc_id: Array, efc_force: Array, ne: int, eq: int) -> float:
+    """Norm [N] of the translational rows of equality ``eq`` among the ``ne`` equality rows (MuJoCo puts them first);
+    0 when it has none (asleep)."""
+    total, seen = 0.0, 0
+    for i in range(ne):
+        if efc_id[i] == eq and seen < 3:
+            total += efc_force[i] * efc_force[i]
+            seen += 1
+    return np.sqrt(total)
 
 
 def _quat_conj(q: Array) -> Array:
@@ -69,7 +93,8 @@ class SuctionCup:
         self.holding: int | None = None
         """Index of the apple on the cup (the vacuum sensor), None when empty."""
         self.touching: int | None = None
-        """Index of an apple the lip touches now (updated by :meth:`update`)."""
+        """Index of an apple the lip touches now, while the vacuum is on and the cup empty (updated by
+        :meth:`update`; None otherwise: a sealed apple sits in the bellows, and nothing needs the switch then)."""
         self.seal_losses = 0
         self._over_since: float | None = None
 
@@ -81,18 +106,15 @@ class SuctionCup:
 
     def _touched_apple(self, data: mujoco.MjData) -> tuple[int, Array] | None:
         """The apple the lip touches and the contact point [m, world], if any."""
-        n = data.ncon
-        if n == 0:
+        if data.ncon == 0:
             return None
-        g = data.contact.geom[:n]
-        near = data.contact.dist[:n] <= CONTACT_DIST
-        for col, other in ((0, 1), (1, 0)):
-            hit = near & (g[:, col] == self.cup_geom)
-            for j in np.flatnonzero(hit):
-                k = int(self._apple_of_geom[g[j, other]])
-                if k >= 0:
-                    return k, data.contact.pos[j].copy()
-        return None
+        c = data.contact
+        g = c.geom
+        j = _lip_contact(g, c.dist, self.cup_geom, self._apple_of_geom)
+        if j < 0:
+            return None
+        other = g[j, 1] if g[j, 0] == self.cup_geom else g[j, 0]
+        return int(self._apple_of_geom[other]), c.pos[j].copy()
 
     def _attach(self, data: mujoco.MjData, k: int, p_world: Array) -> None:
         """Make apple ``k``'s weld at the contact point ``p_world`` with the current relative pose (body2 = apple
@@ -130,24 +152,22 @@ class SuctionCup:
         """Translational force [N] the seal carries now (0 when empty)."""
         if self.holding is None:
             return 0.0
-        eq = self.welds[self.holding]
-        rows = np.flatnonzero(
-            (data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (data.efc_id[: data.nefc] == eq)
-        )
-        return float(np.linalg.norm(data.efc_force[rows[:3]])) if rows.size else 0.0
+        return float(_weld_force(data.efc_id, data.efc_force, int(data.ne), int(self.welds[self.holding])))
 
     def update(self, data: mujoco.MjData) -> str | None:
         """After a physics step: seal an apple the lip touches (vacuum on), break an overloaded seal.
         Returns ``"sealed"``, ``"seal_lost"`` or None."""
-        touch = self._touched_apple(data)
-        self.touching = None if touch is None else touch[0]
         if not self.vacuum:
+            self.touching = None
             return None
         if self.holding is None:
+            touch = self._touched_apple(data)
+            self.touching = None if touch is None else touch[0]
             if touch is not None:
                 self._attach(data, *touch)
                 return "sealed"
             return None
+        self.touching = None
         force = self.weld_force(data)
         if force <= self.threshold:
             self._over_since = None

@@ -12,6 +12,7 @@ inventory (an apple counts as harvested when it lies in the bin at the end).
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -154,6 +155,22 @@ class ArmRig:
     """The simulated apple its current fruit is (truth, for the projected sensor and the inventory)."""
     sensing: tuple[int, int] | None = None
     """(fruit, attempt) the sensor was last pointed at: a new approach (new fruit or retry) re-points it."""
+
+    qsl: slice | Array = field(init=False)
+    vsl: slice | Array = field(init=False)
+    asl: slice | Array = field(init=False)
+    """``qadr``, ``vadr``, ``act`` as slices where they are consecutive (the loop reads and writes through them)."""
+
+    def __post_init__(self) -> None:
+        self.qsl, self.vsl, self.asl = (_as_slice(a) for a in (self.qadr, self.vadr, self.act))
+
+
+def _as_slice(idx: Array) -> slice | Array:
+    """``idx`` as a slice when it is a run of consecutive indices (a view instead of a gather), else itself."""
+    i = np.asarray(idx)
+    if len(i) and np.array_equal(i, np.arange(i[0], i[0] + len(i))):
+        return slice(int(i[0]), int(i[0]) + len(i))
+    return i
 
 
 @dataclass
@@ -357,6 +374,8 @@ class HarvestEpisode:
         return out
 
     def _assign(self, t: float) -> None:
+        if all(rig.agent.busy for rig in self.arms):
+            return
         x0 = float(self._T_world_mobile()[0, 3])
         for k, rig in enumerate(self.arms):
             if rig.agent.busy:
@@ -472,11 +491,12 @@ class HarvestEpisode:
                     if rig.apple is None and frame is not None and cfg.sensor.source == "projected":
                         frame = replace(frame, y=None, y_f=None)  # a false detection: nothing there to see
                 lap("sensors")
-                inp = ArmInput(t, d.qpos[rig.qadr].copy(), d.qvel[rig.vadr].copy(), frame, rig.cup.holding is not None)
+                inp = ArmInput(t, d.qpos[rig.qsl].copy(), d.qvel[rig.vsl].copy(), frame, rig.cup.holding is not None)
                 out = agent.step(inp)
                 lap("arms (phase machines, controller, estimator, paths)")
-                d.ctrl[rig.act] = out.tau
-                rig.cup.set_vacuum(d, out.vacuum)
+                d.ctrl[rig.asl] = out.tau
+                if out.vacuum != rig.cup.vacuum:
+                    rig.cup.set_vacuum(d, out.vacuum)
                 errs.append(out.image_error_px)
                 taus.append(out.tau)
                 if agent.record is None and agent.target is None and rig.apple is not None:
@@ -501,7 +521,7 @@ class HarvestEpisode:
             if k % 10 == 0:
                 self.collisions.update(d, t)
                 lap("collisions")
-            if not np.all(np.isfinite(d.qpos)):
+            if not math.isfinite(d.qpos.sum()):  # NaN or inf somewhere: the physics diverged
                 break
         t_end = k * dt
         if np.all(np.isfinite(d.qpos)):
