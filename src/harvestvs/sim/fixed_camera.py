@@ -12,9 +12,12 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from harvestvs.sim.scene import FIXED_CAM, Orchard, camera_pose_world
+from harvestvs.sim.scene import BULK_GROUP, FIXED_CAM, Orchard, camera_pose_world
 from harvestvs.sim.sensors import MM_PER_M, SensorConfig
 from harvestvs.transforms import inv_T
+
+SIGHT_GROUPS = np.array([g != BULK_GROUP for g in range(mujoco.mjNGROUP)], dtype=np.uint8)
+"""Geom groups a line of sight meets (the apples' bulk ellipsoids are contact proxies, not surfaces)."""
 
 Detection = tuple[float, float, float]
 """An apple seen by the fixed camera: ``(u [px], v [px], depth [mm])``."""
@@ -54,7 +57,7 @@ class FixedCameraLook:
                 continue
             ray = p_w - T_w_c[:3, 3]
             dist = float(np.linalg.norm(ray))
-            hit = mujoco.mj_ray(o.model, d, T_w_c[:3, 3], ray / dist, None, 1, base_body, geomid)
+            hit = mujoco.mj_ray(o.model, d, T_w_c[:3, 3], ray / dist, SIGHT_GROUPS, 1, base_body, geomid)
             if hit < 0 or o.model.geom_bodyid[geomid[0]] != o.model.body(a.body).id:
                 continue  # occluded: the first thing on the line of sight is not this apple
             z = x[2]

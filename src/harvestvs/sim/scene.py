@@ -28,8 +28,13 @@ from harvestvs.sim.ur5 import ARM_CONAFFINITY, ARM_CONTYPE, ArmNames, add_ur5
 from harvestvs.transforms import Array, inv_T, look_at, make_T, quat_from_R, rot_x, rot_z
 
 WORLD_BITS = (1, 0)
-APPLE_BITS = (4, 1 | 2 | 4 | 8)
+APPLE_BITS = (4, 1 | 2)
+"""An apple's mesh touches the wall's structure (1) and the arms and cups (2, and the arms' affinity for 4)."""
 BASE_BITS = (8, 0)
+BULK_BITS = (16, 8 | 16)
+"""An apple's bulk ellipsoid touches the machine (the base and the bin, 8) and the other apples' (16)."""
+BULK_GROUP = 5
+"""Geom group of the bulk ellipsoids: never drawn, and left out of the fixed camera's line-of-sight rays."""
 MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
 MARKER_RADIUS = MARKERS[0].radius_m
 FIXED_CAM = "fixed_cam"
@@ -252,6 +257,13 @@ def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng
     g = _geom(apple, APPLE_BITS, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
               rgba=[*np.clip(red, 0, 1), 1.0], mass=cfg.apple_mass_per_volume * volume)  # fmt: skip
     g.friction = [0.8, 0.01, 0.001]
+    # apple-apple and apple-machine (bin) contacts on an ellipsoid of the apple's size: one contact per pair where the
+    # mesh's convex hull makes up to four, in an island with the arms (a bin's pile cannot sleep) - the physics of a
+    # full bin was 1.4 ms a step on the mesh (docs/DECISIONS.md)
+    bulk = _geom(apple, BULK_BITS, name=f"{name}_bulk", type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, mass=0.0,
+                 size=[shape.radius, shape.radius, shape.height_ratio * shape.radius], rgba=[0, 0, 0, 0],
+                 group=BULK_GROUP)  # fmt: skip
+    bulk.friction = [0.8, 0.01, 0.001]
     # three markers 45 deg off the axis facing the aisle (-y), at azimuths 90, 210, 330 deg about it
     n = rot_z(-yaw) @ np.array([0.0, -1.0, 0.0])
     e1 = np.array([0.0, 0.0, 1.0])
