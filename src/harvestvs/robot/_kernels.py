@@ -247,8 +247,8 @@ def slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base):
 def joint_tracking_torque(q, dq, q_d, dq_d, ddq_d, lam, K, theta_d, tau_lim, P_R, P_p, g_base):
     """Slotine-Li joint-space tracking torque (``harvestvs.harvest.motion.JointTracker``) in one call::
 
-        q_dot_r = q_dot_d - lam (q - q_d),   q_ddot_r = q_ddot_d - lam (q_dot - q_dot_d)
-        tau = clip(Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - K (q_dot - q_dot_r), -tau_lim, tau_lim)   [N m]
+    q_dot_r = q_dot_d - lam (q - q_d),   q_ddot_r = q_ddot_d - lam (q_dot - q_dot_d)
+    tau = clip(Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - K (q_dot - q_dot_r), -tau_lim, tau_lim)   [N m]
     """
     dq_r = dq_d - lam * (q - q_d)
     ddq_r = ddq_d - lam * (dq - dq_d)
