@@ -187,3 +187,102 @@ def test_an_apple_released_from_a_still_cup_falls_instead_of_sleeping_in_the_air
     finally:
         m.geom_contype[cup.cup_geom], m.geom_conaffinity[cup.cup_geom] = bits  # the module's scene, as it was
     assert z0 - data.xpos[body][2] > 0.03  # free fall: 4.9 cm (without the fix: 2e-8 m, asleep in the air)
+
+
+def test_arm_arm_clearance_equals_the_all_pairs_scan(orchard):
+    """The bounding-sphere prefilter drops only pairs mj_geomDistance would call far: the same closest distance."""
+    m = orchard.model
+    mon = CollisionMonitor(orchard)
+    rng = np.random.default_rng(3)
+    fromto, near = np.zeros(6), 0
+    for trial in range(60):
+        data = orchard.make_data()
+        for k, q1 in ((0, np.pi), (1, 0.0)):  # reaching toward each other, give or take 0.8 rad a joint
+            for i, q in enumerate(np.r_[q1, np.zeros(5)] + rng.uniform(-0.8, 0.8, 6)):
+                data.qpos[m.joint(orchard.arms[k].joint(i)).qposadr[0]] = q
+        mujoco.mj_forward(m, data)
+        mon.min_arm_arm = float("inf")
+        mon.update(data, float(trial))
+        full = min(
+            mujoco.mj_geomDistance(m, data, int(a), int(b), 0.05, fromto)
+            for a in mon.arm_geoms[0]
+            for b in mon.arm_geoms[1]
+        )
+        assert mon.min_arm_arm == full
+        near += full < 0.05
+    assert 5 <= near < 60  # the draw brought the arms within range often enough to mean something
+
+
+def _drop_into_bin(orchard, data, apple, dx, dz=0.10):
+    """Take the apple off its stem and put it ``dz`` above the bin floor, ``dx`` along the bin [m]."""
+    m = orchard.model
+    data.eq_active[m.equality(orchard.apples[apple].weld).id] = 0
+    b = orchard.bin
+    T = orchard_T_world_mobile(orchard, data)
+    p_mb = np.array([b.centre[0] + dx, b.centre[1], b.centre[2] + dz])
+    adr = m.joint(f"{orchard.apples[apple].body}_free").qposadr[0]
+    data.qpos[adr : adr + 3] = T[:3, :3] @ p_mb + T[:3, 3]
+    data.qvel[m.joint(f"{orchard.apples[apple].body}_free").dofadr[0] :][:6] = 0.0
+    mujoco.mj_forward(m, data)
+
+
+def orchard_T_world_mobile(orchard, data):
+    b = data.body(orchard.base_body)
+    return np.block([[b.xmat.reshape(3, 3), b.xpos[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+
+
+def test_the_bin_store_takes_resting_apples_out_of_the_dynamics_and_carries_them(orchard):
+    from harvestvs.sim.bin_store import BinStore
+    from harvestvs.sim.scene import PARK_Z
+
+    m = orchard.model
+    data = orchard.make_data()
+    store = BinStore(orchard)
+    loose = np.zeros(len(orchard.apples), bool)
+    for apple, dx in ((0, -0.2), (1, 0.2)):
+        _drop_into_bin(orchard, data, apple, dx)
+        loose[apple] = True
+    stored: list[int] = []
+    for k in range(1500):
+        mujoco.mj_step(m, data)
+        if k % 10 == 0:
+            stored += store.update(data, data.time, loose)
+    assert sorted(stored) == [0, 1]
+    T_w_mb = orchard_T_world_mobile(orchard, data)
+    for i in (0, 1):
+        body = data.body(orchard.apples[i].body)
+        assert body.xpos[2] < PARK_Z + 0.5  # the apple itself is parked below the ground ...
+        tree = m.body_treeid[body.id]
+        assert data.tree_asleep[tree] >= 0  # ... and asleep (no dofs, no contacts)
+        p_mb = np.linalg.solve(T_w_mb, np.r_[store.position(i, data), 1.0])[:3]
+        assert orchard.bin.contains(p_mb)  # its stand-in lies in the bin
+    assert data.ncon == 0
+    # the base drives 0.6 m along the row: the stand-ins ride with it, fixed in the bin
+    before = {i: np.linalg.solve(T_w_mb, np.r_[store.position(i, data), 1.0])[:3] for i in (0, 1)}
+    act = m.actuator(f"{orchard.base_joints[0]}_servo").id
+    x0 = float(data.qpos[m.joint(orchard.base_joints[0]).qposadr[0]])
+    for k in range(3000):
+        data.ctrl[act] = x0 + 0.6 * min(1.0, k / 2000)
+        store.follow(data)
+        mujoco.mj_step(m, data)
+    store.follow(data)
+    T_w_mb2 = orchard_T_world_mobile(orchard, data)
+    assert T_w_mb2[0, 3] - T_w_mb[0, 3] > 0.5
+    for i in (0, 1):
+        after = np.linalg.solve(T_w_mb2, np.r_[store.position(i, data), 1.0])[:3]
+        np.testing.assert_allclose(after, before[i], atol=2e-3)  # one physics step of base travel at most
+    # what falls on a stored apple lands on it, not through it
+    _drop_into_bin(orchard, data, 2, float(before[0][0] - orchard.bin.centre[0]), dz=0.25)
+    for _ in range(800):
+        store.follow(data)
+        mujoco.mj_step(m, data)
+    T_w_mb3 = orchard_T_world_mobile(orchard, data)
+    top = np.linalg.solve(T_w_mb3, np.r_[data.body(orchard.apples[2].body).xpos, 1.0])[:3]
+    assert top[2] - orchard.bin.centre[2] > 1.4 * orchard.apples[2].shape.radius
+
+
+def test_the_bin_store_needs_a_bin():
+    from harvestvs.sim.bin_store import BinStore
+
+    with pytest.raises(ValueError, match="no bin"):
+        BinStore(build_orchard(SceneConfig(n_trees=1, apples_per_tree=2)))

@@ -23,6 +23,7 @@ from harvestvs.robot.fast import Placements
 from harvestvs.robot.params import UR5
 from harvestvs.transforms import Array
 
+_ZERO6 = np.zeros(6)
 QUINTIC_PEAK = 1.875
 """Peak of ``ds/dtau`` for the quintic smooth step."""
 
@@ -79,8 +80,9 @@ class JointPath:
             slopes = np.diff(self.waypoints, axis=0) / span[:, None]
         return k.tolist(), np.where(span[:, None] > 0, slopes, np.nan)
 
-    def __call__(self, t: float) -> tuple[Array, Array, Array]:
-        """``q_d, q_dot_d, q_ddot_d`` (6,) at time ``t`` [s]."""
+    def segment(self, t: float) -> tuple[Array, Array, float, float, float]:
+        """The path at ``t`` [s] as ``(q_i, slope, u, ds, dds)``: ``q_d = q_i + u slope``, ``q_dot_d = slope ds``,
+        ``q_ddot_d = slope dds`` (what :meth:`__call__` returns, and the compiled tracker computes)."""
         T = self.duration
         tau = min(max((t - self.t0) / T, 0.0), 1.0)
         inside = 0.0 < tau < 1.0
@@ -90,10 +92,13 @@ class JointPath:
         k, slopes = self._segments
         i = min(max(bisect.bisect_right(k, s) - 1, 0), len(k) - 2)
         if k[i + 1] - k[i] <= 0:
-            return self.waypoints[i + 1].copy(), np.zeros(6), np.zeros(6)
-        slope = slopes[i]
-        q = self.waypoints[i] + (s - k[i]) * slope
-        return q, slope * ds, slope * dds
+            return self.waypoints[i + 1], _ZERO6, 0.0, 0.0, 0.0
+        return self.waypoints[i], slopes[i], s - k[i], ds, dds
+
+    def __call__(self, t: float) -> tuple[Array, Array, Array]:
+        """``q_d, q_dot_d, q_ddot_d`` (6,) at time ``t`` [s]."""
+        q_i, slope, u, ds, dds = self.segment(t)
+        return q_i + u * slope, slope * ds, slope * dds
 
 
 def hold_at(q: Array, t: float) -> JointPath:
@@ -117,9 +122,9 @@ class JointTracker:
         self.lim = np.asarray(UR5.torque_limit, float)
 
     def __call__(self, path: JointPath, t: float, q: Array, dq: Array) -> Array:
-        q_d, dq_d, ddq_d = path(t)
+        q_i, slope, u, ds, dds = path.segment(t)
         c, pl = np.ascontiguousarray, self.placements
         return kernels.joint_tracking_torque(
-            c(q, dtype=float), c(dq, dtype=float), q_d, dq_d, ddq_d, float(self.lam), self.K, c(self.theta_d), self.lim,
-            pl.P_R, pl.P_p, pl.gravity,
+            c(q, dtype=float), c(dq, dtype=float), q_i, slope, u, ds, dds, float(self.lam), self.K, c(self.theta_d),
+            self.lim, pl.P_R, pl.P_p, pl.gravity,
         )  # fmt: skip

@@ -244,12 +244,16 @@ def slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, g_base):
 
 
 @njit(cache=True)
-def joint_tracking_torque(q, dq, q_d, dq_d, ddq_d, lam, K, theta_d, tau_lim, P_R, P_p, g_base):
-    """Slotine-Li joint-space tracking torque (``harvestvs.harvest.motion.JointTracker``) in one call::
+def joint_tracking_torque(q, dq, q_i, slope, u, ds, dds, lam, K, theta_d, tau_lim, P_R, P_p, g_base):
+    """Slotine-Li joint-space tracking torque (``harvestvs.harvest.motion.JointTracker``) in one call, on the path
+    point ``q_d = q_i + u slope``, ``q_dot_d = slope ds``, ``q_ddot_d = slope dds`` (``JointPath.segment``)::
 
-    q_dot_r = q_dot_d - lam (q - q_d),   q_ddot_r = q_ddot_d - lam (q_dot - q_dot_d)
-    tau = clip(Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - K (q_dot - q_dot_r), -tau_lim, tau_lim)   [N m]
+        q_dot_r = q_dot_d - lam (q - q_d),   q_ddot_r = q_ddot_d - lam (q_dot - q_dot_d)
+        tau = clip(Y_d(q, q_dot, q_dot_r, q_ddot_r) theta_d - K (q_dot - q_dot_r), -tau_lim, tau_lim)   [N m]
     """
+    q_d = q_i + u * slope
+    dq_d = slope * ds
+    ddq_d = slope * dds
     dq_r = dq_d - lam * (q - q_d)
     ddq_r = ddq_d - lam * (dq - dq_d)
     R_rel, R, p = chain_poses(q, P_R, P_p)

@@ -35,6 +35,10 @@ BULK_BITS = (16, 8 | 16)
 """An apple's bulk ellipsoid touches the machine (the base and the bin, 8) and the other apples' (16)."""
 BULK_GROUP = 5
 """Geom group of the bulk ellipsoids: never drawn, and left out of the fixed camera's line-of-sight rays."""
+BINNED_BITS = (16, 0)
+"""The bulk of an apple lying in the bin's store (:mod:`harvestvs.sim.bin_store`): what falls on it lands on it."""
+PARK_Z = -3.0
+"""Height [m] below the ground where the store keeps its stand-ins unused and the apples it took out of the dynamics."""
 MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
 MARKER_RADIUS = MARKERS[0].radius_m
 FIXED_CAM = "fixed_cam"
@@ -268,7 +272,7 @@ def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng
     n = rot_z(-yaw) @ np.array([0.0, -1.0, 0.0])
     e1 = np.array([0.0, 0.0, 1.0])
     e2 = np.cross(n, e1)
-    feats = []
+    feats, marks = [], []
     for j, az in enumerate(np.deg2rad([90.0, 210.0, 330.0])):
         direction = np.cos(np.pi / 4) * n + np.sin(np.pi / 4) * (np.cos(az) * e1 + np.sin(az) * e2)
         p = direction * (shape.radius_along(direction) + 0.4 * MARKER_RADIUS)
@@ -277,6 +281,19 @@ def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng
         apple.add_geom(name=f"{site}_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=[MARKER_RADIUS, 0, 0],
                        rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
         feats.append(site)
+        marks.append(p)
+    if cfg.bin:  # its stand-in in the bin's store (sim.bin_store): the same look, static, parked below the ground
+        twin = spec.worldbody.add_body(name=f"{name}_binned", pos=[0.2 * i, 0.0, PARK_Z], mocap=True)
+        twin.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", rgba=[*np.clip(red, 0, 1), 1.0],
+                      contype=0, conaffinity=0, mass=0.0)  # fmt: skip
+        for j, pos in enumerate(marks):
+            twin.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=pos, size=[MARKER_RADIUS, 0, 0],
+                          rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
+        _geom(twin, BINNED_BITS, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, mass=0.0, size=bulk.size, rgba=[0, 0, 0, 0],
+              group=BULK_GROUP).friction = bulk.friction  # fmt: skip
+        park = spec.add_equality(name=f"{name}_park", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                                 name1="world", name2=name, active=False)  # fmt: skip
+        park.data = np.r_[np.zeros(10), 1.0, 0.0]  # torque scale 1; the pose is set when the store parks it
     weld = f"{name}_weld"
     eq = spec.add_equality(name=weld, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
                            name1=f"{name}_stemtip", name2=name, solref=[0.005, 1.0])  # fmt: skip

@@ -34,6 +34,7 @@ from harvestvs.robot.tool import SUCTION_CUP
 from harvestvs.servo.controller import ControllerConfig
 from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
+from harvestvs.sim.bin_store import BinStore
 from harvestvs.sim.collisions import CollisionMonitor
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.fixed_camera import FixedCameraLook
@@ -225,7 +226,7 @@ class HarvestStageTimes(StageTimes):
 
     STAGES = (
         "episode, base, planner", "sensors", "arms (phase machines, controller, estimator, paths)", "physics",
-        "stems and cups", "collisions", "logging",
+        "stems, cups and the bin", "collisions", "logging",
     )  # fmt: skip
 
 
@@ -245,6 +246,8 @@ class HarvestEpisode:
         self.look = FixedCameraLook(o, cfg.sensor, cfg.search_depth_m, np.random.default_rng(cfg.seed + 20_000))
         """The fixed camera's apple detections (simulated; what a camera would report)."""
         self.breaker = StemBreaker(o)
+        self.store = BinStore(o)
+        """Apples at rest in the bin, out of the dynamics (truth; :mod:`harvestvs.sim.bin_store`)."""
         self.collisions = CollisionMonitor(o)
         self.planner = Planner(cfg.pick.min_separation)
         self.arms: list[ArmRig] = []
@@ -276,6 +279,7 @@ class HarvestEpisode:
         self._in_reach: list[int] = []
         self.detections_per_stop: list[int] = []
         self._synced = [0, 0]
+        self._assigned_at: tuple[Any, ...] | None = None
         self.truth: dict[int, int | None] = {}
         """Planner fruit id -> simulated apple index (None: a false detection)."""
         self._seen: dict[tuple[int, int, float], Array] = {}
@@ -374,8 +378,16 @@ class HarvestEpisode:
         return out
 
     def _assign(self, t: float) -> None:
-        if all(rig.agent.busy for rig in self.arms):
+        a0, a1 = self.arms[0].agent, self.arms[1].agent
+        if a0.busy and a1.busy:
             return
+        # what the assignment depends on: the arms' states and targets, the finished records, the fruit in reach
+        # (an idle arm waiting for the other to move away asks again only when one of them changed)
+        ids = tuple(None if a.target is None else a.target.id for a in (a0, a1))
+        state = (a0.busy, a1.busy, *ids, *self._synced, len(self._in_reach), self.stop)
+        if state == self._assigned_at:
+            return
+        self._assigned_at = state
         x0 = float(self._T_world_mobile()[0, 3])
         for k, rig in enumerate(self.arms):
             if rig.agent.busy:
@@ -517,10 +529,16 @@ class HarvestEpisode:
             if recorder is not None and k % video_every == 0:
                 recorder.frame(d, self)
             lap("logging")
+            if self.mode in ("move", "settle"):
+                self.store.follow(d)
+                lap("stems, cups and the bin")
             self._physics(lap)
             if k % 10 == 0:
                 self.collisions.update(d, t)
                 lap("collisions")
+                if self.mode == "work":
+                    self.store.update(d, t, self._loose())
+                    lap("stems, cups and the bin")
             if not math.isfinite(d.qpos.sum()):  # NaN or inf somewhere: the physics diverged
                 break
         t_end = k * dt
@@ -555,7 +573,7 @@ class HarvestEpisode:
             self.breaker.update(d)
             for rig in self.arms:
                 rig.cup.update(d)
-            lap("stems and cups")
+            lap("stems, cups and the bin")
 
     def _progress(self, t: float) -> float:
         done = self.stop + (1.0 if self.mode == "done" else 0.5 if self.mode == "work" else 0.0)
@@ -583,15 +601,24 @@ class HarvestEpisode:
             rig.sensor.close()
 
     # -- results ------------------------------------------------------------------------------------
+    def _loose(self) -> Array:
+        """Boolean per apple: off its stem and on no cup (truth)."""
+        loose = ~self.breaker.attached(self.data)
+        for rig in self.arms:
+            if rig.cup.holding is not None:
+                loose[rig.cup.holding] = False
+        return loose
+
     def _in_bin(self) -> list[int]:
-        """Apples lying in the bin now (truth)."""
+        """Apples lying in the bin now, the stored ones included (truth)."""
         o, d = self.orchard, self.data
         assert o.bin is not None
         T_mb_w = inv_T(self._T_world_mobile())
         attached = self.breaker.attached(d)
         out = []
         for i, a in enumerate(o.apples):
-            p = T_mb_w[:3, :3] @ d.body(a.body).xpos + T_mb_w[:3, 3]
+            p_w = self.store.position(i, d) if i in self.store.stored else d.body(a.body).xpos
+            p = T_mb_w[:3, :3] @ p_w + T_mb_w[:3, 3]
             if not attached[i] and o.bin.contains(p):
                 out.append(i)
         return out
