@@ -17,7 +17,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from harvestvs.sim.scene import PARK_Z, Orchard
+from harvestvs.sim.scene import BULK_GROUP, HIDDEN_GROUP, PARK_Z, Orchard
 from harvestvs.transforms import Array, inv_T, make_T, quat_from_R
 
 REST_SPEED = 0.02
@@ -59,6 +59,11 @@ class BinStore:
         self.qadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.bodies], dtype=int)
         self.vadr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.bodies], dtype=int)
         self.geoms = [np.flatnonzero(m.geom_bodyid == b) for b in self.bodies]
+        self.twin_looks = [
+            np.flatnonzero((m.geom_bodyid == m.body(f"{a.body}_binned").id) & (m.geom_group != BULK_GROUP))
+            for a in orchard.apples
+        ]
+        """Each stand-in's drawn geoms (mesh, markers): hidden while it is parked."""
         self.stored: dict[int, Array] = {}
         """Apple index -> its pose in the bin [4x4, mobile-base frame] when it was stored."""
         self._still_since: dict[int, float] = {}
@@ -102,6 +107,9 @@ class BinStore:
         # the apple itself: no contacts, parked below the ground, welded there (so its tree falls asleep)
         m.geom_contype[self.geoms[i]] = 0
         m.geom_conaffinity[self.geoms[i]] = 0
+        looks = self.geoms[i][m.geom_group[self.geoms[i]] != BULK_GROUP]
+        m.geom_group[looks] = HIDDEN_GROUP
+        m.geom_group[self.twin_looks[i]] = 0
         park = np.array([0.2 * i, 1.0, PARK_Z])
         qa = self.qadr[i]
         data.qpos[qa : qa + 3] = park

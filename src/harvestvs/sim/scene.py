@@ -37,6 +37,9 @@ BULK_GROUP = 5
 """Geom group of the bulk ellipsoids: never drawn, and left out of the fixed camera's line-of-sight rays."""
 BINNED_BITS = (16, 0)
 """The bulk of an apple lying in the bin's store (:mod:`harvestvs.sim.bin_store`): what falls on it lands on it."""
+HIDDEN_GROUP = 3
+"""Geom group of what is not drawn (a parked stand-in, a parked apple): a renderer still spends time on a geom it
+draws out of sight."""
 PARK_Z = -3.0
 """Height [m] below the ground where the store keeps its stand-ins unused and the apples it took out of the dynamics."""
 MARKER_RGBA = tuple((*m.rgb, 1.0) for m in MARKERS)
@@ -285,9 +288,9 @@ def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng
     if cfg.bin:  # its stand-in in the bin's store (sim.bin_store): the same look, static, parked below the ground
         twin = spec.worldbody.add_body(name=f"{name}_binned", pos=[0.2 * i, 0.0, PARK_Z], mocap=True)
         twin.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", rgba=[*np.clip(red, 0, 1), 1.0],
-                      contype=0, conaffinity=0, mass=0.0)  # fmt: skip
+                      contype=0, conaffinity=0, mass=0.0, group=HIDDEN_GROUP)  # fmt: skip
         for j, pos in enumerate(marks):
-            twin.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=pos, size=[MARKER_RADIUS, 0, 0],
+            twin.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=pos, size=[MARKER_RADIUS, 0, 0], group=HIDDEN_GROUP,
                           rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
         _geom(twin, BINNED_BITS, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, mass=0.0, size=bulk.size, rgba=[0, 0, 0, 0],
               group=BULK_GROUP).friction = bulk.friction  # fmt: skip
@@ -406,6 +409,11 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
     spec.visual.global_.offheight = max(960, cfg.overview_resolution[1])
     spec.visual.map.znear = 0.005
     spec.visual.quality.shadowsize = 2048
+    # spheres, capsules and ellipsoids drawn with 12 slices and 8 stacks, not 28 and 16: the software renderer is
+    # bound by triangles (a 1280x720 frame of the row 232 -> 154 ms), and a 3.5 mm marker or a 1.5 mm stem shows
+    # no facets at these distances
+    spec.visual.quality.numslices = 12
+    spec.visual.quality.numstacks = 8
     _materials(spec)
     wb = spec.worldbody
     _geom(wb, WORLD_BITS, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[8, 8, 0.1], material="grass")
