@@ -315,8 +315,9 @@ def test_the_harvest_summary_pools_episodes_per_condition():
     from harvestvs.studies.harvest_summary import markdown, summarize
 
     def m(reach, got, cycle, fail, seed):
-        return {"apples_in_row": 40, "apples_reachable": reach, "apples_harvested": got, "success_rate": got / reach,
-                "cycle_time_s_mean": cycle, "failures": fail, "collisions_total": seed, "dropped_outside_bin": 0}  # fmt: skip
+        return {"apples_in_row": 40, "apples_in_reach": reach + 5, "apples_attempted": reach, "apples_harvested": got,
+                "success_rate": got / reach, "cycle_time_s_mean": cycle, "failures": fail, "collisions_total": seed,
+                "dropped_outside_bin": 0}  # fmt: skip
 
     rows = summarize([
         ({"seed": 0, "wind.preset": "calm"}, m(30, 29, 7.0, {"not_in_view": 1}, 0)),
@@ -326,8 +327,34 @@ def test_the_harvest_summary_pools_episodes_per_condition():
     calm, gusty = rows
     assert calm["condition"] == "wind.preset=calm" and calm["episodes"] == 2 and calm["apples_in_row"] == 80
     assert calm["success_of_attempted"] == pytest.approx(49 / 50) and calm["success_min"] == pytest.approx(29 / 30)
+    assert calm["apples_in_reach"] == 60 and calm["success_of_in_reach"] == pytest.approx(49 / 60)
+    assert calm["episode_success_of_in_reach"] == pytest.approx([29 / 35, 20 / 25])
     assert calm["cycle_time_s_mean"] == pytest.approx(7.5) and calm["cycle_time_s_std"] == pytest.approx(0.5)
     assert calm["failures"] == {"not_in_view": 1} and calm["collisions_total"] == 1
     assert gusty["failures"] == {"lost_from_view": 3, "not_in_view": 2} and gusty["cycle_time_s_std"] is None
     table = markdown(rows)
     assert "98 %" in table and "lost_from_view 3, not_in_view 2" in table
+
+
+def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():
+    wide, narrow = HarvestEpisode(_cfg({"stops": 2})), HarvestEpisode(_cfg({"stops": 2, "window_m": 0.2}))
+    one = HarvestEpisode(_cfg({"stops": 1}))
+    try:
+        x0 = float(wide._T_world_mobile()[0, 3])
+        assert 0 < len(wide.in_reach) < len(wide.orchard.apples)
+        assert set(narrow.in_reach) < set(wide.in_reach) and set(one.in_reach) < set(wide.in_reach)
+        for i in wide.in_reach:  # in some stop's window along the row
+            x = wide._apple_p0[i][0]
+            assert min(abs(x - (x0 + s * wide.cfg.stop_spacing)) for s in range(2)) <= wide.cfg.window_m
+        for i in set(range(len(one.orchard.apples))) - set(one.in_reach):  # out of the window, or out of reach
+            p = one._apple_p0[i]
+            k = int(p[0] - x0 >= 0)
+            T = np.linalg.inv(one.orchard.T_world_base(one.data, k))
+            assert abs(p[0] - x0) > one.cfg.window_m or not one.arms[k].agent.can_reach(T[:3, :3] @ p + T[:3, 3])
+    finally:
+        for ep in (wide, narrow, one):
+            ep.close()
+    res = run(SHORT)
+    m = res.metrics
+    assert m["apples_in_reach"] == len(HarvestEpisode(_cfg(SHORT)).in_reach)
+    assert m["success_of_in_reach"] == pytest.approx(m["apples_harvested"] / m["apples_in_reach"])

@@ -284,8 +284,9 @@ def cmd_harvest(args: argparse.Namespace) -> int:
                                  video_fps=args.video_fps)  # fmt: skip
         write_result(out, result)
     m = result.metrics
-    keys = ("apples_reachable", "apples_harvested", "success_rate", "cycle_time_s_mean", "failures", "collisions_total",
-            "dropped_outside_bin", "episode_sim_s", "wall_time_s")  # fmt: skip
+    keys = ("apples_in_reach", "apples_attempted", "apples_harvested", "success_rate", "success_of_in_reach",
+            "cycle_time_s_mean", "failures", "collisions_total", "dropped_outside_bin", "episode_sim_s", "wall_time_s",
+            "realtime_factor")  # fmt: skip
     print(json.dumps({k: m[k] for k in keys}, indent=1))
     print(f"wrote {out}/ (config, trajectory.npz, events.csv, timeline.csv, collisions.csv, figures/, metrics.json"
           f"{', harvest.mp4' if args.video else ''})")  # fmt: skip

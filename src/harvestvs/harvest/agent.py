@@ -231,6 +231,10 @@ class PickAgent:
         self._event(t, "assigned")
         return self._start_attempt(t, q)
 
+    def can_reach(self, p_b: Array) -> bool:
+        """Whether a fruit at ``p_b`` [m, base frame] has a view pose and a grasp in reach (:meth:`_views`)."""
+        return bool(self._views(np.asarray(p_b, float)))
+
     def _views(self, p_b: Array) -> list[Array]:
         """The view poses (joints) for a fruit at ``p_b`` [m, base frame], in the order they are tried: straight at
         the wall, then :attr:`retry_views`; a direction counts where both the view (``view_distance`` away) and

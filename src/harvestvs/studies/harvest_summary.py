@@ -1,9 +1,10 @@
 """The summary a harvest study needs: per condition (a sweep's trial overrides without ``seed``), the episodes, the
-apples in the row, attempted and in the bin, the success of attempted apples, the cycle time per fruit per arm (mean
-over episodes and its spread), failures by reason, collisions and apples dropped outside the bin.
+apples in the row, in reach (truth: what the machine could pick if it knew where they hang), attempted and in the bin,
+the success of attempted apples and of all apples in reach, the cycle time per fruit per arm (mean over episodes and
+its spread), failures by reason, collisions and apples dropped outside the bin.
 
-``summary.json``, ``summary.md`` and ``figures/harvest_summary.png`` (success of attempted apples per condition, each
-episode a dot) beside the sweep's ``results.csv``; written from the trials' ``metrics.json`` (also for a partial
+``summary.json``, ``summary.md`` and ``figures/harvest_summary.png`` (both successes per condition, each episode a
+dot) beside the sweep's ``results.csv``; written from the trials' ``metrics.json`` (also for a partial
 sweep: the table says how many episodes each condition has).
 """
 
@@ -22,10 +23,12 @@ COLUMNS = (
     ("condition", "condition"),
     ("episodes", "episodes"),
     ("apples_in_row", "apples in row"),
+    ("apples_in_reach", "in reach"),
     ("apples_attempted", "attempted"),
     ("apples_harvested", "in the bin"),
     ("success_of_attempted", "success of attempted"),
     ("success_min", "worst episode"),
+    ("success_of_in_reach", "success of in reach"),
     ("cycle_time_s_mean", "cycle time / fruit / arm [s]"),
     ("cycle_time_s_std", "spread [s]"),
     ("failures", "failures by reason"),
@@ -47,12 +50,16 @@ def summarize(trials: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[
         groups.setdefault(condition_of(overrides), []).append(m)
     rows = []
     for label, ms in groups.items():
-        attempted = int(sum(m.get("apples_reachable") or 0 for m in ms))
+        attempted = int(sum(m.get("apples_attempted") or 0 for m in ms))
+        in_reach = int(sum(m.get("apples_in_reach") or 0 for m in ms))
         harvested = int(sum(m.get("apples_harvested") or 0 for m in ms))
         cycles = [m["cycle_time_s_mean"] for m in ms if m.get("cycle_time_s_mean") is not None]
         per_episode = [
-            (m.get("apples_harvested") or 0) / m["apples_reachable"] if m.get("apples_reachable") else None for m in ms
+            (m.get("apples_harvested") or 0) / m["apples_attempted"] if m.get("apples_attempted") else None for m in ms
         ]  # an episode that attempted nothing has no success rate
+        per_episode_reach = [
+            (m.get("apples_harvested") or 0) / m["apples_in_reach"] if m.get("apples_in_reach") else None for m in ms
+        ]
         failures: Counter[str] = Counter()
         for m in ms:
             failures.update(m.get("failures") or {})
@@ -61,11 +68,14 @@ def summarize(trials: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[
                 "condition": label,
                 "episodes": len(ms),
                 "apples_in_row": int(sum(m.get("apples_in_row") or 0 for m in ms)),
+                "apples_in_reach": in_reach,
                 "apples_attempted": attempted,
                 "apples_harvested": harvested,
                 "success_of_attempted": harvested / attempted if attempted else None,
                 "success_min": min((x for x in per_episode if x is not None), default=None),
                 "episode_success": per_episode,
+                "success_of_in_reach": harvested / in_reach if in_reach else None,
+                "episode_success_of_in_reach": per_episode_reach,
                 "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
                 "cycle_time_s_std": float(np.std(cycles)) if len(cycles) > 1 else None,
                 "failures": dict(sorted(failures.items())),
@@ -96,21 +106,27 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def figure(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Success of attempted apples per condition: the pooled value as a bar, each episode as a dot."""
+    """Success of attempted apples and of all apples in reach per condition: the pooled values as bars, each episode
+    as a dot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(rows) + 2), 3.6))
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(rows) + 2), 3.6))
     x = np.arange(len(rows))
-    ax.bar(x, [100 * (r["success_of_attempted"] or 0.0) for r in rows], color="#7aa6c2", width=0.6)
-    for i, r in enumerate(rows):
-        ys = [100 * s for s in r["episode_success"] if s is not None]
-        ax.plot(np.full(len(ys), i), ys, "k.", ms=5)
+    for dx, key, per, colour, label in (
+        (-0.18, "success_of_attempted", "episode_success", "#7aa6c2", "of attempted"),
+        (0.18, "success_of_in_reach", "episode_success_of_in_reach", "#c29a7a", "of in reach"),
+    ):
+        ax.bar(x + dx, [100 * (r.get(key) or 0.0) for r in rows], color=colour, width=0.34, label=label)
+        for i, r in enumerate(rows):
+            ys = [100 * s for s in r.get(per, []) if s is not None]
+            ax.plot(np.full(len(ys), i + dx), ys, "k.", ms=5)
     ax.set_xticks(x, [r["condition"] for r in rows], rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("success of attempted [%]")
+    ax.set_ylabel("success [%]")
     ax.set_ylim(0, 105)
+    ax.legend(loc="lower right", fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

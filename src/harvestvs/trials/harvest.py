@@ -286,8 +286,31 @@ class HarvestEpisode:
         """Where the eye-in-hand camera saw each attempted fruit [m, row frame], by (arm, fruit, start)."""
         self._apple_p0 = np.array([self.data.body(a.body).xpos.copy() for a in o.apples]).reshape(-1, 3)
         """Where each apple hung at the start [m, world] (truth, for events.csv)."""
+        self.in_reach = self._apples_in_reach()
+        """The apples the machine could pick if it knew where they hang (truth; the denominator of
+        ``success_of_in_reach``)."""
 
     # -- building ---------------------------------------------------------------------------------
+    def _apples_in_reach(self) -> list[int]:
+        """Apples whose true centre lies in some stop's window (``window_m`` of the base centre along the row) with
+        a view pose and a grasp in reach of the arm whose half of the row it is in (:meth:`PickAgent.can_reach`),
+        the base at its planned stops (truth)."""
+        cfg, o = self.cfg, self.orchard
+        x0 = float(self._T_world_mobile()[0, 3])
+        T_b_w = [inv_T(o.T_world_base(self.data, k)) for k in range(2)]
+        out = []
+        for i, p in enumerate(self._apple_p0):
+            for stop in range(cfg.stops):
+                shift = stop * cfg.stop_spacing  # the base moves along world x
+                if abs(p[0] - (x0 + shift)) > cfg.window_m:
+                    continue
+                k = Planner.side(p[0] - (x0 + shift))
+                q = p - np.array([shift, 0.0, 0.0])
+                if self.arms[k].agent.can_reach(T_b_w[k][:3, :3] @ q + T_b_w[k][:3, 3]):
+                    out.append(i)
+                    break
+        return out
+
     def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
         """A fresh estimator for each approach (the factory's, for the sensor's camera)."""
         cfg = self.cfg
@@ -672,7 +695,8 @@ class HarvestEpisode:
                 if what == "failed":
                     failures[detail] += 1
         skipped: Counter[str] = Counter(r["reason"] for r in records if r["outcome"] == "skipped")
-        reachable = len(tried)
+        attempted = len(tried)
+        in_reach = len(self.in_reach)
         cycle = [r["cycle_s"] for r in harvested_rows]
         per_arm = {
             f"arm{k}": {
@@ -692,11 +716,13 @@ class HarvestEpisode:
         return {
             "apples_in_row": len(self.orchard.apples),
             "apples_detected": len(self.planner.fruits),
-            "apples_reachable": reachable,
+            "apples_in_reach": in_reach,
+            "apples_attempted": attempted,
             "apples_unreachable": sum(r["attempts"] == 0 and r["reason"] == "unreachable" for r in records),
             "apples_harvested": len(in_bin),
             "apples_reported_harvested": len(harvested_rows),
-            "success_rate": len(in_bin) / reachable if reachable else 0.0,
+            "success_rate": len(in_bin) / attempted if attempted else 0.0,
+            "success_of_in_reach": len(in_bin) / in_reach if in_reach else None,
             "cycle_time_s_mean": float(np.mean(cycle)) if cycle else None,
             "cycle_time_s_median": float(np.median(cycle)) if cycle else None,
             "throughput_s_per_apple": sim_t / len(in_bin) if in_bin else None,
@@ -725,8 +751,8 @@ class HarvestEpisode:
 HARVEST_KEYS = frozenset({"pick", "stops", "stop_spacing"})
 """Top-level keys only a harvest config has (how ``run`` and ``sweep`` tell one from a tracking run's)."""
 HARVEST_METRICS = (
-    "apples_reachable", "apples_harvested", "success_rate", "cycle_time_s_mean", "throughput_s_per_apple",
-    "approach_rms_px_mean", "collisions_total", "dropped_outside_bin", "min_arm_arm_distance_m",
+    "apples_in_reach", "apples_attempted", "apples_harvested", "success_rate", "success_of_in_reach",
+    "cycle_time_s_mean", "throughput_s_per_apple", "approach_rms_px_mean", "collisions_total", "dropped_outside_bin", "min_arm_arm_distance_m",
     "fixed_camera_error_m_median", "eye_in_hand_error_m_median", "episode_sim_s", "wall_time_s",
 )  # fmt: skip
 """The scalar metrics of an episode (a harvest sweep's ``results.csv`` columns)."""
