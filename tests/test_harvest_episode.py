@@ -145,7 +145,7 @@ CHANGES: dict[str, dict[str, Any]] = {
     "window_m": {"window_m": 0.3},
     "search_depth_m": {"search_depth_m": 1.0},
     "max_duration": {"max_duration": 2.5},
-    "substeps": {"substeps": 2, "scene.timestep": 5e-4},
+    "substeps": {"substeps": 2, "scene.timestep": 1e-3},
     "log_every": {"log_every": 7},
     "pick.view_distance": {"pick.view_distance": 0.45},
     "pick.joint_speed": {"pick.joint_speed": 1.5},
@@ -221,7 +221,7 @@ def test_the_episode_is_built_from_every_harvest_key():
     base, ep = HarvestEpisode(_cfg(SHORT)), HarvestEpisode(cfg)
     try:
         assert ep.cfg == cfg and ep.planner.min_separation == cfg.pick.min_separation == 2.0
-        assert ep.orchard.model.opt.timestep == pytest.approx(5e-4)  # gains.dt / substeps
+        assert ep.orchard.model.opt.timestep == pytest.approx(1e-3)  # gains.dt / substeps
         for k, rig in enumerate(ep.arms):
             agent, ref = rig.agent, base.arms[k].agent
             assert agent.cfg is cfg.pick and agent.ctrl.kind == "reference" and ref.ctrl.kind == "hybrid"

@@ -62,9 +62,11 @@ the rendered source could not find them)."""
 def harvest_scene() -> SceneConfig:
     """The default row of a harvest: nine trees (8 m) with their fruiting zone at 0.85-1.3 m (the branches; the
     apples hang below them), suction cups, a bin, the base 1 m from the row with the arms 0.9 m up, and the
-    fixed camera on a 2.4 m stand behind the arms (so the arms at rest do not hide the fruit from it)."""
+    fixed camera on a 2.4 m stand behind the arms (so the arms at rest do not hide the fruit from it); the physics
+    at the harvest's 2 ms control period."""
     return SceneConfig(
         n_trees=9, branches_per_tree=10, apples_per_tree=10, branch_heights=(0.85, 1.3), end_effector="suction_cup",
+        timestep=2e-3,
         bin=True, base_xy=(-3.0, -1.0), arm_mount_height=0.9, arm_q0=HOME_Q, fixed_cam_offset_y=-0.35,
         fixed_cam_height=2.4, fixed_cam_target=(-3.0, 0.0, 0.9), fixed_intrinsics=FIXED_COLOR_720,
     )  # fmt: skip
@@ -109,9 +111,12 @@ class HarvestConfig:
     averages the fixed camera's depth noise at 1.6-2 m (the two-model filter: 1.68 / 1.49 px approach error against
     1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
     2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
-    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4))
+    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4, dt=2e-3))
     """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
-    ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge."""
+    ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge;
+    the control period 2 ms (500 Hz), the rate of the torque interface of the arm a lab drives (a UR e-Series'
+    RTDE ``directTorque``), where the tracking experiments keep the paper's 1 kHz. The same harvest as at 1 ms on
+    every seed measured, at twice the speed (docs/DECISIONS.md, record 24)."""
     uncertainty: Uncertainty = field(default_factory=lambda: NOMINAL)
     """What the arms believe about their cameras: datasheet intrinsics and CAD mounting (``NOMINAL``), not the
     paper's deliberately bad guesses (``Uncertainty()``: 25 % intrinsics, 8 deg, 3 cm), with which the fixed
