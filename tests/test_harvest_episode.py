@@ -193,6 +193,26 @@ def _source_without_config_classes(rel: str) -> str:
     return re.sub(r"class (HarvestConfig|PickConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
 
 
+def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_path):
+    pytest.importorskip("ray")
+    cfg = tmp_path / "h.toml"
+    cfg.write_text("stops = 1\nmax_duration = 9.0\n")
+    out = {}
+    for backend in ("local", "ray"):
+        out[backend] = tmp_path / backend
+        grid = ["--grid", "seed=0,1", "--grid", "controller=hybrid,reference"]
+        assert main(["sweep", str(cfg), "--out", str(out[backend]), *grid, "--backend", backend, "--quiet"]) == 0
+    wall = {"wall_time_s", "realtime_factor"}
+    rows = {b: [{k: v for k, v in r.items() if k not in wall} for r in csv.DictReader((o / "results.csv").open())]
+            for b, o in out.items()}  # fmt: skip
+    assert len(rows["local"]) == 4 and rows["local"] == rows["ray"]
+    assert sum(int(r["apples_harvested"]) for r in rows["local"]) > 0  # the episodes harvested something
+    summaries = {b: json.loads((o / "summary.json").read_text()) for b, o in out.items()}
+    assert summaries["local"] == summaries["ray"] and [r["condition"] for r in summaries["local"]] == [
+        "controller=hybrid", "controller=reference"
+    ]
+
+
 def test_every_harvest_leaf_is_listed():
     keys = {leaf.key for leaf in leaves(HarvestConfig) if not leaf.key.startswith(SHARED_TABLES)}
     assert keys == set(CHANGES), "say in CHANGES what a new harvest key is changed to"
