@@ -209,7 +209,8 @@ def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_
     assert sum(int(r["apples_harvested"]) for r in rows["local"]) > 0  # the episodes harvested something
     summaries = {b: json.loads((o / "summary.json").read_text()) for b, o in out.items()}
     assert summaries["local"] == summaries["ray"] and [r["condition"] for r in summaries["local"]] == [
-        "controller=hybrid", "controller=reference"
+        "controller=hybrid",
+        "controller=reference",
     ]
 
 

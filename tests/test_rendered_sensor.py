@@ -139,3 +139,19 @@ def test_closed_loop_on_rendered_images_tracks():
     boxes = res.series["target_box"]
     assert boxes.shape[1] == 8 and np.mean(np.isfinite(boxes[:, 0])) > 0.95  # the target was detected
     assert np.all(boxes[:, 2] > boxes[:, 0], where=np.isfinite(boxes[:, 0]))
+
+
+def test_a_sensor_nobody_reads_the_fixed_camera_of_renders_only_the_eye_in_hand(scene):
+    orchard, data = scene
+    both = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
+    eih = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0), fixed=False)
+    try:
+        assert isinstance(eih, RenderedFeatureSensor) and set(eih.renderers) == {eih.eih_name}
+        y, y_f = eih.measure(data)
+        y2, y_f2 = both.measure(data)
+        assert y_f is None and y_f2 is not None  # the fixed camera's features come only from a sensor that renders it
+        np.testing.assert_allclose(y, y2, atol=1.0)  # the same eye-in-hand features (each its own noise draw)
+        assert np.isnan(eih.boxes()[4:]).all()  # no fixed-camera box
+    finally:
+        both.close()
+        eih.close()

@@ -32,9 +32,13 @@ the fixed camera's estimate through uncalibrated cameras, ~100 px off in the eye
 class RenderedFeatureSensor(FeatureSensor):
     """:class:`FeatureSensor` whose features are perceived in rendered RGB-D frames (module docstring)."""
 
-    def __init__(self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> None:
+    def __init__(
+        self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator, fixed: bool = True
+    ) -> None:
         super().__init__(orchard, arm, apple, cfg, rng)
-        self.cameras = (self.eih_name, "fixed_cam")
+        self.cameras = (self.eih_name, "fixed_cam") if fixed else (self.eih_name,)
+        """The cameras it renders: the fixed one only for a reader of its frames (``fixed``; the eye-in-hand-only
+        reference controller reads none, and a fixed frame costs ~2x an eye-in-hand one on software OpenGL)."""
         self.renderers: dict[str, SensorRenderer] = {}
         try:
             for name in self.cameras:
@@ -60,17 +64,17 @@ class RenderedFeatureSensor(FeatureSensor):
         radius = None
         if self._hints is not None:  # a planner's prediction: offered to each camera until it acquires
             hints = [
-                h if not self.pipelines[name].tracker.acquired else None
-                for h, name in zip(self._hints, self.cameras, strict=True)
+                h if name in self.pipelines and not self.pipelines[name].tracker.acquired else None
+                for h, name in zip(self._hints, (self.eih_name, "fixed_cam"), strict=True)
             ]
             radius = HINT_RADIUS_PX
         elif not self._acquired:
             for i, p in enumerate(self.true_projection(data)[:2]):
                 hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
             self._acquired = True
-        out: list[Array | None] = []
+        out: list[Array | None] = [None, None]
         m = self.model
-        for name, cam, hint in zip(self.cameras, (self.eih, self.fixed), hints, strict=True):
+        for k, (name, cam, hint) in enumerate(zip(self.cameras, (self.eih, self.fixed), hints, strict=False)):
             frame = stereo_frame(
                 self.renderers[name].render(data), m.depth_noise, m.depth_holes, m.image_noise, self.rng
             )
@@ -83,7 +87,7 @@ class RenderedFeatureSensor(FeatureSensor):
                 with np.errstate(invalid="ignore"):
                     rows[~cam.in_image(rows, self.cfg.margin_px)] = np.nan
                 y = rows.ravel() if np.any(np.isfinite(rows[:, 0])) else None
-            out.append(y)
+            out[k] = y
         return out[0], out[1]
 
     def boxes(self) -> Array:
@@ -100,7 +104,11 @@ class RenderedFeatureSensor(FeatureSensor):
         self.renderers.clear()
 
 
-def make_sensor(orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> FeatureSensor:
-    """The configured feature sensor: ``projected`` or ``rendered`` (``cfg.source``)."""
-    cls = RenderedFeatureSensor if cfg.source == "rendered" else FeatureSensor
-    return cls(orchard, arm, apple, cfg, rng)
+def make_sensor(
+    orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator, fixed: bool = True
+) -> FeatureSensor:
+    """The configured feature sensor: ``projected`` or ``rendered`` (``cfg.source``); ``fixed=False``: nobody reads
+    the fixed camera's frames, so a rendered sensor renders none (the projected one still projects: it is free)."""
+    if cfg.source == "rendered":
+        return RenderedFeatureSensor(orchard, arm, apple, cfg, rng, fixed)
+    return FeatureSensor(orchard, arm, apple, cfg, rng)

@@ -269,7 +269,8 @@ class HarvestEpisode:
             agent = PickAgent(
                 k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops
             )
-            sensor = make_sensor(o, k, 0, cfg.sensor, np.random.default_rng(cfg.seed + 10_000 + k))
+            rng_k = np.random.default_rng(cfg.seed + 10_000 + k)
+            sensor = make_sensor(o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller == "hybrid")
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
             vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
             act = np.array([m.actuator(a).id for a in names.actuators])
