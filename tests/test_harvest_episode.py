@@ -379,3 +379,26 @@ def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():
     m = res.metrics
     assert m["apples_in_reach"] == len(HarvestEpisode(_cfg(SHORT)).in_reach)
     assert m["success_of_in_reach"] == pytest.approx(m["apples_harvested"] / m["apples_in_reach"])
+
+
+def test_look_and_move_grasps_from_the_fixed_cameras_estimate_without_an_image():
+    from harvestvs.harvest.agent import LOOK_AND_MOVE_STANDOFF_M, STRAIGHT
+    from harvestvs.harvest.reach import flange_pose
+
+    res = run(SHORT | {"controller": "look_and_move"})
+    kinds = {e[3] for e in res.events}
+    assert "approach" not in kinds and "grasp" in kinds  # no visual servo, a blind grasp from the pre-grasp pose
+    assert res.metrics["approach_rms_px_mean"] is None and res.metrics["eye_in_hand_error_m_median"] is None
+    assert res.metrics["apples_attempted"] > 0
+    ep = HarvestEpisode(_cfg(SHORT | {"controller": "look_and_move"}))
+    try:
+        agent = ep.arms[1].agent
+        assert agent.look_and_move and not ep.arms[0].agent.ctrl.adapt
+        p_b = np.array([0.1, 0.75, 0.25])  # a fruit in front of the arm [m, base frame]
+        (q_pre, *_) = agent._views(p_b)
+        T = flange_pose(q_pre) @ agent.tool.T_flange_lip
+        front = p_b - agent.cfg.fruit_radius * STRAIGHT
+        np.testing.assert_allclose(T[:3, 3], front - LOOK_AND_MOVE_STANDOFF_M * STRAIGHT, atol=2e-3)
+        np.testing.assert_allclose(T[:3, 2], STRAIGHT, atol=2e-3)  # the cup's axis along the approach
+    finally:
+        ep.close()

@@ -17,6 +17,11 @@
 - **place**: back off ``retreat_distance`` further along the tool axis, then a joint move to the arm's next
   drop pose above the bin (cup down; the drop points are used in turn); **release**: vacuum off.
 
+**Look and move** (``look_and_move=True``, what most commercial harvesters do, the baseline): no image feedback
+at all. The view move goes to a *pre-grasp* pose, the cup's lip ``LOOK_AND_MOVE_STANDOFF_M`` in front of the fruit's
+estimated front along the approach direction, and the grasp's blind move runs from there (the standoff plus
+``grasp_overshoot``); the rest of the cycle is the same.
+
 Adaptation of the visual servo runs in the approach only (frozen elsewhere, the controller kept: its
 estimates carry over from fruit to fruit). Every fruit has a time budget; every failure is an event with
 a reason, and the machine always returns to idle.
@@ -42,6 +47,8 @@ from harvestvs.servo.estimates import Calibration
 from harvestvs.servo.trajectories import ApproachSpiral, TabulatedTrajectory
 from harvestvs.transforms import Array
 
+LOOK_AND_MOVE_STANDOFF_M = 0.10
+"""Look and move: the lip this far in front of the fruit's estimated front at the pre-grasp pose [m]."""
 STRAIGHT = np.array([0.0, 1.0, 0.0])
 """The first look: straight at the fruit wall (base +y)."""
 RETRY_ANGLE_DEG = 20.0
@@ -159,8 +166,11 @@ class PickAgent:
         tool: SuctionCupTool = SUCTION_CUP,
         outward: float = 1.0,
         drops: Array | None = None,
+        look_and_move: bool = False,
     ) -> None:
         self.arm = arm
+        self.look_and_move = look_and_move
+        """No visual servo: a joint move to the pre-grasp pose from the fixed camera's estimate, then the grasp."""
         self.retry_views = retry_views(outward)
         self.ctrl = controller
         self.cal = calibration
@@ -241,10 +251,13 @@ class PickAgent:
         the lip at the fruit's front along it (the blind move's end) are within reach."""
         out = []
         for d in (STRAIGHT, *self.retry_views):
-            q_view = aim_camera(p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, d)
+            lip = p_b - self.cfg.fruit_radius * d / np.linalg.norm(d)
+            if self.look_and_move:  # the pre-grasp pose: the lip the standoff in front of the fruit's front
+                q_view = aim_camera(lip, LOOK_AND_MOVE_STANDOFF_M, self.tool.T_flange_lip, VIEW_POSTURE, d)
+            else:
+                q_view = aim_camera(p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, d)
             if q_view is None:
                 continue
-            lip = p_b - self.cfg.fruit_radius * d / np.linalg.norm(d)
             if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view, d) is not None:
                 out.append(q_view)
         return out
@@ -323,7 +336,9 @@ class PickAgent:
     def _view(self, inp: ArmInput) -> ArmOutput:
         tau = self._track(inp)
         assert self._path is not None
-        if self._path.done(inp.t) and inp.t - self._path.t_end > 0.15:
+        if self._path.done(inp.t) and inp.t - self._path.t_end > 0.15 and self.look_and_move:
+            self._blind_grasp(inp.t, inp.q)
+        elif self._path.done(inp.t) and inp.t - self._path.t_end > 0.15:
             self._estimator = self.new_estimator()
             self.ctrl.reset()
             self._traj, self._dy_hat, self._err_sq = None, None, []
@@ -392,6 +407,20 @@ class PickAgent:
         expected = z_e - (1.0 - np.cos(np.pi / 4)) * self.cfg.fruit_radius - self.tool.length
         travel = expected + self.cfg.grasp_overshoot
         path = along_tool(q, travel, self.tool.T_flange_lip, min_length=expected) if expected > 0 else None
+        if path is None:
+            self._fail(t, q, "grasp_unreachable")
+            return
+        self._vacuum = True
+        self._event(t, "grasp", f"travel {travel:.3f} m")
+        length = travel * (len(path) - 1) / max(1, int(np.ceil(abs(travel) / 0.01)))  # the reachable part
+        self._enter(Phase.GRASP, t, JointPath(path, t, max(0.3, length / self.cfg.grasp_speed)))
+
+    def _blind_grasp(self, t: float, q: Array) -> None:
+        """Look and move: from the pre-grasp pose, the blind move along the tool axis by the standoff and the
+        overshoot (no image)."""
+        standoff = LOOK_AND_MOVE_STANDOFF_M
+        travel = standoff + self.cfg.grasp_overshoot
+        path = along_tool(q, travel, self.tool.T_flange_lip, min_length=standoff)
         if path is None:
             self._fail(t, q, "grasp_unreachable")
             return

@@ -76,8 +76,10 @@ def harvest_scene() -> SceneConfig:
 class HarvestConfig:
     """One harvest episode (a pure value: the run directory stores it)."""
 
-    controller: Literal["hybrid", "reference"] = "hybrid"
-    """Which controller approaches each fruit: ``hybrid`` (both cameras) or ``reference`` (eye-in-hand only)."""
+    controller: Literal["hybrid", "reference", "look_and_move"] = "hybrid"
+    """Which controller approaches each fruit: ``hybrid`` (the visual servo on both cameras), ``reference`` (on the
+    eye-in-hand camera only) or ``look_and_move`` (no image feedback: a joint move to a pre-grasp pose from the fixed
+    camera's estimate, then the blind grasp; what most commercial harvesters do)."""
     seed: int = bounded(0, ge=0, le=2**31 - 1)
     """Seed of the estimates and sensor noise; also of the row layout unless ``scene.seed`` is set."""
     stops: int = bounded(6, ge=1, le=100)
@@ -124,8 +126,10 @@ class HarvestConfig:
     scene: SceneConfig = field(default_factory=harvest_scene)
 
     def __post_init__(self) -> None:
-        if self.controller not in ("hybrid", "reference"):
-            raise FieldError("HarvestConfig", "controller", f"must be hybrid or reference, got {self.controller!r}")
+        if self.controller not in ("hybrid", "reference", "look_and_move"):
+            raise FieldError(
+                "HarvestConfig", "controller", f"must be hybrid, reference or look_and_move, got {self.controller!r}"
+            )
         check_fields(self)
         if self.scene.end_effector != "suction_cup":
             raise FieldError("HarvestConfig", "scene.end_effector", 'a harvest needs "suction_cup"')
@@ -260,15 +264,18 @@ class HarvestEpisode:
             eih_true, fixed_true = true_cameras(o, self.data, k)
             cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
             est = estimates_for(cal, cfg.uncertainty, rng)
-            ctrl = build_servo(cfg.controller, cal, est, cfg.sensor.camera, cfg.gains, cfg.estimator).controller
+            servo: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "hybrid" else "reference"
+            # (look and move steps no servo: its phase machine uses the controller's dynamic estimate only)
+            ctrl = build_servo(servo, cal, est, cfg.sensor.camera, cfg.gains, cfg.estimator).controller
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)
             # the side of this arm's base frame away from the other arm (where its retries look from first)
             T_k, T_o = o.T_world_base(self.data, k), o.T_world_base(self.data, 1 - k)
             outward = float(np.sign((T_k[:3, :3].T @ (T_k[:3, 3] - T_o[:3, 3]))[0]))
             agent = PickAgent(
-                k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops
-            )
+                k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops,
+                look_and_move=cfg.controller == "look_and_move",
+            )  # fmt: skip
             rng_k = np.random.default_rng(cfg.seed + 10_000 + k)
             sensor = make_sensor(o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller == "hybrid")
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
@@ -704,6 +711,7 @@ class HarvestEpisode:
         attempted = len(tried)
         in_reach = len(self.in_reach)
         cycle = [r["cycle_s"] for r in harvested_rows]
+        rms = np.array([r["approach_rms_px"] for r in harvested_rows], dtype=float)  # none for look and move
         per_arm = {
             f"arm{k}": {
                 "harvested": sum(r["arm"] == k for r in harvested_rows),
@@ -732,8 +740,7 @@ class HarvestEpisode:
             "cycle_time_s_mean": float(np.mean(cycle)) if cycle else None,
             "cycle_time_s_median": float(np.median(cycle)) if cycle else None,
             "throughput_s_per_apple": sim_t / len(in_bin) if in_bin else None,
-            "approach_rms_px_mean": float(np.nanmean([r["approach_rms_px"] for r in harvested_rows]))
-            if harvested_rows else None,
+            "approach_rms_px_mean": float(np.nanmean(rms)) if np.isfinite(rms).any() else None,
             "fixed_camera_error_m_median": err(""),
             "eye_in_hand_error_m_median": err("seen_"),
             "failures": dict(failures),
@@ -758,8 +765,8 @@ HARVEST_KEYS = frozenset({"pick", "stops", "stop_spacing"})
 """Top-level keys only a harvest config has (how ``run`` and ``sweep`` tell one from a tracking run's)."""
 HARVEST_METRICS = (
     "apples_in_reach", "apples_attempted", "apples_harvested", "success_rate", "success_of_in_reach",
-    "cycle_time_s_mean", "throughput_s_per_apple", "approach_rms_px_mean", "collisions_total", "dropped_outside_bin", "min_arm_arm_distance_m",
-    "fixed_camera_error_m_median", "eye_in_hand_error_m_median", "episode_sim_s", "wall_time_s",
+    "cycle_time_s_mean", "throughput_s_per_apple", "approach_rms_px_mean", "collisions_total", "dropped_outside_bin",
+    "min_arm_arm_distance_m", "fixed_camera_error_m_median", "eye_in_hand_error_m_median", "episode_sim_s", "wall_time_s",
 )  # fmt: skip
 """The scalar metrics of an episode (a harvest sweep's ``results.csv`` columns)."""
 
