@@ -5,8 +5,10 @@
 Rows: physics steps per second of the full orchard (both arms held), render frames per
 second (RGB + depth) at 640x480 and 424x240 for each headless GL backend that works here
 (each backend in its own process, since MuJoCo picks one per process), and per-call times of
-the controller's model pieces, the closed loop, and perception (detectors, the rendered sensor, the
-closed loop on rendered images). Times are medians over repeated calls on this machine.
+the controller's model pieces, the closed loop, perception (detectors, the rendered sensor, the
+closed loop on rendered images), and a harvest episode's stages and real-time factor (the whole projected
+row, one rendered stop; ``benchmarks/benchmarks_harvest.py``). Times are medians over repeated calls on this
+machine.
 """
 
 from __future__ import annotations
