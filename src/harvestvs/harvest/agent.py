@@ -405,22 +405,18 @@ class PickAgent:
         centre_c = x_c + np.array([0.0, 0.0, np.cos(np.pi / 4) * self.cfg.fruit_radius])
         self.record.p_b_seen = T_b_c[:3, :3] @ centre_c + T_b_c[:3, 3]
         expected = z_e - (1.0 - np.cos(np.pi / 4)) * self.cfg.fruit_radius - self.tool.length
-        travel = expected + self.cfg.grasp_overshoot
-        path = along_tool(q, travel, self.tool.T_flange_lip, min_length=expected) if expected > 0 else None
-        if path is None:
-            self._fail(t, q, "grasp_unreachable")
-            return
-        self._vacuum = True
-        self._event(t, "grasp", f"travel {travel:.3f} m")
-        length = travel * (len(path) - 1) / max(1, int(np.ceil(abs(travel) / 0.01)))  # the reachable part
-        self._enter(Phase.GRASP, t, JointPath(path, t, max(0.3, length / self.cfg.grasp_speed)))
+        self._grasp_move(t, q, expected)
 
     def _blind_grasp(self, t: float, q: Array) -> None:
         """Look and move: from the pre-grasp pose, the blind move along the tool axis by the standoff and the
         overshoot (no image)."""
-        standoff = LOOK_AND_MOVE_STANDOFF_M
-        travel = standoff + self.cfg.grasp_overshoot
-        path = along_tool(q, travel, self.tool.T_flange_lip, min_length=standoff)
+        self._grasp_move(t, q, LOOK_AND_MOVE_STANDOFF_M)
+
+    def _grasp_move(self, t: float, q: Array, expected: float) -> None:
+        """Vacuum on and the blind move along the tool axis: ``expected`` [m] to the fruit's front, plus the
+        overshoot (the reachable part of it); ``grasp_unreachable`` when not even ``expected`` is in reach."""
+        travel = expected + self.cfg.grasp_overshoot
+        path = along_tool(q, travel, self.tool.T_flange_lip, min_length=expected) if expected > 0 else None
         if path is None:
             self._fail(t, q, "grasp_unreachable")
             return
