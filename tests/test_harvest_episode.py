@@ -170,6 +170,8 @@ CHANGES: dict[str, dict[str, Any]] = {
     "pick.fruit_radius": {"pick.fruit_radius": 0.06},
     "pick.place_height": {"pick.place_height": 0.4},
     "pick.drop_spots": {"pick.drop_spots": 1},
+    "odometry.scale_drift": {"odometry.scale_drift": 0.03},
+    "odometry.yaw_drift_deg_per_m": {"odometry.yaw_drift_deg_per_m": 2.0},
 }
 """A value other than the default for each harvest-only key (all valid together)."""
 SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
@@ -177,6 +179,7 @@ SHARED_TABLES = ("sensor.", "estimator.", "gains.", "uncertainty.", "scene.")
 their wiring into the episode is checked."""
 READ_IN = {
     "pick.": ("harvest/agent.py", "harvest/planner.py", "trials/harvest.py"),
+    "odometry.": ("sim/odometry.py",),
     "": ("trials/harvest.py",),
 }
 """Where the harvest's keys act: the phase machine, the planner and the episode."""
@@ -190,7 +193,7 @@ def _source_without_config_classes(rel: str) -> str:
     import harvestvs
 
     text = (Path(harvestvs.__file__).parent / rel).read_text()
-    return re.sub(r"class (HarvestConfig|PickConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
+    return re.sub(r"class (HarvestConfig|PickConfig|OdometryConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
 
 
 def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_path):
@@ -225,7 +228,7 @@ def test_every_harvest_leaf_is_read_where_it_acts(key):
     that acts on it, outside the dataclass that declares it."""
     import re
 
-    prefix = "pick." if key.startswith("pick.") else ""
+    prefix = next((p for p in ("pick.", "odometry.") if key.startswith(p)), "")
     name = key.removeprefix(prefix)
     text = "".join(_source_without_config_classes(rel) for rel in READ_IN[prefix])
     assert re.search(rf"\.{name}\b", text), f"{key} is declared but not read in {READ_IN[prefix]}"
@@ -248,6 +251,7 @@ def test_the_episode_is_built_from_every_harvest_key():
             assert agent.cfg is cfg.pick and agent.ctrl.kind == "reference" and ref.ctrl.kind == "hybrid"
             assert len(agent.drops) == 1 < len(ref.drops)  # pick.drop_spots
             assert not np.allclose(agent.q_place, ref.q_place)  # pick.place_height
+        assert abs(ep.odometry.scale) == 0.03 and abs(ep.odometry.yaw_rate) == pytest.approx(np.deg2rad(2.0))
         for key, c in CHANGES.items():
             node: Any = ep.cfg
             for part in key.split("."):

@@ -32,6 +32,8 @@ class Fruit:
     p_row: Array
     seen_at_stop: int
     status: FruitStatus = "pending"
+    updated_at_stop: int = -1
+    """The stop whose look ``p_row`` is from (the first look's stop until a later one moves it)."""
     arm: int | None = None
     attempts: int = 0
     reason: str = ""
@@ -85,9 +87,10 @@ class Planner:
                 f = min(near, key=lambda f: float(np.linalg.norm(f.p_row - p)))
                 if f.status == "pending":
                     f.p_row = p.copy()  # the latest look is from nearer the middle of the image
+                    f.updated_at_stop = stop
                 out.append(None)
                 continue
-            f = Fruit(len(self.fruits), p.copy(), stop)
+            f = Fruit(len(self.fruits), p.copy(), stop, updated_at_stop=stop)
             self.fruits.append(f)
             out.append(f)
         return out

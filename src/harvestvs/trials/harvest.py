@@ -39,6 +39,7 @@ from harvestvs.sim.collisions import CollisionMonitor
 from harvestvs.sim.config import SceneConfig
 from harvestvs.sim.fixed_camera import FixedCameraLook
 from harvestvs.sim.gripper import SuctionCup
+from harvestvs.sim.odometry import Odometry, OdometryConfig
 from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import FeatureSensor, SensorConfig
@@ -104,6 +105,9 @@ class HarvestConfig:
     log_every: int = bounded(20, ge=1, le=100_000)
     """Log one sample every this many control steps."""
     pick: PickConfig = field(default_factory=PickConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    """How the base's pose along the row is known (:mod:`harvestvs.sim.odometry`): 1 % of the distance and
+    0.5 deg per metre of drift by default; whatever the planner derives from the base pose carries it."""
     sensor: SensorConfig = field(default_factory=SensorConfig)
     estimator: EstimatorConfig = field(
         default_factory=lambda: EstimatorConfig(fruit_model="cv", fruit_accel=0.02, complete_markers=True)
@@ -283,6 +287,8 @@ class HarvestEpisode:
             act = np.array([m.actuator(a).id for a in names.actuators])
             self.arms.append(ArmRig(agent, sensor, SuctionCup(o, k), cal, qadr, vadr, act))
             agent.home(0.0, self.data.qpos[qadr].copy())
+        self.odometry = Odometry(cfg.odometry, self._T_world_mobile(), np.random.default_rng(cfg.seed + 30_000))
+        """The base pose the robot believes (the planner's row frame); the truth stays with the simulation."""
         self.base_adr = m.joint(o.base_joints[0]).qposadr[0]
         self.base_act = m.actuator(f"{o.base_joints[0]}_servo").id
         self.stop = 0
@@ -296,7 +302,11 @@ class HarvestEpisode:
         self.truth: dict[int, int | None] = {}
         """Planner fruit id -> simulated apple index (None: a false detection)."""
         self._seen: dict[tuple[int, int, float], Array] = {}
-        """Where the eye-in-hand camera saw each attempted fruit [m, row frame], by (arm, fruit, start)."""
+        """Where the eye-in-hand camera saw each attempted fruit [m, world: through the odometry's error at the time],
+        by (arm, fruit, start)."""
+        self._T_world_row: dict[int, Array] = {}
+        """Per stop, the believed row frame in the world (truth: odometry's error there), to put the planner's estimates
+        beside the truth in ``events.csv``."""
         self._apple_p0 = np.array([self.data.body(a.body).xpos.copy() for a in o.apples]).reshape(-1, 3)
         """Where each apple hung at the start [m, world] (truth, for events.csv)."""
         self.in_reach = self._apples_in_reach()
@@ -355,8 +365,18 @@ class HarvestEpisode:
         return np.array([self._place_pose(arm, p) for p in pts])
 
     def _T_world_mobile(self) -> Array:
+        """The mobile base's true pose [4x4, world] (the simulation's side)."""
         b = self.data.body(self.orchard.base_body)
         return make_T(b.xmat.reshape(3, 3), b.xpos)
+
+    def _T_row_mobile(self) -> Array:
+        """The mobile base's pose the robot believes [4x4, row frame]: odometry."""
+        return self.odometry.believed(self._T_world_mobile())
+
+    def _T_row_base(self, arm: int) -> Array:
+        """Arm ``arm``'s base pose the robot believes [4x4, row frame]: odometry and the arm's mount on the base."""
+        T_w_mb = self._T_world_mobile()
+        return self.odometry.believed(T_w_mb) @ inv_T(T_w_mb) @ self.orchard.T_world_base(self.data, arm)
 
     # -- the fixed camera's look ----------------------------------------------------------------------
     def _detect(self) -> list[tuple[float, float, float]]:
@@ -367,10 +387,10 @@ class HarvestEpisode:
         """Look, register new fruit, and decide which known fruit are in reach from this stop."""
         dets = self._detect()
         self.detections_per_stop.append(len(dets))
-        o = self.orchard
+        self._T_world_row[self.stop] = self._T_world_mobile() @ inv_T(self._T_row_mobile())
         ref = self.arms[1]  # the fruit's row position from one arm's estimated fixed camera
-        T_w_b = o.T_world_base(self.data, 1)
-        x0 = float(self._T_world_mobile()[0, 3])
+        T_w_b = self._T_row_base(1)  # odometry: the row frame the planner keeps its fruit in
+        x0 = float(self._T_row_mobile()[0, 3])
         pts = []
         for u, v, dmm in dets:
             x_c = ref.calibration.fixed.back_project(np.array([[u, v, dmm]]))[0]
@@ -391,7 +411,7 @@ class HarvestEpisode:
 
     # -- assignment ---------------------------------------------------------------------------------
     def _p_base(self, arm: int, p_row: Array) -> Array:
-        T = inv_T(self.orchard.T_world_base(self.data, arm))
+        T = inv_T(self._T_row_base(arm))
         return T[:3, :3] @ p_row + T[:3, 3]
 
     def _truth_of(self, dets: list[tuple[float, float, float]]) -> list[int | None]:
@@ -424,7 +444,7 @@ class HarvestEpisode:
         if state == self._assigned_at:
             return
         self._assigned_at = state
-        x0 = float(self._T_world_mobile()[0, 3])
+        x0 = float(self._T_row_mobile()[0, 3])
         for k, rig in enumerate(self.arms):
             if rig.agent.busy:
                 continue
@@ -485,7 +505,7 @@ class HarvestEpisode:
         self._assign(t)
         if any(r.agent.busy for r in self.arms):
             return
-        x0 = float(self._T_world_mobile()[0, 3])
+        x0 = float(self._T_row_mobile()[0, 3])
         if any(self.planner.waiting_for(k, x0, self._in_reach) for k in range(2)):
             return
         if self.stop + 1 >= self.cfg.stops:
@@ -626,9 +646,9 @@ class HarvestEpisode:
                     f.status = "harvested" if rec.outcome == "harvested" else "skipped"
                     f.reason, f.attempts = rec.reason, rec.attempts
                 if rec.p_b_seen is not None:
-                    T_w_b = self.orchard.T_world_base(self.data, k)  # the base has not moved since the pick
+                    T_w_b = self._T_row_base(k)  # the base has not moved since the pick
                     seen = T_w_b[:3, :3] @ rec.p_b_seen + T_w_b[:3, 3]
-                    self._seen[(rec.arm, rec.fruit, rec.t_start)] = seen
+                    self._seen[(rec.arm, rec.fruit, rec.t_start)] = self._to_world(seen, self.stop)
                     if rec.outcome == "harvested" and self.cfg.learn_offsets:
                         self.planner.learn(f, seen)
 
@@ -670,11 +690,12 @@ class HarvestEpisode:
         recs: list[PickRecord] = sorted((r for a in self.arms for r in a.agent.records), key=lambda r: r.t_start)
         for rec in recs:
             f = self.planner.fruits[rec.fruit]
+            est = self._to_world(f.p_row, f.updated_at_stop)
             row: dict[str, Any] = {
                 "fruit": rec.fruit, "arm": rec.arm, "outcome": rec.outcome, "reason": rec.reason,
                 "attempts": rec.attempts, "t_start_s": rec.t_start, "t_end_s": rec.t_end,
                 "cycle_s": rec.t_end - rec.t_start, "approach_rms_px": rec.approach_rms_px,
-                "x_m": f.p_row[0], "y_m": f.p_row[1], "z_m": f.p_row[2], "stop": f.seen_at_stop,
+                "x_m": est[0], "y_m": est[1], "z_m": est[2], "stop": f.seen_at_stop,
             }  # fmt: skip
             for p in PHASES[1:]:
                 row[f"{p.value}_s"] = rec.phase_s.get(p.value, 0.0)
@@ -683,10 +704,17 @@ class HarvestEpisode:
             rows.append(row)
         for f in self.planner.fruits:
             if f.status == "skipped" and not any(r.fruit == f.id for r in recs):
+                est = self._to_world(f.p_row, f.updated_at_stop)
                 rows.append({"fruit": f.id, "arm": -1 if f.arm is None else f.arm, "outcome": "skipped",
-                             "reason": f.reason, "attempts": 0, "x_m": f.p_row[0], "y_m": f.p_row[1],
-                             "z_m": f.p_row[2], "stop": f.seen_at_stop} | self._truth_row(f.id))  # fmt: skip
+                             "reason": f.reason, "attempts": 0, "x_m": est[0], "y_m": est[1],
+                             "z_m": est[2], "stop": f.seen_at_stop} | self._truth_row(f.id))  # fmt: skip
         return rows
+
+    def _to_world(self, p_row: Array, stop: int) -> Array:
+        """A point of the planner's row frame [m] in the world, through odometry's error at ``stop`` (truth: an estimate
+        beside the truth in ``events.csv`` differs by the camera's error, not by the base's drift)."""
+        T = self._T_world_row.get(stop)
+        return np.asarray(p_row, float) if T is None else T[:3, :3] @ p_row + T[:3, 3]
 
     def _truth_row(self, fruit: int) -> dict[str, Any]:
         """The simulated apple behind a planner fruit and where it hung at the start (truth; -1 / NaN: none)."""
