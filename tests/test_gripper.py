@@ -271,14 +271,19 @@ def test_the_bin_store_takes_resting_apples_out_of_the_dynamics_and_carries_them
     for i in (0, 1):
         after = np.linalg.solve(T_w_mb2, np.r_[store.position(i, data), 1.0])[:3]
         np.testing.assert_allclose(after, before[i], atol=2e-3)  # one physics step of base travel at most
-    # what falls on a stored apple lands on it, not through it
+    # what falls on a stored apple lands on it, not through it: the two bulk ellipsoids touch, one not sinking into the other
+    twin_bulk = int(np.flatnonzero((m.geom_bodyid == m.body(f"{orchard.apples[0].body}_binned").id)
+                                   & (m.geom_contype == 16))[0])  # fmt: skip
+    bulk2 = m.geom(f"{orchard.apples[2].body}_bulk").id
     _drop_into_bin(orchard, data, 2, float(before[0][0] - orchard.bin.centre[0]), dz=0.25)
+    touched, deepest = False, 0.0
     for _ in range(800):
         store.follow(data)
         mujoco.mj_step(m, data)
-    T_w_mb3 = orchard_T_world_mobile(orchard, data)
-    top = np.linalg.solve(T_w_mb3, np.r_[data.body(orchard.apples[2].body).xpos, 1.0])[:3]
-    assert top[2] - orchard.bin.centre[2] > 1.4 * orchard.apples[2].shape.radius
+        for j in range(data.ncon):
+            if {int(data.contact.geom[j, 0]), int(data.contact.geom[j, 1])} == {twin_bulk, bulk2}:
+                touched, deepest = True, min(deepest, float(data.contact.dist[j]))
+    assert touched and deepest > -0.5 * orchard.apples[2].shape.radius  # a soft impact, not through it
 
 
 def test_the_bin_store_needs_a_bin():
