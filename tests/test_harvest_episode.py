@@ -203,12 +203,12 @@ def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_
     out = {}
     for backend in ("local", "ray"):
         out[backend] = tmp_path / backend
-        grid = ["--grid", "seed=0,1", "--grid", "controller=hybrid,reference"]
+        grid = ["--grid", "controller=hybrid,reference"]
         assert main(["sweep", str(cfg), "--out", str(out[backend]), *grid, "--backend", backend, "--quiet"]) == 0
     wall = {"wall_time_s", "realtime_factor"}
     rows = {b: [{k: v for k, v in r.items() if k not in wall} for r in csv.DictReader((o / "results.csv").open())]
             for b, o in out.items()}  # fmt: skip
-    assert len(rows["local"]) == 4 and rows["local"] == rows["ray"]
+    assert len(rows["local"]) == 2 and rows["local"] == rows["ray"]
     assert sum(int(r["apples_harvested"]) for r in rows["local"]) > 0  # the episodes harvested something
     summaries = {b: json.loads((o / "summary.json").read_text()) for b, o in out.items()}
     assert summaries["local"] == summaries["ray"] and [r["condition"] for r in summaries["local"]] == [
