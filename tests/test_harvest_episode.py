@@ -170,6 +170,14 @@ CHANGES: dict[str, dict[str, Any]] = {
     "pick.fruit_radius": {"pick.fruit_radius": 0.06},
     "pick.place_height": {"pick.place_height": 0.4},
     "pick.drop_spots": {"pick.drop_spots": 1},
+    "wind.preset": {"wind.preset": "breeze"},
+    "wind.mean_speed": {"wind.mean_speed": 4.0},
+    "wind.gust_intensity": {"wind.gust_intensity": 0.2},
+    "wind.gust_hz": {"wind.gust_hz": 0.8},
+    "wind.direction_deg": {"wind.direction_deg": 60.0},
+    "wind.direction_sway_deg": {"wind.direction_sway_deg": 10.0},
+    "wind.twig_hz": {"wind.twig_hz": [0.4, 0.9]},
+    "wind.compliance": {"wind.compliance": 0.002},
     "odometry.scale_drift": {"odometry.scale_drift": 0.03},
     "odometry.yaw_drift_deg_per_m": {"odometry.yaw_drift_deg_per_m": 2.0},
 }
@@ -180,6 +188,7 @@ their wiring into the episode is checked."""
 READ_IN = {
     "pick.": ("harvest/agent.py", "harvest/planner.py", "trials/harvest.py"),
     "odometry.": ("sim/odometry.py",),
+    "wind.": ("sim/wind.py",),
     "": ("trials/harvest.py",),
 }
 """Where the harvest's keys act: the phase machine, the planner and the episode."""
@@ -193,7 +202,7 @@ def _source_without_config_classes(rel: str) -> str:
     import harvestvs
 
     text = (Path(harvestvs.__file__).parent / rel).read_text()
-    return re.sub(r"class (HarvestConfig|PickConfig|OdometryConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
+    return re.sub(r"class (HarvestConfig|PickConfig|OdometryConfig|WindConfig)\b.*?\n(?=\S)", "", text, flags=re.S)
 
 
 def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_path):
@@ -228,10 +237,11 @@ def test_every_harvest_leaf_is_read_where_it_acts(key):
     that acts on it, outside the dataclass that declares it."""
     import re
 
-    prefix = next((p for p in ("pick.", "odometry.") if key.startswith(p)), "")
+    prefix = next((p for p in ("pick.", "odometry.", "wind.") if key.startswith(p)), "")
     name = key.removeprefix(prefix)
     text = "".join(_source_without_config_classes(rel) for rel in READ_IN[prefix])
-    assert re.search(rf"\.{name}\b", text), f"{key} is declared but not read in {READ_IN[prefix]}"
+    read = rf"\.{name}\b|value\(\"{name}\"\)"  # an attribute, or the wind's preset-or-key lookup
+    assert re.search(read, text), f"{key} is declared but not read in {READ_IN[prefix]}"
 
 
 def test_the_episode_is_built_from_every_harvest_key():
@@ -252,6 +262,11 @@ def test_the_episode_is_built_from_every_harvest_key():
             assert len(agent.drops) == 1 < len(ref.drops)  # pick.drop_spots
             assert not np.allclose(agent.q_place, ref.q_place)  # pick.place_height
         assert abs(ep.odometry.scale) == 0.03 and abs(ep.odometry.yaw_rate) == pytest.approx(np.deg2rad(2.0))
+        w = ep.wind  # every part of the wind reaches the twigs' model
+        assert (w.U, w.intensity, w.c) == (4.0, 0.2, 0.002) and not w.cfg.still
+        assert np.all((w.w >= 2 * np.pi * 0.4 - 1e-9) & (w.w <= 2 * np.pi * 0.9 + 1e-9))
+        assert w._a_g == pytest.approx(np.exp(-2 * np.pi * 0.8 * cfg.gains.dt))
+        assert w.cfg.value("direction_deg") == 60.0 and w.cfg.value("direction_sway_deg") == 10.0
         for key, c in CHANGES.items():
             node: Any = ep.cfg
             for part in key.split("."):

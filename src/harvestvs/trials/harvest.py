@@ -43,6 +43,7 @@ from harvestvs.sim.odometry import Odometry, OdometryConfig
 from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
 from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+from harvestvs.sim.wind import Wind, WindConfig
 from harvestvs.transforms import Array, inv_T, make_T
 from harvestvs.trials.closed_loop import StageTimes, true_cameras
 from harvestvs.validation import FieldError, bounded, check_fields
@@ -105,6 +106,8 @@ class HarvestConfig:
     log_every: int = bounded(20, ge=1, le=100_000)
     """Log one sample every this many control steps."""
     pick: PickConfig = field(default_factory=PickConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
+    """The wind (:mod:`harvestvs.sim.wind`): ``calm`` (the still orchard) by default, ``breeze`` or ``gusty``."""
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     """How the base's pose along the row is known (:mod:`harvestvs.sim.odometry`): 1 % of the distance and
     0.5 deg per metre of drift by default; whatever the planner derives from the base pose carries it."""
@@ -259,6 +262,8 @@ class HarvestEpisode:
         self.look = FixedCameraLook(o, cfg.sensor, cfg.search_depth_m, np.random.default_rng(cfg.seed + 20_000))
         """The fixed camera's apple detections (simulated; what a camera would report)."""
         self.breaker = StemBreaker(o)
+        self.wind = Wind(cfg.wind, o, cfg.gains.dt, np.random.default_rng(cfg.seed + 40_000))
+        """Sways the twigs near the base (truth: the robot knows nothing of it)."""
         self.store = BinStore(o)
         """Apples at rest in the bin, out of the dynamics (truth; :mod:`harvestvs.sim.bin_store`)."""
         self.collisions = CollisionMonitor(o)
@@ -290,6 +295,7 @@ class HarvestEpisode:
         self.odometry = Odometry(cfg.odometry, self._T_world_mobile(), np.random.default_rng(cfg.seed + 30_000))
         """The base pose the robot believes (the planner's row frame); the truth stays with the simulation."""
         self.base_adr = m.joint(o.base_joints[0]).qposadr[0]
+        self._base_body = m.body(o.base_body).id
         self.base_act = m.actuator(f"{o.base_joints[0]}_servo").id
         self.stop = 0
         self.mode: Literal["settle", "work", "move", "done"] = "settle"
@@ -587,6 +593,9 @@ class HarvestEpisode:
             lap("logging")
             if self.mode in ("move", "settle"):
                 self.store.follow(d)
+                lap("stems, cups and the bin")
+            if not self.wind.cfg.still:
+                self.wind.apply(d, float(d.xpos[self._base_body, 0]), self.breaker.attached(d))
                 lap("stems, cups and the bin")
             self._physics(lap)
             if k % 10 == 0:
