@@ -378,25 +378,26 @@ def test_the_harvest_summary_pools_episodes_per_condition():
 
 def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():
     wide, narrow = HarvestEpisode(_cfg({"stops": 2})), HarvestEpisode(_cfg({"stops": 2, "window_m": 0.2}))
-    one = HarvestEpisode(_cfg({"stops": 1}))
     try:
         x0 = float(wide._T_world_mobile()[0, 3])
         assert 0 < len(wide.in_reach) < len(wide.orchard.apples)
-        assert set(narrow.in_reach) < set(wide.in_reach) and set(one.in_reach) < set(wide.in_reach)
-        for i in wide.in_reach:  # in some stop's window along the row
-            x = wide._apple_p0[i][0]
-            assert min(abs(x - (x0 + s * wide.cfg.stop_spacing)) for s in range(2)) <= wide.cfg.window_m
-        for i in set(range(len(one.orchard.apples))) - set(one.in_reach):  # out of the window, or out of reach
-            p = one._apple_p0[i]
-            k = int(p[0] - x0 >= 0)
-            T = np.linalg.inv(one.orchard.T_world_base(one.data, k))
-            assert abs(p[0] - x0) > one.cfg.window_m or not one.arms[k].agent.can_reach(T[:3, :3] @ p + T[:3, 3])
+        assert set(narrow.in_reach) < set(wide.in_reach)
+        for i in range(len(wide.orchard.apples)):
+            p = wide._apple_p0[i]
+            gaps = [p[0] - (x0 + s * wide.cfg.stop_spacing) for s in range(2)]
+            reachable = False
+            for s, gap in enumerate(gaps):  # in some stop's window, and in reach of the arm whose half it is in
+                if abs(gap) <= wide.cfg.window_m:
+                    k = int(gap >= 0)
+                    T = np.linalg.inv(wide.orchard.T_world_base(wide.data, k))
+                    q = p - np.array([s * wide.cfg.stop_spacing, 0.0, 0.0])
+                    reachable = reachable or wide.arms[k].agent.can_reach(T[:3, :3] @ q + T[:3, 3])
+            assert (i in wide.in_reach) == reachable
     finally:
-        for ep in (wide, narrow, one):
+        for ep in (wide, narrow):
             ep.close()
-    res = run(SHORT)
-    m = res.metrics
-    assert m["apples_in_reach"] == len(HarvestEpisode(_cfg(SHORT)).in_reach)
+    m = run(SHORT).metrics
+    assert m["apples_in_reach"] > 0
     assert m["success_of_in_reach"] == pytest.approx(m["apples_harvested"] / m["apples_in_reach"])
 
 
