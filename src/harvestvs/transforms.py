@@ -50,6 +50,21 @@ def inv_T(T: Array) -> Array:
     return make_T(R.T, -R.T @ t)
 
 
+def quat_mul(a: Array, b: Array) -> Array:
+    """Hamilton product ``a b`` of quaternions ``(w, x, y, z)``; either may be a stack (..., 4) (broadcast)."""
+    w1, x1, y1, z1 = np.moveaxis(np.asarray(a, float), -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        axis=-1,
+    )
+
+
 def quat_from_R(R: Array) -> Array:
     """Unit quaternion ``(w, x, y, z)`` of a rotation matrix (Shepperd's method)."""
     m = R

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from harvestvs.sim.scene import BULK_GROUP, HIDDEN_GROUP, PARK_Z, Orchard
-from harvestvs.transforms import Array, inv_T, make_T, quat_from_R
+from harvestvs.transforms import Array, inv_T, make_T, quat_from_R, quat_mul
 
 REST_SPEED = 0.02
 """An apple moving slower than this [m/s] ..."""
@@ -26,21 +26,6 @@ REST_SPIN = 0.5
 """... and turning slower than this [rad/s] ..."""
 REST_S = 0.2
 """... for this long [s] lies at rest."""
-
-
-def _quat_mul(a: Array, b: Array) -> Array:
-    """Hamilton products ``a b`` of one quaternion ``a`` (4,) with each row of ``b`` (n, 4), ``(w, x, y, z)``."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b.T
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=1,
-    )
 
 
 class BinStore:
@@ -129,7 +114,7 @@ class BinStore:
         ids = self._ids
         R, p = data.xmat[self.base_body].reshape(3, 3), data.xpos[self.base_body]
         data.mocap_pos[self.mocap[ids]] = self._p_rel @ R.T + p
-        data.mocap_quat[self.mocap[ids]] = _quat_mul(data.xquat[self.base_body], self._q_rel)
+        data.mocap_quat[self.mocap[ids]] = quat_mul(data.xquat[self.base_body], self._q_rel)
 
     def position(self, i: int, data: mujoco.MjData) -> Array:
         """Where stored apple ``i`` lies now [m, world] (its stand-in)."""

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from harvestvs.sim.scene import Orchard
-from harvestvs.transforms import Array
+from harvestvs.transforms import Array, quat_mul
 
 log = logging.getLogger(__name__)
 
@@ -56,19 +56,6 @@ def _weld_force(efc_id: Array, efc_force: Array, ne: int, eq: int) -> float:
 
 def _quat_conj(q: Array) -> Array:
     return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def _quat_mul(a: Array, b: Array) -> Array:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
 
 
 class SuctionCup:
@@ -124,7 +111,7 @@ class SuctionCup:
         # MuJoCo's weld compares the anchor (body2 frame) with relpose's position (body1 frame): the same point
         anchor = R2.T @ (p_world - data.xpos[b2])
         rel_pos = R1.T @ (p_world - data.xpos[b1])
-        rel_quat = _quat_mul(_quat_conj(data.xquat[b1]), data.xquat[b2])
+        rel_quat = quat_mul(_quat_conj(data.xquat[b1]), data.xquat[b2])
         eq = int(self.welds[k])
         self.model.eq_data[eq, 0:3] = anchor
         self.model.eq_data[eq, 3:6] = rel_pos

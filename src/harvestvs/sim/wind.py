@@ -140,26 +140,27 @@ class Wind:
         )
         return self.U * (1.0 + self.intensity * g), float(theta)
 
-    def _advance(self) -> None:
+    def _advance(self) -> float:
+        """One step of the gusts, the direction and the twigs; returns the wind's direction now [rad]."""
         a, b = self._a_g, np.sqrt(1 - self._a_g**2)
         self.g_common = a * self.g_common + b * self.rng.standard_normal()
         self.g_tree = a * self.g_tree + b * self.rng.standard_normal(len(self.g_tree))
         self.g_dir = self._a_d * self.g_dir + np.sqrt(1 - self._a_d**2) * self.rng.standard_normal()
-        u, _ = self.speed_direction()
+        u, theta = self.speed_direction()
         force = self.c * (u * np.abs(u) - self.U**2)  # [m]: the static sway of the drag beyond the mean
         w, dt = self.w[:, None], self.dt
         drive = np.stack([force, 0.1 * force], axis=1)
         acc = w * w * (drive - self.x) - 2 * TWIG_DAMPING * w * self.v
         self.v = self.v + dt * acc  # semi-implicit Euler: stable for w dt << 1 (1.5 Hz at 2 ms: 0.02)
         self.x = self.x + dt * self.v
+        return theta
 
     def apply(self, data: mujoco.MjData, base_x: float, attached: Array) -> None:
         """One step: advance the gusts and the twigs, and move the anchors of the ``attached`` apples near the base
         (``base_x`` [m, world]) to their sway."""
         if self.cfg.still or not len(self.mocap):
             return
-        self._advance()
-        _, theta = self.speed_direction()
+        theta = self._advance()
         e = np.array([np.cos(theta), np.sin(theta)])
         d = np.abs(self.rest[:, 0] - base_x)
         fade = np.clip((ACTIVE_M + FADE_M - d) / FADE_M, 0.0, 1.0)
