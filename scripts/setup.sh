@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up harvestvs on a fresh Debian/Ubuntu machine (as root, or with sudo): the system libraries
-# for headless rendering (EGL and OSMesa), a virtual environment in .venv and the package with
+# for headless rendering (EGL and OSMesa) and pyrealsense2 (libusb), a virtual environment in .venv and the package with
 # its development tools. Safe to run again: it skips what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,7 +8,7 @@ PY=${PYTHON:-python3}
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 need=()
-for pkg in libegl1 libgl1-mesa-dri libosmesa6; do
+for pkg in libegl1 libgl1-mesa-dri libosmesa6 libusb-1.0-0; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if [ ${#need[@]} -gt 0 ]; then

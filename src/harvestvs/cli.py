@@ -11,6 +11,9 @@ harvestvs eval-detector --detector classical|yolo --scenes N --seed S --out DIR
 harvestvs train-detector --data DIR --out DIR [--epochs N --imgsz S]   (needs the train extra)
 harvestvs config     [CONFIG] [--set key=value ...] [--harvest] [--dump] [--grep TEXT]
 harvestvs report     [MANIFEST] [--run] [--only NAME]
+harvestvs drive      [CONFIG] --arm sim|ur:ADDRESS [--mode torque|velocity] --camera sim|realsense[:S1,S2]|file:REC.db3
+                     [--dry-run] [--record REC.db3] [--rerun FILE.rrd] [--inject FAULT@T] --out DIR
+harvestvs rerun      RUN_DIR [--out FILE.rrd]
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -33,6 +37,8 @@ EXIT_USAGE = 2
 """Bad input: a config key, a flag, a path. One line on stderr."""
 EXIT_RENDER = 3
 """No rendering backend or no display."""
+EXIT_HARDWARE = 4
+"""A device that does not answer (no UR controller, no camera, not a recording). One line on stderr."""
 EXIT_INTERNAL = 70
 """A bug: one line on stderr, the traceback with -v."""
 EXIT_INTERRUPTED = 130
@@ -187,10 +193,23 @@ def cmd_run(args: argparse.Namespace) -> int:
             def progress(frac: float) -> None:
                 bar.update(round(100 * frac) - bar.n)
 
+            grab = _ImageGrab(cfg) if args.rerun else None
             result = run_closed_loop(
-                cfg, progress, video=out / "run.mp4" if args.video else None, video_fps=args.video_fps
-            )
+                cfg, progress, video=out / "run.mp4" if args.video else None, video_fps=args.video_fps,
+                hook=grab,
+            )  # fmt: skip
         write_series(out, result)
+        if grab is not None:
+            from harvestvs.cli_drive import log_run_series
+
+            grab.close()
+            t0 = time.perf_counter()
+            log_run_series(cfg, result.series, Path(args.rerun), grab.images)
+            spent = grab.seconds + time.perf_counter() - t0
+            size = Path(args.rerun).stat().st_size / 1e6
+            print(
+                f"wrote {args.rerun} ({size:.1f} MB; logging added {spent:.1f} s to a {result.metrics['wall_time_s']:.1f} s run)"
+            )
         run_figures(result.series, out / "figures", f"{cfg.controller}, {cfg.motion.kind}")
         write_metrics(out, result)
     print(json.dumps({k: result.metrics[k] for k in HEADLINE_METRICS}, indent=1))
@@ -198,6 +217,38 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"wrote {out}/ (config.json, config.toml, trajectory.npz, figures/, metrics.json{', run.mp4' if args.video else ''})"
     )
     return 0
+
+
+class _ImageGrab:
+    """``run --rerun``: both cameras' frames at ``hz`` while the run goes (the run's hook), for the recording."""
+
+    def __init__(self, cfg: Any, hz: float = 5.0) -> None:
+        self.cfg, self.period, self.next = cfg, 1.0 / hz, 0.0
+        self.images: list[tuple[float, str, Any, Any]] = []
+        self.renderers: list[Any] = []
+        self.seconds = 0.0
+
+    def __call__(self, orchard: Any, data: Any, t: float, y_d: Any) -> None:
+        if t + 1e-9 < self.next:
+            return
+        t0 = time.perf_counter()
+        self.next += self.period
+        if not self.renderers:
+            from harvestvs.sim.config import eih_cam
+            from harvestvs.sim.render import SensorRenderer
+
+            self.renderers = [
+                SensorRenderer(orchard.model, eih_cam(self.cfg.scene.target_arm)),
+                SensorRenderer(orchard.model, "fixed_cam"),
+            ]
+        for cam, r in zip(("eih", "fixed"), self.renderers, strict=True):
+            self.images.append((t, cam, r.render(data).rgb, None))
+        self.seconds += time.perf_counter() - t0
+
+    def close(self) -> None:
+        for r in self.renderers:
+            r.close()
+        self.renderers.clear()
 
 
 def _harvest_config(args: argparse.Namespace) -> Any:
@@ -545,6 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--video", action="store_true", help="also write run.mp4 (overview + camera views)")
     r.add_argument("--video-fps", type=_number(float, 0, 120, lo_open=True), default=10.0)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--rerun", default=None, metavar="FILE.rrd", help="also write a rerun recording (the viz extra)")
     r.set_defaults(func=cmd_run)
 
     hv = sub.add_parser("harvest", help="a harvest episode along the row with both arms (metrics, events, video)")
@@ -642,6 +694,10 @@ def build_parser() -> argparse.ArgumentParser:
     rpt.add_argument("--only", default=None, metavar="NAME", help="with --run: only this study")
     rpt.set_defaults(func=cmd_report)
 
+    from harvestvs import cli_drive
+
+    cli_drive.add_parsers(sub, _number)
+
     v = sub.add_parser("view", help="watch a run live in MuJoCo's viewer (needs a display)")
     run_flags(v)
     v.set_defaults(func=cmd_view)
@@ -672,6 +728,7 @@ def _announce_compile() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from harvestvs._gl import RenderBackendError
+    from harvestvs.hardware.interfaces import HardwareError
     from harvestvs.trials.view import NoDisplayError
 
     parser = build_parser()
@@ -692,6 +749,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except (RenderBackendError, NoDisplayError) as err:
         return fail(EXIT_RENDER, err)
+    except HardwareError as err:
+        return fail(EXIT_HARDWARE, err)
     except OSError as err:
         where = f"{err.filename}: " if err.filename else ""
         return fail(EXIT_USAGE, f"{where}{err.strerror or err}")

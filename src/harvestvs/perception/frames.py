@@ -1,4 +1,4 @@
-"""The one image type perception consumes: an RGB-D frame of one camera."""
+"""The image types perception consumes: an RGB-D frame of one camera, and a capture of both cameras."""
 
 from __future__ import annotations
 
@@ -33,3 +33,14 @@ class RGBDFrame:
     def size(self) -> tuple[int, int]:
         """(width, height) [px]."""
         return self.rgb.shape[1], self.rgb.shape[0]
+
+
+@dataclass(frozen=True)
+class FramePair:
+    """One capture of both cameras: the eye-in-hand and the fixed frame (either may be None: dropped), their
+    capture time [s] on the loop's clock and the cameras' frame counter (gaps: frames they dropped)."""
+
+    t_capture: float
+    eih: RGBDFrame | None
+    fixed: RGBDFrame | None
+    number: int = 0

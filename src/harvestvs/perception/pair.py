@@ -1,0 +1,78 @@
+"""Both cameras' perception: a capture of RGB-D frames in, the estimator's :class:`~harvestvs.estimation.frames.Frame`
+of features ``(u [px], v [px], d [mm])`` per marker out.
+
+Each camera runs its own :class:`~harvestvs.perception.pipeline.FeaturePipeline`. Until a camera has its target, the
+caller's hint (an image point [px]) picks it: the drive loop offers the eye-in-hand image's centre (or the operator's
+point) and, for the fixed camera, that target's projection through the nominal calibration. A marker nearer than
+``margin_px`` to the image border is lost (a NaN row: the frame then carries what was seen as ``y_partial``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvestvs.camera import RGBDCamera, features_valid
+from harvestvs.estimation.frames import Frame
+from harvestvs.perception.detection import Detector
+from harvestvs.perception.frames import FramePair, RGBDFrame
+from harvestvs.perception.pipeline import FeaturePipeline, PipelineResult
+from harvestvs.transforms import Array
+
+MM_PER_M = 1000.0
+HINT_RADIUS_PX = 150.0
+"""How far [px] from a hint a target may be acquired (a projection through an uncalibrated camera is ~100 px off)."""
+
+
+def feature_rows(res: PipelineResult, camera: RGBDCamera, margin_px: float) -> Array | None:
+    """The target's markers as ``(u, v, d [mm])`` rows (9,), NaN rows for lost ones; None without a target."""
+    if res.target is None:
+        return None
+    rows = res.markers.copy()
+    rows[:, 2] *= MM_PER_M
+    with np.errstate(invalid="ignore"):
+        rows[~camera.in_image(rows, margin_px)] = np.nan
+    return rows.ravel() if np.any(np.isfinite(rows[:, 0])) else None
+
+
+def _split(y: Array | None) -> tuple[Array | None, Array | None]:
+    """``(whole, partial)``: all three markers, or what was seen of them (NaN rows), or neither."""
+    if y is None:
+        return None, None
+    return (y, None) if features_valid(y) else (None, y)
+
+
+class PairPerception:
+    """Detect, track and extract in both cameras (module docstring). ``detectors``: one per camera (eih, fixed);
+    ``cameras``: the nominal eye-in-hand and fixed cameras (image size and the border check)."""
+
+    def __init__(
+        self, detectors: tuple[Detector, Detector], cameras: tuple[RGBDCamera, RGBDCamera], margin_px: float = 2.0
+    ):
+        self.pipelines = (FeaturePipeline(detectors[0]), FeaturePipeline(detectors[1]))
+        self.cameras = cameras
+        self.margin_px = margin_px
+        self.results: list[PipelineResult | None] = [None, None]
+
+    @property
+    def acquired(self) -> tuple[bool, bool]:
+        return self.pipelines[0].tracker.acquired, self.pipelines[1].tracker.acquired
+
+    def _one(self, k: int, frame: RGBDFrame | None, hint: tuple[float, float] | None) -> Array | None:
+        if frame is None:
+            self.results[k] = None
+            return None
+        p = self.pipelines[k]
+        res = p.process(frame, hint if not p.tracker.acquired else None, HINT_RADIUS_PX if hint is not None else None)
+        self.results[k] = res
+        return feature_rows(res, self.cameras[k], self.margin_px)
+
+    def process(
+        self,
+        pair: FramePair,
+        t_arrival: float,
+        hints: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None),
+    ) -> Frame:
+        """The estimator's frame of ``pair``, delivered at ``t_arrival`` [s]."""
+        y, y_part = _split(self._one(0, pair.eih, hints[0]))
+        yf, yf_part = _split(self._one(1, pair.fixed, hints[1]))
+        return Frame(pair.t_capture, t_arrival, y, yf, y_part, yf_part)

@@ -1,0 +1,1 @@
+"""Viewers and loggers of runs (optional extras; never imported by the controller side)."""
