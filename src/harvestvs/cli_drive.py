@@ -14,8 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-FAULTS = ("camera_stops", "nan_frame", "torque_x10", "target_outside")
-"""``--inject FAULT@T``: what the safety layer is tested against (docs/safety.md)."""
+from harvestvs.hardware.faults import FAULTS, inject
 
 
 def drive_config(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -33,57 +32,6 @@ def drive_config(args: argparse.Namespace) -> tuple[Any, Any]:
         raise ConfigError(f"{where}: 'drive' must be a table, got {table!r}")
     data, _, _ = _split_tables(data, where)
     return from_dict(RunConfig, data, where), from_dict(DriveConfig, table, where, prefix="drive.")
-
-
-def _inject(loop: Any, spec: str, dt: float) -> str:
-    """Arm a fault injector on ``loop`` from ``FAULT@T`` (T [s] after the start)."""
-    import numpy as np
-
-    name, _, at = spec.partition("@")
-    if name not in FAULTS:
-        raise ValueError(f"--inject must be one of {', '.join(FAULTS)} with @SECONDS, got {spec!r}")
-    try:
-        t_at = float(at) if at else 2.0
-    except ValueError:
-        raise ValueError(f"--inject {spec}: the time after @ must be a number of seconds") from None
-    if name == "camera_stops":
-        poll = loop.cameras.poll
-        loop.cameras.poll = lambda t: None if t >= t_at else poll(t)
-    elif name == "nan_frame":
-        from dataclasses import replace
-
-        def nan_frame(t: float, frame: Any) -> Any:
-            if t_at <= t < t_at + 0.5 * 1 / 30:  # one frame
-                return replace(frame, y=np.full(9, np.nan), y_f=np.full(9, np.nan))
-            return frame
-
-        loop.frame_filter = nan_frame
-    elif name == "torque_x10":
-        loop.cmd_filter = lambda t, tau: tau * 10.0 if t >= t_at else tau
-    else:  # the box's face just beyond the tool, toward the fruit: the servo's target lies outside the workspace
-        layer = loop.safety
-        st = loop.arm.read()
-        p, _ = layer.tool_point(st.q)
-        fruit = loop.servo.calibration.eih.T_parent_cam  # the optical axis of the eye-in-hand camera
-        from harvestvs.robot.kinematics import flange_pose
-
-        axis = (flange_pose(st.q) @ fruit)[:3, 2]
-        lo, hi = np.array(layer.cfg.workspace_lo), np.array(layer.cfg.workspace_hi)
-        k = int(np.argmax(np.abs(axis)))
-        face = p[k] + np.sign(axis[k]) * (layer.cfg.workspace_margin + 0.08)
-        if axis[k] > 0:
-            hi[k] = face
-        else:
-            lo[k] = face
-        from dataclasses import replace as rep
-
-        from harvestvs.hardware.safety import SafetyLayer
-
-        loop.safety = SafetyLayer(
-            rep(layer.cfg, workspace_lo=tuple(lo), workspace_hi=tuple(hi)), layer.dt, layer.params
-        )
-        return f"workspace box face {face:.3f} m on axis {'xyz'[k]}, 8 cm beyond the tool toward the fruit"
-    return f"{name} at {t_at:g} s"
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
@@ -117,7 +65,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
             if answer.strip() != "yes":
                 print("not enabled; nothing moved")
                 return 1
-        notes = [_inject(d.loop, spec, cfg.gains.dt) for spec in args.inject or []]
+        notes = [inject(d.loop, spec) for spec in args.inject or []]
         recorder = None
         if args.record:
             from harvestvs.hardware.realsense import RealSenseRecorder

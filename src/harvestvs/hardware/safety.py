@@ -9,7 +9,8 @@ reference ``dq_r`` [rad/s] for a velocity-streaming arm) with the measured state
   controller's push outward is dropped; at ``position_stop`` from the limit it is a fault;
 - **joint speed**: above ``speed_limit`` the controller's torque that would speed the joint up is replaced by
   damping toward the limit; above ``speed_stop`` x the limit, a fault;
-- **torque and torque rate**: clipped to ``torque_limit`` and ``torque_rate`` (per joint);
+- **torque and torque rate**: a command above ``torque_stop`` x the limit is a fault; otherwise clipped to ``torque_limit``, and the rise of the effort above gravity to
+  ``torque_rate`` (per joint; effort is shed at once);
 - **workspace**: when the tool point ``p + lookahead v`` leaves the box shrunk by ``workspace_margin``, a fault;
 - **stale frames**: no valid camera frame for ``stale_s`` -> hold; a valid frame within ``hold_s`` resumes,
   otherwise the torque ramps down;
@@ -63,6 +64,9 @@ class SafetyConfig:
     """Damping toward the speed limit once over it [N m s/rad]."""
     torque_limit: tuple[float, ...] = bounded(UR5.torque_limit, gt=0, le=1e3, integer=False)
     """Largest torque sent [N m] (UR5: 150 on the shoulder and elbow, 28 on the wrists)."""
+    torque_stop: float = bounded(2.0, gt=1, le=100)
+    """A command above this times ``torque_limit`` on any joint is a fault (the controller saturates at 1x itself:
+    more is a controller or gain error)."""
     torque_rate: tuple[float, ...] = bounded(
         (30_000.0, 30_000.0, 30_000.0, 5600.0, 5600.0, 5600.0), gt=0, le=1e7, integer=False
     )
@@ -135,7 +139,7 @@ class Worst:
     torque_ratio: float = 0.0
     """Largest ``|tau sent| / torque_limit``."""
     torque_rate_ratio: float = 0.0
-    """Largest torque step sent over ``torque_rate dt``."""
+    """Largest rise of the effort sent in one period over ``torque_rate dt``."""
     outside_box: float = -math.inf
     """Largest distance of the tool point outside the box [m] (negative: it stayed that far inside)."""
     clipped_steps: int = 0
@@ -249,14 +253,19 @@ class SafetyLayer:
             err = self._q_hold - q
             out_tau = g + scale * (self._kp * err - self._kd * dq)
             out_v = scale * np.clip(c.velocity_gain * err, -self._vlim, self._vlim)
-        out_tau = self._limit_torque(out_tau)
-        self._account(q, dq, out_tau)
+        out_tau = self._limit_torque(out_tau, g)
+        self._account(q, dq, out_tau, g)
         return SafeCommand(out_tau, out_v, self.state, self.state == "stopped")
 
     def _checks(self, t: float, q: Array, dq: Array, tau: Array, dq_r: Array, frame_age: float) -> None:
         c = self.cfg
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(dq_r))):
             return self.fault(t, "non-finite command")
+        if np.any(np.abs(tau) > c.torque_stop * self._tlim):
+            j = int(np.argmax(np.abs(tau) / self._tlim))
+            return self.fault(
+                t, f"joint {j + 1} commanded {abs(tau[j]):.0f} N m ({abs(tau[j]) / self._tlim[j]:.1f}x its limit)"
+            )
         room = self._qlim - np.abs(q)
         if np.any(room < c.position_stop):
             j = int(np.argmin(room))
@@ -295,21 +304,26 @@ class SafetyLayer:
             u[fast] -= self._dv[fast] * (dq[fast] - s[fast] * self._vlim[fast])
         return g + u, np.clip(v, -self._vlim, self._vlim)
 
-    def _limit_torque(self, tau: Array) -> Array:
+    def _limit_torque(self, tau: Array, g: Array) -> Array:
+        """Clip to the torque limits, and the rise of the effort above gravity ``|tau - g|`` to the torque rate
+        (shedding effort is never slowed: the layer's own holds and stops act at once)."""
         out = np.clip(tau, -self._tlim, self._tlim)
         if self._tau_prev is not None:
-            out = np.clip(out, self._tau_prev - self._rate, self._tau_prev + self._rate)
+            stepped = np.clip(out, self._tau_prev - self._rate, self._tau_prev + self._rate)
+            rising = np.abs(out - g) > np.abs(self._tau_prev - g)
+            out = np.where(rising, stepped, out)
         if np.any(out != tau):
             self.worst.clipped_steps += 1
         return out
 
-    def _account(self, q: Array, dq: Array, tau: Array) -> None:
+    def _account(self, q: Array, dq: Array, tau: Array, g: Array) -> None:
         w = self.worst
         w.joint_to_limit = min(w.joint_to_limit, float(np.min(self._qlim - np.abs(q))))
         w.speed_ratio = max(w.speed_ratio, float(np.max(np.abs(dq) / self._vlim)))
         w.torque_ratio = max(w.torque_ratio, float(np.max(np.abs(tau) / self._tlim)))
         if self._tau_prev is not None:
-            w.torque_rate_ratio = max(w.torque_rate_ratio, float(np.max(np.abs(tau - self._tau_prev) / self._rate)))
+            rise = np.abs(tau - g) - np.abs(self._tau_prev - g)
+            w.torque_rate_ratio = max(w.torque_rate_ratio, float(np.max(rise / self._rate)))
         p, _ = self.tool_point(q)
         w.outside_box = max(w.outside_box, float(np.max(np.concatenate([self._lo - p, p - self._hi]))))
         self._tau_prev = tau

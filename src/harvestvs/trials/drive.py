@@ -130,6 +130,10 @@ def build_drive(
         check_reachable(address)
     if cam_kind == "sim" and arm_kind != "sim":
         raise ValueError("--camera sim renders the twin, which only --arm sim has; give a real camera or a recording")
+    if cfg.sensor.source != "rendered":  # the drive perceives images: the estimator is told a rendered source's noise
+        if cfg.sensor.pixel_noise is not None:
+            raise ValueError("sensor.pixel_noise does not apply to a drive (its features come from images)")
+        cfg = replace(cfg, sensor=replace(cfg.sensor, source="rendered"))
     closers: list[Callable[[], None]] = []
     orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
     data = orchard.make_data()
