@@ -15,7 +15,11 @@ CONTROLLER_SIDE = (
     "harvestvs.robot.fast", "harvestvs.servo.controller", "harvestvs.servo.estimates", "harvestvs.servo.trajectories",
     "harvestvs.estimation.estimator", "harvestvs.estimation.factory", "harvestvs.estimation.completion",
     "harvestvs.perception.pipeline", "harvestvs.harvest.agent", "harvestvs.harvest.planner",
+    "harvestvs.perception.pair", "harvestvs.hardware.interfaces", "harvestvs.hardware.safety",
+    "harvestvs.hardware.drive", "harvestvs.hardware.faults", "harvestvs.hardware.realsense", "harvestvs.hardware.ur",
 )  # fmt: skip
+"""The modules a real arm's process imports: the controller and the hardware edge (whose device libraries load only
+when a device is opened)."""
 
 
 def test_the_controller_side_never_imports_mujoco_nor_configures_opengl():
@@ -25,7 +29,8 @@ def test_the_controller_side_never_imports_mujoco_nor_configures_opengl():
 
     code = (
         f"import os, sys\nfor m in {CONTROLLER_SIDE!r}: __import__(m)\n"
-        "print(sorted(k for k in sys.modules if k.split('.')[0] in ('mujoco', 'matplotlib', 'OpenGL')))\n"
+        "print(sorted(k for k in sys.modules if k.split('.')[0] in ('mujoco', 'matplotlib', 'OpenGL', 'pyrealsense2', "
+        "'rtde_control', 'rtde_receive', 'rerun')))\n"
         "print(os.environ.get('MUJOCO_GL'), os.environ.get('PYOPENGL_PLATFORM'))\n"
         "import harvestvs.sim.scene\nprint(os.environ.get('MUJOCO_GL') is not None)"
     )
