@@ -8,6 +8,7 @@ harvestvs rerun  RUN_DIR [--out FILE.rrd]
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import signal
 import time
@@ -55,7 +56,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     try:
         if args.dry_run:
             found = dry_run(d)
-            print(json.dumps(found, indent=1))
+            print("\n".join(f"{k}: {json.dumps(v)}" for k, v in found.items()))
             print(
                 f"dry run: {'ready' if found['ready'] else 'NOT ready'} to servo ({time.perf_counter() - t_build:.1f} s); nothing moved"
             )
@@ -99,7 +100,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
                     recorder.close()
             import numpy as np
 
-            buf = __import__("io").BytesIO()
+            buf = io.BytesIO()
             np.savez_compressed(buf, **result.series)  # type: ignore[arg-type]
             atomic_write_bytes(out / "trajectory.npz", buf.getvalue())
             lines = ["t,state,reason"] + [f"{e.t:.4f},{e.state},{e.reason.replace(',', ';')}" for e in result.events]

@@ -89,7 +89,7 @@ def _fixed_hint(cal: Calibration, q: Array, y_eih: Array) -> tuple[float, float]
 
 class DriveLoop:
     """One drive (module docstring). ``truth(t)``: the true eye-in-hand features where a twin knows them;
-    ``on_capture(pair)``: every capture as it arrives (a recorder); ``inject``: fault injectors for tests."""
+    ``on_capture(pair)``: every capture as it arrives (a recorder)."""
 
     def __init__(
         self,
@@ -100,10 +100,9 @@ class DriveLoop:
         log_every: int = 10,
         truth: Callable[[], Array] | None = None,
         on_capture: Callable[[FramePair], None] | None = None,
-        realtime: bool = False,
     ) -> None:
         self.arm, self.cameras, self.servo, self.safety = arm, cameras, servo, safety
-        self.log_every, self.truth, self.on_capture, self.realtime = log_every, truth, on_capture, realtime
+        self.log_every, self.truth, self.on_capture = log_every, truth, on_capture
         self.cmd_filter: Callable[[float, Array], Array] | None = None
         """Changes the controller's torques before the safety layer (fault injection)."""
         self.frame_filter: Callable[[float, Frame], Frame] | None = None
