@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The plain install, as a newcomer gets it: build the wheel, install it with no extras into a fresh venv, and run a
-# short closed loop from there (a run-time dependency missing from pyproject.toml fails here). `--all` also runs
+# short closed loop and a short drive of the twin from there (a run-time dependency missing from pyproject.toml fails here). `--all` also runs
 # reproduce, harvest and eval-detector. Used by scripts/test.sh (and so .ci/run); the compiled kernels come from the
 # machine's cache when the same sources compiled before (harvestvs/_numba_locator.py), else they compile (~1 min).
 set -euo pipefail
@@ -16,8 +16,9 @@ hv="$tmp/venv/bin/harvestvs"
 "$hv" config --dump >/dev/null
 "$hv" run --duration 1 --set steady_from=0.5 --out run --quiet >/dev/null
 "$hv" run --duration 1 --set steady_from=0.5 --set 'sensor.preset="realsense_d435"' --out run_rs --quiet >/dev/null
-test -f run/metrics.json && test -f run_rs/metrics.json
-done="config and run"
+"$hv" drive --arm sim --camera sim --duration 0.3 --set steady_from=0.1 --out drive --quiet >/dev/null
+test -f run/metrics.json && test -f run_rs/metrics.json && test -f drive/metrics.json
+done="config, run and drive"
 if [ "${1:-}" = "--all" ]; then
   "$hv" reproduce --seeds 1 --duration 1 --set steady_from=0.5 --out rep --quiet >/dev/null
   test -f rep/summary.json

@@ -115,13 +115,13 @@ def test_the_twin_arm_servoes_from_a_recording(recording: tuple[Path, list[Any],
 def test_injected_faults_keep_the_arm_inside_its_limits(fault: str) -> None:
     from harvestvs.hardware.faults import inject, workspace_ahead
 
-    d = build_drive(_cfg(1.2, "ideal"), DriveConfig(safety=SHORT), "sim", "sim")
+    d = build_drive(_cfg(0.7, "ideal"), DriveConfig(safety=SHORT), "sim", "sim")
     try:
         if fault == "target_outside":  # the box's face 1 cm ahead: inside the stopping margin from the start (the
             workspace_ahead(d.loop, -0.02)  # study's 5 s drive runs into a face 3 cm beyond it: docs/safety.md)
         else:
-            inject(d.loop, f"{fault}@0.5")
-        r = d.loop.run(1.2)
+            inject(d.loop, f"{fault}@0.3")
+        r = d.loop.run(0.7)
     finally:
         d.close()
     m, ev = r.metrics, r.events
@@ -129,9 +129,9 @@ def test_injected_faults_keep_the_arm_inside_its_limits(fault: str) -> None:
     assert m["worst_speed_ratio"] < SafetyConfig().speed_stop and m["worst_joint_to_limit_rad"] > 0.03
     hold = ev[1]
     if fault == "camera_stops":
-        assert "no valid camera frame" in hold.reason and hold.t - 0.5 <= SafetyConfig().stale_s + 1e-9
+        assert "no valid camera frame" in hold.reason and hold.t - 0.3 <= SafetyConfig().stale_s + 1e-9
     elif fault == "torque_x10":
-        assert "commanded" in hold.reason and hold.t - 0.5 <= 2 * 2e-3 + 1e-9
+        assert "commanded" in hold.reason and hold.t - 0.3 <= 2 * 2e-3 + 1e-9
     elif fault == "nan_frame":
         assert hold.reason == "end of the drive"  # rejected by the estimator: the servo went on
     else:
@@ -242,12 +242,17 @@ def test_a_run_directory_becomes_a_rerun_file_that_reads_back(tmp_path: Path) ->
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader
 
+    from harvestvs.cli import main
+
     run = tmp_path / "run"
     rrd = tmp_path / "run.rrd"
-    p = _cli("run", "--duration", "0.5", "--set", "steady_from=0.1", "--out", str(run), "--quiet", "--rerun", str(rrd))
-    assert p.returncode == 0, p.stderr
-    p2 = _cli("rerun", str(run), "--out", str(tmp_path / "again.rrd"))
-    assert p2.returncode == 0, p2.stderr
+    assert (
+        main(
+            ["run", "--duration", "0.5", "--set", "steady_from=0.1", "--out", str(run), "--quiet", "--rerun", str(rrd)]
+        )
+        == 0
+    )
+    assert main(["rerun", str(run), "--out", str(tmp_path / "again.rrd")]) == 0
     for path, images in ((rrd, True), (tmp_path / "again.rrd", False)):
         rows: dict[str, int] = {}
         for chunk in RrdReader(path).stream():
@@ -256,3 +261,25 @@ def test_a_run_directory_becomes_a_rerun_file_that_reads_back(tmp_path: Path) ->
         assert rows["/errors/rms_px"] == n and rows["/torques/joint_6"] == n
         assert rows["/world/arm"] > 0 and rows["/world/fruit"] > 0 and rows["/world/arm/eih/image/desired"] > 0
         assert ("/world/arm/eih/image" in rows) == images and ("/world/fixed/image" in rows) == images
+
+
+def test_no_realsense_connected_is_one_line() -> None:
+    pytest.importorskip("pyrealsense2")
+    p = _cli("drive", "--camera", "realsense", "--duration", "0.5", "--set", "steady_from=0.1")
+    assert p.returncode == 4 and "needs two RealSense cameras" in p.stderr and p.stderr.strip().count("\n") == 0
+
+
+def test_the_twin_arm_in_velocity_mode_follows_the_reference() -> None:
+    from harvestvs.sim.twin_io import SimArm
+
+    d = build_drive(_cfg(), DriveConfig(safety=SHORT), "sim", "sim", mode="velocity")
+    try:
+        assert isinstance(d.arm, SimArm) and d.arm.mode == "velocity"
+        st = d.arm.read()
+        ref = np.array([0.2, -0.1, 0.1, 0.0, 0.3, -0.2])
+        for _ in range(150):  # 0.15 s of a constant joint-velocity reference: the inner loop tracks it
+            d.arm.send(np.zeros(6), ref)
+        assert np.allclose(d.arm.read().dq, ref, atol=0.02)
+        assert np.allclose(d.arm.read().q - st.q, 0.15 * ref, atol=0.01)
+    finally:
+        d.close()
