@@ -376,6 +376,36 @@ def test_the_harvest_summary_pools_episodes_per_condition():
     assert "98 %" in table and "lost_from_view 3, not_in_view 2" in table
 
 
+def test_a_harvest_study_is_written_with_its_figures_and_reported_on_its_own_page(tmp_path):
+    from harvestvs.studies import harvest_summary, report
+
+    def m(reach, got):
+        return {"apples_in_row": 40, "apples_in_reach": reach + 5, "apples_attempted": reach, "apples_harvested": got,
+                "cycle_time_s_mean": 7.0, "failures": {}, "collisions_total": 0, "dropped_outside_bin": 0,
+                "wall_time_s": 30.0}  # fmt: skip
+
+    trials = [
+        ({"seed": s, "controller": c, "wind.preset": w}, m(30, 30 - k - s))
+        for k, w in enumerate(("calm", "breeze", "gusty")) for c in ("hybrid", "look_and_move") for s in (0, 1)
+    ]  # fmt: skip
+    out = tmp_path / "runs" / "harvest_wind"
+    rows = harvest_summary.write(out, trials, planned=len(trials) + 2)
+    assert len(rows) == 6 and (out / "figures" / "success_vs_wind.png").stat().st_size > 1000
+    stamp = json.loads((out / "provenance.json").read_text())
+    assert stamp["runs_finished"] == 12 and stamp["runs_planned"] == 14 and stamp["wall_time_s"] == 360.0
+    assert harvest_summary.wind_figure([{"condition": "controller=hybrid"}], tmp_path / "x.png") is None  # no wind axis
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(
+        f'page = "{tmp_path / "docs" / "h.md"}"\nruns = "{tmp_path / "runs"}"\n'
+        '[[study]]\nname = "harvest_wind"\ntitle = "wind"\nargs = ["sweep", "configs/harvest_row.toml"]\n'
+    )
+    page, n = report.write_page(report.load_manifest(manifest))
+    text = page.read_text()
+    assert n == 1 and text.startswith("# Harvest results") and "12 of 14 runs (partial)" in text
+    assert "success of in reach" in text and "(figures/harvest_wind_success_vs_wind.png)" in text
+    assert (tmp_path / "docs" / "figures" / "harvest_wind_success_vs_wind.png").is_file()
+
+
 def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():
     wide, narrow = HarvestEpisode(_cfg({"stops": 2})), HarvestEpisode(_cfg({"stops": 2, "window_m": 0.2}))
     try:
@@ -399,6 +429,23 @@ def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():
     m = run(SHORT).metrics
     assert m["apples_in_reach"] > 0
     assert m["success_of_in_reach"] == pytest.approx(m["apples_harvested"] / m["apples_in_reach"])
+    assert m["success_of_in_reach"] <= 1.0  # an apple in the bin was in reach, whatever the geometric test said
+
+
+def test_the_oracle_harvests_with_the_true_cameras_held() -> None:
+    from harvestvs.trials.closed_loop import true_cameras
+
+    ep = HarvestEpisode(_cfg(SHORT | {"controller": "oracle"}))
+    try:
+        for k, rig in enumerate(ep.arms):
+            eih, fixed = true_cameras(ep.orchard, ep.data, k)
+            assert rig.calibration.eih.intrinsics == eih.intrinsics
+            np.testing.assert_allclose(rig.calibration.fixed.T_parent_cam, fixed.T_parent_cam)
+            assert not rig.agent.ctrl.adapt and not rig.agent.look_and_move
+    finally:
+        ep.close()
+    with pytest.raises(ValueError, match="look_and_move, oracle"):
+        _cfg({"controller": "calibrated"})
 
 
 def test_look_and_move_grasps_from_the_fixed_cameras_estimate_without_an_image():

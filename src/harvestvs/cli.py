@@ -604,7 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
         "config", nargs="?", default=None, help="harvest TOML (configs/harvest_row.toml); defaults if omitted"
     )
     hv.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
-    hv.add_argument("--controller", choices=["hybrid", "reference", "look_and_move"], default=None)
+    hv.add_argument("--controller", choices=["hybrid", "reference", "look_and_move", "oracle"], default=None)
     hv.add_argument("--seed", type=_number(int, 0, 2**31 - 1), default=None, help="row layout and estimate seed")
     hv.add_argument("--stops", type=_number(int, 1, 100), default=None, help="base stops along the row (default 5)")
     hv.add_argument("--out", default="runs/harvest", help="run directory")

@@ -144,6 +144,57 @@ def write(out: Path, trials: list[tuple[dict[str, Any], dict[str, Any]]], planne
         "" if len(trials) == planned else f"\nPartial: {len(trials)} of {planned} episodes finished; rerun to resume.\n"
     )
     atomic_write_bytes(out / "summary.md", (markdown(rows) + note).encode())
+    from harvestvs.batches.rundir import provenance, write_json
+
+    wall = sum(float(m.get("wall_time_s") or 0.0) for _, m in trials)
+    write_json(
+        out / "provenance.json",
+        provenance() | {"runs_finished": len(trials), "runs_planned": planned, "wall_time_s": wall},
+    )
     if rows:
         figure(rows, out / "figures" / "harvest_summary.png")
+        wind_figure(rows, out / "figures" / "success_vs_wind.png")
     return rows
+
+
+def _parts(condition: str) -> dict[str, str]:
+    return dict(item.split("=", 1) for item in condition.split(", ") if "=" in item)
+
+
+def wind_figure(rows: list[dict[str, Any]], path: Path) -> Path | None:
+    """Success (of attempted, of in reach) against the wind, one line per controller, where the conditions are a
+    grid of ``wind.preset`` (and ``controller``); None (nothing drawn) otherwise."""
+    order = ["calm", "breeze", "gusty"]
+    lines: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        parts = _parts(r["condition"])
+        wind = parts.get("wind.preset", "calm")
+        if wind not in order:
+            return None
+        lines.setdefault(parts.get("controller", "hybrid"), {})[wind] = r
+    winds = [w for w in order if any(w in by for by in lines.values())]
+    if len(winds) < 2:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.4), sharey=True)
+    for ax, key, title in (
+        (axes[0], "success_of_attempted", "of attempted"),
+        (axes[1], "success_of_in_reach", "of in reach"),
+    ):
+        for ctrl, by in lines.items():
+            xs = [i for i, w in enumerate(winds) if w in by and by[w].get(key) is not None]
+            ax.plot(xs, [100 * by[winds[i]][key] for i in xs], "o-", label=ctrl)
+        ax.set_xticks(range(len(winds)), winds)
+        ax.set_title(f"success {title}", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("apples in the bin [%]")
+    axes[1].legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -88,9 +88,9 @@ def load_manifest(path: str | Path) -> Manifest:
             raise ConfigError(f"{p}: unknown key 'study[{i}].{sorted(bad)[0]}'")
         if not isinstance(raw.get("name"), str) or not isinstance(raw.get("args"), list) or not raw["args"]:
             raise ConfigError(f"{p}: study[{i}] needs a name and a non-empty args list")
-        if raw["args"][0] != "reproduce":
+        if raw["args"][0] not in ("reproduce", "sweep"):
             raise ConfigError(
-                f"{p}: study '{raw['name']}': only reproduce studies are reported, got {raw['args'][0]!r}"
+                f"{p}: study '{raw['name']}': only reproduce and (harvest) sweep studies are reported, got {raw['args'][0]!r}"
             )
         studies.append(
             Study(
@@ -199,16 +199,27 @@ def headline_table(m: Manifest) -> str:
 
 def write_page(m: Manifest) -> tuple[Path, int]:
     """Write the page (and the README's headline table); returns the page and how many studies it reports."""
-    parts = [
-        "# Results\n",
-        f"Written by `harvestvs report {m.path}` from the run directories under `{m.runs}/` (run the missing ones with "
-        "`--run`). Steady RMS: the true image error of the three features after `steady_from`, mean and worst over "
-        "the seeds, circle and rectangle rows apart; *stable*: the run stayed on the apple. Each study is stamped with "
-        "the commit, date and machine that made it.\n",
-        "## Headline\n",
-        "Mean steady RMS image error [px], circle \\| rectangle, over the seeds of each study.\n",
-        headline_table(m),
-    ]
+    harvest = bool(m.studies) and all(st.args[0] == "sweep" for st in m.studies)
+    if harvest:
+        parts = [
+            "# Harvest results\n",
+            f"Written by `harvestvs report {m.path}` from the run directories under `{m.runs}/` (run the missing ones "
+            "with `--run`). Per condition, pooled over its episodes (seeds). *Success of attempted*: apples in the bin "
+            "over the apples an arm tried; *of in reach*: over every apple the machine could have picked. Cycle time: "
+            "per fruit per arm, the mean over the episodes' means. Each study is stamped with the commit, date and "
+            "machine that made it.\n",
+        ]
+    else:
+        parts = [
+            "# Results\n",
+            f"Written by `harvestvs report {m.path}` from the run directories under `{m.runs}/` (run the missing ones "
+            "with `--run`). Steady RMS: the true image error of the three features after `steady_from`, mean and worst "
+            "over the seeds, circle and rectangle rows apart; *stable*: the run stayed on the apple. Each study is "
+            "stamped with the commit, date and machine that made it.\n",
+            "## Headline\n",
+            "Mean steady RMS image error [px], circle \\| rectangle, over the seeds of each study.\n",
+            headline_table(m),
+        ]
     reported = 0
     for study in m.studies:
         parts.append(f"## {study.title}\n")
@@ -221,7 +232,17 @@ def write_page(m: Manifest) -> tuple[Path, int]:
             continue
         rows, stamp = got
         parts.append(f"Measured: {_stamp(stamp)}.\n")
-        parts.append(study_table(rows))
+        if rows and "apples_in_row" in rows[0]:  # a harvest study: its own table, and its figures under docs/
+            from harvestvs.studies import harvest_summary
+
+            parts.append(harvest_summary.markdown(rows))
+            for fig in sorted((m.out(study) / "figures").glob("*.png")):
+                dest = m.page.parent / "figures" / f"{study.name}_{fig.name}"
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(dest, fig.read_bytes())
+                parts.append(f"![{fig.stem}](figures/{dest.name})\n")
+        else:
+            parts.append(study_table(rows))
         reported += 1
     atomic_write_bytes(m.page, "\n".join(parts).encode())
     if m.readme is not None and m.readme.is_file():

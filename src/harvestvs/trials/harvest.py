@@ -32,7 +32,7 @@ from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
 from harvestvs.servo.controller import ControllerConfig
-from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, perturbed_calibration
+from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, pack_estimates, perturbed_calibration
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.bin_store import BinStore
 from harvestvs.sim.collisions import CollisionMonitor
@@ -74,14 +74,19 @@ def harvest_scene() -> SceneConfig:
     )  # fmt: skip
 
 
+HARVEST_CONTROLLERS = ("hybrid", "reference", "look_and_move", "oracle")
+"""What a harvest's ``controller`` may be (:class:`HarvestConfig`)."""
+
+
 @dataclass(frozen=True)
 class HarvestConfig:
     """One harvest episode (a pure value: the run directory stores it)."""
 
-    controller: Literal["hybrid", "reference", "look_and_move"] = "hybrid"
+    controller: Literal["hybrid", "reference", "look_and_move", "oracle"] = "hybrid"
     """Which controller approaches each fruit: ``hybrid`` (the visual servo on both cameras), ``reference`` (on the
-    eye-in-hand camera only) or ``look_and_move`` (no image feedback: a joint move to a pre-grasp pose from the fixed
-    camera's estimate, then the blind grasp; what most commercial harvesters do)."""
+    eye-in-hand camera only), ``look_and_move`` (no image feedback: a joint move to a pre-grasp pose from the fixed
+    camera's estimate, then the blind grasp; what most commercial harvesters do) or ``oracle`` (the hybrid with the
+    true cameras and arm, not adapting: what calibration could buy at best)."""
     seed: int = bounded(0, ge=0, le=2**31 - 1)
     """Seed of the estimates and sensor noise; also of the row layout unless ``scene.seed`` is set."""
     stops: int = bounded(6, ge=1, le=100)
@@ -133,9 +138,11 @@ class HarvestConfig:
     scene: SceneConfig = field(default_factory=harvest_scene)
 
     def __post_init__(self) -> None:
-        if self.controller not in ("hybrid", "reference", "look_and_move"):
+        if self.controller not in HARVEST_CONTROLLERS:
             raise FieldError(
-                "HarvestConfig", "controller", f"must be hybrid, reference or look_and_move, got {self.controller!r}"
+                "HarvestConfig",
+                "controller",
+                f"must be one of {', '.join(HARVEST_CONTROLLERS)}, got {self.controller!r}",
             )
         check_fields(self)
         if self.scene.end_effector != "suction_cup":
@@ -271,11 +278,16 @@ class HarvestEpisode:
         self.arms: list[ArmRig] = []
         for k in range(2):
             eih_true, fixed_true = true_cameras(o, self.data, k)
-            cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-            est = estimates_for(cal, cfg.uncertainty, rng)
-            servo: Literal["hybrid", "reference"] = "hybrid" if cfg.controller == "hybrid" else "reference"
+            gains = cfg.gains
+            if cfg.controller == "oracle":  # the truth, held: cameras, mounts and the arm's inertia
+                cal = Calibration(eih_true, fixed_true)
+                est, gains = pack_estimates(cal.eih, cal.fixed, cal.params), replace(cfg.gains, adapt=False)
+            else:
+                cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
+                est = estimates_for(cal, cfg.uncertainty, rng)
+            servo: Literal["hybrid", "reference"] = "reference" if cfg.controller == "reference" else "hybrid"
             # (look and move steps no servo: its phase machine uses the controller's dynamic estimate only)
-            ctrl = build_servo(servo, cal, est, cfg.sensor.camera, cfg.gains, cfg.estimator).controller
+            ctrl = build_servo(servo, cal, est, cfg.sensor.camera, gains, cfg.estimator).controller
             names = o.arms[k]
             q_place, drops = self._place_pose(k), self._drop_poses(k)
             # the side of this arm's base frame away from the other arm (where its retries look from first)
@@ -286,7 +298,7 @@ class HarvestEpisode:
                 look_and_move=cfg.controller == "look_and_move",
             )  # fmt: skip
             rng_k = np.random.default_rng(cfg.seed + 10_000 + k)
-            sensor = make_sensor(o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller == "hybrid")
+            sensor = make_sensor(o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller in ("hybrid", "oracle"))
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
             vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
             act = np.array([m.actuator(a).id for a in names.actuators])
@@ -343,7 +355,7 @@ class HarvestEpisode:
     def _estimator_factory(self, cal: Calibration) -> Callable[[], Any]:
         """A fresh estimator for each approach (the factory's, for the sensor's camera)."""
         cfg = self.cfg
-        camera, hybrid = cfg.sensor.camera, cfg.controller == "hybrid"
+        camera, hybrid = cfg.sensor.camera, cfg.controller in ("hybrid", "oracle")
         return lambda: make_estimator(cfg.estimator, cal, camera, cfg.gains.dt, needs_fixed=hybrid)
 
     def _place_pose(self, arm: int, xy: tuple[float, float] | None = None) -> Array:
@@ -746,7 +758,9 @@ class HarvestEpisode:
                     failures[detail] += 1
         skipped: Counter[str] = Counter(r["reason"] for r in records if r["outcome"] == "skipped")
         attempted = len(tried)
-        in_reach = len(self.in_reach)
+        # in reach: the truth's geometric test, and any apple the machine did put in the bin (it was in reach, whatever
+        # the test says: e.g. one that hangs just outside every stop's window, or that swung into reach)
+        in_reach = len(set(self.in_reach) | set(in_bin))
         cycle = [r["cycle_s"] for r in harvested_rows]
         rms = np.array([r["approach_rms_px"] for r in harvested_rows], dtype=float)  # none for look and move
         per_arm = {
