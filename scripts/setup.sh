@@ -18,5 +18,7 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-.venv/bin/python -m pip install -q -e ".[dev]"
+# --no-compile: byte-compiling every installed package (ray, rerun, ...) took a minute of the set-up; Python
+# compiles the modules a command imports on first use
+.venv/bin/python -m pip install -q --no-compile -e ".[dev]"
 echo "harvestvs is set up in .venv ($(.venv/bin/python -c 'import harvestvs; print(harvestvs.__version__)'))"

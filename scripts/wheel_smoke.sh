@@ -10,7 +10,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 "$PY" -m pip wheel -q --no-deps -w "$tmp/dist" . >/dev/null
 "$PY" -m venv "$tmp/venv"
-"$tmp/venv/bin/python" -m pip install -q "$tmp"/dist/harvestvs-*.whl 2>&1 | grep -v "^WARNING: Location" || true
+"$tmp/venv/bin/python" -m pip install -q --no-compile "$tmp"/dist/harvestvs-*.whl 2>&1 | grep -v "^WARNING: Location" || true
 cd "$tmp"
 hv="$tmp/venv/bin/harvestvs"
 "$hv" config --dump >/dev/null
