@@ -396,14 +396,18 @@ def test_a_harvest_study_is_written_with_its_figures_and_reported_on_its_own_pag
     assert harvest_summary.wind_figure([{"condition": "controller=hybrid"}], tmp_path / "x.png") is None  # no wind axis
     manifest = tmp_path / "m.toml"
     manifest.write_text(
-        f'page = "{tmp_path / "docs" / "h.md"}"\nruns = "{tmp_path / "runs"}"\n'
+        f'page = "{tmp_path / "docs" / "h.md"}"\nruns = "{tmp_path / "runs"}"\nreadme = "{tmp_path / "R.md"}"\n'
         '[[study]]\nname = "harvest_wind"\ntitle = "wind"\nargs = ["sweep", "configs/harvest_row.toml"]\n'
+        'headline = "wind.preset=breeze"\n'
     )
+    (tmp_path / "R.md").write_text(f"# x\n{report.HARVEST_START}\nold\n{report.HARVEST_END}\n")
     page, n = report.write_page(report.load_manifest(manifest))
     text = page.read_text()
     assert n == 1 and text.startswith("# Harvest results") and "12 of 14 runs (partial)" in text
     assert "success of in reach" in text and "(figures/harvest_wind_success_vs_wind.png)" in text
     assert (tmp_path / "docs" / "figures" / "harvest_wind_success_vs_wind.png").is_file()
+    readme = (tmp_path / "R.md").read_text()
+    assert "old" not in readme and "| breeze (wind.preset), 2 seeds | 95 % · 81 % · 7.0 s |" in readme
 
 
 def test_apples_in_reach_are_the_ones_an_arm_could_pick_from_a_stop():

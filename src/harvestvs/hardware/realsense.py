@@ -266,10 +266,12 @@ class RealSenseLive:
         self.dropped = 0
         self._last = [-1, -1]
         self._latest: list[tuple[float, RGBDFrame] | None] = [None, None]
-        self._epoch = time.time()
+        self._offset: float | None = None
         self._count = 0
 
     def poll(self, t: float) -> FramePair | None:
+        if self._offset is None:  # the loop's clock against the host's, at the first poll (the loop runs in real time)
+            self._offset = time.time() - t
         for k, pipe in enumerate(self.pipes):
             fs = pipe.poll_for_frames()
             if not fs:
@@ -282,7 +284,7 @@ class RealSenseLive:
             if self._last[k] >= 0 and n > self._last[k] + 1:
                 self.dropped += n - self._last[k] - 1
             self._last[k] = n
-            tc = color.get_timestamp() * 1e-3 - self._epoch  # global time domain: the host clock [s]
+            tc = color.get_timestamp() * 1e-3 - self._offset  # global time domain: the host clock [s], on the loop's
             frame = RGBDFrame(np.asanyarray(color.get_data()).copy(), _depth_m(depth), None, tc, SENSORS[k])
             self._latest[k] = (tc, frame)
         a, b = self._latest

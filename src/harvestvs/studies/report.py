@@ -33,6 +33,9 @@ from harvestvs.io import atomic_write_bytes
 
 HEADLINE_START = "<!-- headline table: written by `harvestvs report docs/results.toml` -->"
 HEADLINE_END = "<!-- end of headline table -->"
+HARVEST_START = "<!-- harvest headline: written by `harvestvs report docs/harvest_results.toml` -->"
+HARVEST_END = "<!-- end of harvest headline -->"
+HARVEST_ORDER = ("hybrid", "reference", "look_and_move", "oracle")
 CONTROLLER_ORDER = ("hybrid", "paper", "reference", "oracle")
 COLUMNS = (
     ("motion", "motion"),
@@ -247,7 +250,48 @@ def write_page(m: Manifest) -> tuple[Path, int]:
     atomic_write_bytes(m.page, "\n".join(parts).encode())
     if m.readme is not None and m.readme.is_file():
         text = m.readme.read_text()
-        if HEADLINE_START in text and HEADLINE_END in text:
-            a, b = text.index(HEADLINE_START) + len(HEADLINE_START), text.index(HEADLINE_END)
-            atomic_write_bytes(m.readme, (text[:a] + "\n" + headline_table(m) + text[b:]).encode())
+        start, end, table = (
+            (HARVEST_START, HARVEST_END, harvest_headline(m))
+            if harvest
+            else (HEADLINE_START, HEADLINE_END, headline_table(m))
+        )
+        if start in text and end in text:
+            a, b = text.index(start) + len(start), text.index(end)
+            atomic_write_bytes(m.readme, (text[:a] + "\n" + table + text[b:]).encode())
     return m.page, reported
+
+
+def harvest_headline(m: Manifest) -> str:
+    """One row per harvest study with a ``headline`` (a condition, e.g. ``wind.preset=breeze``): per controller the
+    success of attempted · of in reach and the cycle time per fruit per arm."""
+    from harvestvs.studies.harvest_summary import _parts
+
+    lines = [
+        "| harvest | " + " | ".join(c.replace("_", " ") for c in HARVEST_ORDER) + " |",
+        "|---|" + "---|" * len(HARVEST_ORDER),
+    ]
+    for study in m.studies:
+        got = _read(m.out(study)) if study.headline else None
+        if got is None or study.headline is None:
+            continue
+        key, _, value = study.headline.partition("=")
+        cells = []
+        for ctrl in HARVEST_ORDER:
+            match = [
+                r
+                for r in got[0]
+                if _parts(r["condition"]).get(key) == value and _parts(r["condition"]).get("controller") == ctrl
+            ]
+            if not match:
+                cells.append("–")
+                continue
+            r = match[0]
+            pct = [
+                f"{100 * r[k]:.0f} %" if r.get(k) is not None else "–"
+                for k in ("success_of_attempted", "success_of_in_reach")
+            ]
+            cycle = f"{r['cycle_time_s_mean']:.1f} s" if r.get("cycle_time_s_mean") is not None else "–"
+            cells.append(f"{pct[0]} · {pct[1]} · {cycle}")
+        episodes = max((r["episodes"] for r in got[0]), default=0)
+        lines.append(f"| {value} ({key}), {episodes} seeds | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -128,6 +128,10 @@ def build_drive(
         from harvestvs.hardware.ur import check_reachable
 
         check_reachable(address)
+        if mode == "torque" and abs(cfg.gains.dt - 2e-3) > 1e-12:
+            raise ValueError(
+                f"a UR's torque interface (directTorque) runs at 500 Hz: set --set gains.dt=0.002 (got {cfg.gains.dt:g} s)"
+            )
     if cam_kind == "sim" and arm_kind != "sim":
         raise ValueError("--camera sim renders the twin, which only --arm sim has; give a real camera or a recording")
     if cfg.sensor.source != "rendered":  # the drive perceives images: the estimator is told a rendered source's noise
