@@ -283,3 +283,32 @@ def test_the_twin_arm_in_velocity_mode_follows_the_reference() -> None:
         assert np.allclose(d.arm.read().q - st.q, 0.15 * ref, atol=0.01)
     finally:
         d.close()
+
+
+def test_drive_keys_reach_a_ur_drive(
+    recording: tuple[Path, list[Any], Any, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("rtde_control")
+    import rtde_control
+    import rtde_receive
+
+    from harvestvs.hardware import ur
+    from harvestvs.trials import drive as drive_mod
+
+    monkeypatch.setattr(ur, "check_reachable", lambda address, timeout=2.0: None)
+    monkeypatch.setattr(rtde_control, "RTDEControlInterface", lambda *a, **k: _FakeRTDE())
+    monkeypatch.setattr(rtde_receive, "RTDEReceiveInterface", lambda *a, **k: _FakeRTDE())
+    cfg = replace(_cfg(), gains=replace(_cfg().gains, dt=2e-3), scene=replace(_cfg().scene, timestep=2e-3))
+    lab = DriveConfig(
+        hand_eye_xyz=(0.0, -0.07, 0.03), hand_eye_rpy_deg=(1.0, 2.0, 3.0), fixed_xyz=(0.9, 1.4, 0.5),
+        fixed_rpy_deg=(-100.0, 0.0, 170.0), viscous_scale=(0.5,) * 6, coulomb_scale=(0.4,) * 6,
+    )  # fmt: skip
+    d = build_drive(cfg, lab, "ur:10.0.0.2", f"file:{recording[0]}")
+    try:
+        assert np.allclose(d.calibration.eih.T_parent_cam, drive_mod._pose((0.0, -0.07, 0.03), (1.0, 2.0, 3.0)))
+        assert np.allclose(d.calibration.fixed.T_parent_cam, drive_mod._pose((0.9, 1.4, 0.5), (-100.0, 0.0, 170.0)))
+        assert d.arm.viscous == [0.5] * 6 and d.arm.coulomb == [0.4] * 6 and d.arm.dt == 2e-3  # type: ignore[attr-defined]
+    finally:
+        d.close()
+    with pytest.raises(ValueError, match="500 Hz"):
+        build_drive(_cfg(), lab, "ur:10.0.0.2", f"file:{recording[0]}")
