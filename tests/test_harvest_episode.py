@@ -392,7 +392,7 @@ def test_a_harvest_study_is_written_with_its_figures_and_reported_on_its_own_pag
     rows = harvest_summary.write(out, trials, planned=len(trials) + 2)
     assert len(rows) == 6 and (out / "figures" / "success_vs_wind.png").stat().st_size > 1000
     stamp = json.loads((out / "provenance.json").read_text())
-    assert stamp["runs_finished"] == 12 and stamp["runs_planned"] == 14 and stamp["wall_time_s"] == 360.0
+    assert stamp["runs_finished"] == 12 and stamp["runs_planned"] == 14 and stamp["episode_wall_s"] == 360.0
     assert harvest_summary.wind_figure([{"condition": "controller=hybrid"}], tmp_path / "x.png") is None  # no wind axis
     manifest = tmp_path / "m.toml"
     manifest.write_text(

@@ -149,7 +149,7 @@ def write(out: Path, trials: list[tuple[dict[str, Any], dict[str, Any]]], planne
     wall = sum(float(m.get("wall_time_s") or 0.0) for _, m in trials)
     write_json(
         out / "provenance.json",
-        provenance() | {"runs_finished": len(trials), "runs_planned": planned, "wall_time_s": wall},
+        provenance() | {"runs_finished": len(trials), "runs_planned": planned, "episode_wall_s": wall},
     )
     if rows:
         figure(rows, out / "figures" / "harvest_summary.png")
