@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from harvestvs.hardware.faults import FAULTS, inject
+from harvestvs.hardware.faults import parse as parse_fault
 
 
 def drive_config(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -46,6 +47,8 @@ def cmd_drive(args: argparse.Namespace) -> int:
     from harvestvs.trials.drive import build_drive, dry_run
 
     cfg, dcfg = drive_config(args)
+    for spec in args.inject or []:
+        parse_fault(spec)  # a bad --inject is a one-line error before anything is built
     if args.camera is None:
         args.camera = "sim" if args.arm == "sim" else "realsense"
     from harvestvs.cli import _announce_compile

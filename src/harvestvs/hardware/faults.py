@@ -23,8 +23,8 @@ FAULTS = ("camera_stops", "nan_frame", "torque_x10", "target_outside")
 """What the safety layer is tested against."""
 
 
-def inject(loop: Any, spec: str) -> str:
-    """Arm a fault injector on ``loop`` from ``FAULT@T`` (T [s] after the start)."""
+def parse(spec: str) -> tuple[str, float]:
+    """``FAULT@T`` -> (fault, T [s]; 2 s without ``@T``), or a one-line error."""
     name, _, at = spec.partition("@")
     if name not in FAULTS:
         raise ValueError(f"--inject must be one of {', '.join(FAULTS)} with @SECONDS, got {spec!r}")
@@ -32,6 +32,14 @@ def inject(loop: Any, spec: str) -> str:
         t_at = float(at) if at else 2.0
     except ValueError:
         raise ValueError(f"--inject {spec}: the time after @ must be a number of seconds") from None
+    if not t_at >= 0:
+        raise ValueError(f"--inject {spec}: the time after @ must be >= 0 s")
+    return name, t_at
+
+
+def inject(loop: Any, spec: str) -> str:
+    """Arm a fault injector on ``loop`` from ``FAULT@T`` (T [s] after the start)."""
+    name, t_at = parse(spec)
     if name == "camera_stops":
         poll = loop.cameras.poll
         loop.cameras.poll = lambda t: None if t >= t_at else poll(t)
