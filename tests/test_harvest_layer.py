@@ -236,33 +236,6 @@ def test_agent_gives_up_on_a_fruit_it_never_sees():
     assert [e[3] for e in agent.events].count("failed") == 2
 
 
-def test_a_fruit_not_in_view_is_searched_for_from_farther_once_per_attempt():
-    from harvestvs.harvest.reach import flange_pose
-
-    agent = _agent(lost_s=0.2, retries=1, search_distance=0.8)
-    p = np.array([0.05, 0.78, 0.1])
-    assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
-    _follow(agent, 0.0, 12.0)
-    kinds = [e[3] for e in agent.events]
-    # not seen: the search, the approach again from the far view, then (not seen there either) the retry from above,
-    # whose far view is out of reach (no search), and the fruit skipped
-    assert kinds[:5] == ["assigned", "approach", "search", "approach", "failed"] and kinds.count("search") == 1
-    assert agent.records[0].reason == "not_in_view" and kinds.count("failed") == 2
-    # the far view: the camera 0.8 m from the fruit along the first look's direction
-    far = agent2 = _agent(lost_s=0.2, retries=0, search_distance=0.8)
-    agent2.assign(Target(3, p), 0.0, VIEW_POSTURE)
-    t = 0.0
-    while "search" not in [e[3] for e in agent2.events]:
-        t = _follow(agent2, t, t + 0.01)
-    path = far._path
-    assert path is not None
-    q_end = path(path.t_end)[0]
-    T_bc = flange_pose(q_end) @ np.asarray(CAM.T_parent_cam)
-    assert np.linalg.norm(T_bc[:3, 3] - p) == pytest.approx(0.8, abs=1e-3)
-    with pytest.raises(FieldError, match="search_distance"):
-        PickConfig(search_distance=0.3)
-
-
 @pytest.mark.parametrize("outward", [-1.0, 1.0])
 def test_retries_look_from_above_then_from_the_side_away_from_the_other_arm(outward):
     above, away, toward = retry_views(outward)

@@ -197,11 +197,8 @@ class PickAgent:
         self._last_valid = 0.0
         self._err_sq: list[float] = []
         self._vacuum = False
-        self._direction = STRAIGHT
-        self._searched = False
         self._pull_end: Array | None = None
-        self._plan: list[tuple[Array, Array]] = []
-        """The view poses of the current fruit and their directions."""
+        self._plan: list[Array] = []
         """The current fruit's view poses in the order they are tried (:meth:`_views`)."""
         self._handlers: dict[Phase, Callable[[ArmInput], ArmOutput]] = {
             Phase.IDLE: self._idle, Phase.VIEW: self._view, Phase.APPROACH: self._approach, Phase.GRASP: self._grasp,
@@ -235,7 +232,7 @@ class PickAgent:
         """Start on ``target`` from joint state ``q``; returns None, or the reason it cannot (then nothing starts)."""
         if self.busy:
             raise RuntimeError(f"arm {self.arm} is busy ({self.phase.value}); wait until it is idle")
-        views = self._view_plan(target.p_b)
+        views = self._views(target.p_b)
         if not views:
             return "unreachable"
         self._plan = views
@@ -252,10 +249,6 @@ class PickAgent:
         """The view poses (joints) for a fruit at ``p_b`` [m, base frame], in the order they are tried: straight at
         the wall, then :attr:`retry_views`; a direction counts where both the view (``view_distance`` away) and
         the lip at the fruit's front along it (the blind move's end) are within reach."""
-        return [q for q, _ in self._view_plan(p_b)]
-
-    def _view_plan(self, p_b: Array) -> list[tuple[Array, Array]]:
-        """:meth:`_views` with each pose's view direction (base frame)."""
         out = []
         for d in (STRAIGHT, *self.retry_views):
             lip = p_b - self.cfg.fruit_radius * d / np.linalg.norm(d)
@@ -266,19 +259,18 @@ class PickAgent:
             if q_view is None:
                 continue
             if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view, d) is not None:
-                out.append((q_view, d))
+                out.append(q_view)
         return out
 
     def _start_attempt(self, t: float, q: Array) -> str | None:
         assert self.target is not None and self.record is not None
         if not self._plan:
-            self._plan = self._view_plan(self.target.p_b)
+            self._plan = self._views(self.target.p_b)
         if not self._plan:
             self._finish(t, "skipped", "unreachable")
             return "unreachable"
         # a retry looks from another side (past the leaf that hid the fruit), where one is in reach
-        q_view, self._direction = self._plan[self.record.attempts % len(self._plan)]
-        self._searched = False
+        q_view = self._plan[self.record.attempts % len(self._plan)]
         self.record.attempts += 1
         self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_view]), t, self.cfg.joint_speed))
         return None
@@ -379,8 +371,7 @@ class PickAgent:
                 self._traj = TabulatedTrajectory.sample(traj, self.dt, span)
                 self._t_traj = t
             elif t - self._t_phase > cfg.lost_s:
-                if not self._search(t, inp.q):
-                    self._fail(t, inp.q, "not_in_view")
+                self._fail(t, inp.q, "not_in_view")
                 return ArmOutput(self._track(inp), False)
             else:
                 return ArmOutput(self._track(inp), False)
@@ -399,22 +390,6 @@ class PickAgent:
         if np.isfinite(err) and t_rel <= cfg.approach_s:
             self._err_sq.append(err**2)
         return ArmOutput(cmd.tau, False, err)
-
-    def _search(self, t: float, q: Array) -> bool:
-        """The fruit is not in view: look again from ``search_distance`` along the attempt's direction (once per
-        attempt). Whether a search move started."""
-        cfg = self.cfg
-        if self._searched or cfg.search_distance <= 0 or self.target is None:
-            return False
-        self._searched = True
-        q_far = aim_camera(
-            self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, self._direction
-        )
-        if q_far is None:
-            return False
-        self._event(t, "search", f"{cfg.search_distance:g} m")
-        self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_far]), t, cfg.joint_speed))
-        return True
 
     def _begin_grasp(self, t: float, q: Array, y: Array) -> None:
         assert self.record is not None
