@@ -448,7 +448,7 @@ def test_the_oracle_harvests_with_the_true_cameras_held() -> None:
             assert not rig.agent.ctrl.adapt and not rig.agent.look_and_move
     finally:
         ep.close()
-    with pytest.raises(ValueError, match="look_and_move, oracle"):
+    with pytest.raises(ValueError, match="'look_and_move', 'oracle'"):
         _cfg({"controller": "calibrated"})
 
 
