@@ -8,7 +8,6 @@ harvestvs rerun  RUN_DIR [--out FILE.rrd]
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import signal
 import time
@@ -41,7 +40,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     layer; a run directory like ``run``'s. Ctrl-C holds, ramps down and brakes."""
     from tqdm import tqdm
 
-    from harvestvs.batches.rundir import locked, prepare, write_config, write_json
+    from harvestvs.batches.rundir import locked, prepare, write_config, write_json, write_npz
     from harvestvs.config import dump_toml, to_dict
     from harvestvs.io import atomic_write_bytes
     from harvestvs.trials.drive import build_drive, dry_run
@@ -101,11 +100,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
                 signal.signal(signal.SIGINT, previous)
                 if recorder is not None:
                     recorder.close()
-            import numpy as np
-
-            buf = io.BytesIO()
-            np.savez_compressed(buf, **result.series)  # type: ignore[arg-type]
-            atomic_write_bytes(out / "trajectory.npz", buf.getvalue())
+            write_npz(out / "trajectory.npz", result.series)
             lines = ["t,state,reason"] + [f"{e.t:.4f},{e.state},{e.reason.replace(',', ';')}" for e in result.events]
             atomic_write_bytes(out / "safety.csv", ("\n".join(lines) + "\n").encode())
             if args.rerun:

@@ -195,10 +195,15 @@ def write_config(out: Path, cfg: RunConfig, extra: dict[str, Any] | None = None)
     atomic_write_bytes(Path(out) / "config.toml", (header + dump_toml(to_dict(cfg))).encode())
 
 
-def write_series(out: Path, result: RunResult) -> None:
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as a compressed ``.npz`` at ``path``, written atomically."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **result.series)  # type: ignore[arg-type]
-    atomic_write_bytes(Path(out) / "trajectory.npz", buf.getvalue())
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def write_series(out: Path, result: RunResult) -> None:
+    write_npz(Path(out) / "trajectory.npz", result.series)
 
 
 def write_metrics(out: Path, result: RunResult) -> None:

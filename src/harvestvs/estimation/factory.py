@@ -16,14 +16,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Literal, NamedTuple
+
+import numpy as np
 
 from harvestvs.camera import CameraSpec, RGBDCamera
 from harvestvs.estimation.completion import MarkerCompletion
 from harvestvs.estimation.estimator import EstimatorConfig, PredictingEstimator
 from harvestvs.estimation.fruit_filter import FruitFilter, ImmFruitFilter
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController, make_controller
-from harvestvs.servo.estimates import Calibration, Estimates
+from harvestvs.servo.estimates import (
+    Calibration,
+    Estimates,
+    Uncertainty,
+    estimates_for,
+    pack_estimates,
+    perturbed_calibration,
+)
 
 
 def fruit_filter_for(est: EstimatorConfig, fixed: RGBDCamera, camera: CameraSpec) -> FruitFilter | ImmFruitFilter:
@@ -85,3 +95,24 @@ def build_servo(
         raise ValueError(f"unknown controller {kind!r}; choose 'hybrid' or 'reference'")
     ctrl = make_controller(kind, estimates, gains, camera, cal.params, laws)
     return Servo(ctrl, make_estimator(est, cal, camera, gains.dt, needs_fixed=kind == "hybrid"))
+
+
+def believed_calibration(
+    controller: str, eih_true: RGBDCamera, fixed_true: RGBDCamera, unc: Uncertainty, rng: np.random.Generator
+) -> Calibration:
+    """What a controller believes: the truth for ``oracle``, else a calibration off by up to ``unc`` (drawn from
+    ``rng``; a simulation's stand-in for a lab's datasheets and CAD)."""
+    if controller == "oracle":
+        return Calibration(eih_true, fixed_true)
+    return perturbed_calibration(eih_true, fixed_true, rng, unc=unc)
+
+
+def initial_estimates(
+    controller: str, cal: Calibration, unc: Uncertainty, gains: ControllerConfig, rng: np.random.Generator
+) -> tuple[Estimates, ControllerConfig]:
+    """The controller's starting estimates and gains: ``oracle`` packs ``cal`` (the truth) and does not adapt;
+    otherwise the estimates are drawn around ``cal`` within ``unc``, and ``paper`` runs without the identification."""
+    if controller == "oracle":
+        return pack_estimates(cal.eih, cal.fixed, cal.params), replace(gains, adapt=False)
+    est = estimates_for(cal, unc, rng)
+    return est, replace(gains, identify=False) if controller == "paper" else gains

@@ -74,10 +74,7 @@ def _fixed_hint(cal: Calibration, q: Array, y_eih: Array) -> tuple[float, float]
     ok = np.all(np.isfinite(rows), axis=1) & (rows[:, 2] > 0)
     if not np.any(ok):
         return None
-    u, v, d = rows[ok].mean(axis=0)
-    K = cal.eih.K
-    z = d / cal.eih.depth_scale
-    x_c = np.linalg.solve(K, np.array([u, v, 1.0])) * z
+    x_c = cal.eih.back_project(rows[ok]).mean(axis=0)
     T_bc = flange_pose(q) @ np.asarray(cal.eih.T_parent_cam)
     x_b = T_bc[:3, :3] @ x_c + T_bc[:3, 3]
     try:
@@ -109,7 +106,6 @@ class DriveLoop:
         """Changes a perceived frame before the estimator (fault injection)."""
         self._stop_asked = False
         self.t0: float | None = None
-        self.first_valid: float | None = None
         self.frames = 0
         self.valid_frames = 0
 
@@ -166,7 +162,6 @@ class DriveLoop:
                     self.valid_frames += 1
                     if traj is None:  # the first whole image starts the spiral and enables the arm
                         traj, self.t0 = sv.desired(np.asarray(frame.y)), t
-                        self.first_valid = t
                         safety.enable(t)
             obs = sv.estimator.update(t, st.q, st.dq, frame, dy_hat)
             if traj is not None:
@@ -213,7 +208,7 @@ class DriveLoop:
             "frames": self.frames,
             "valid_frames": self.valid_frames,
             "frames_dropped": int(self.cameras.dropped),
-            "enabled_at_s": self.first_valid,
+            "enabled_at_s": self.t0,
             "running_fraction": float(np.mean(running)) if len(running) else 0.0,
             "estimated_rms_px": float(np.sqrt(np.nanmean(err[running] ** 2))) if np.any(running) else float("nan"),
             "true_rms_px": float(np.sqrt(np.mean(true_err[sel] ** 2))) if np.any(sel) else float("nan"),

@@ -179,7 +179,6 @@ class SafetyLayer:
         self._q_hold: Array | None = None
         self._since = 0.0
         self._tau_prev: Array | None = None
-        self._last_state: tuple[Array, Array] | None = None
         self._stale = False
 
     # -- state changes ------------------------------------------------------------------------------------------
@@ -226,14 +225,14 @@ class SafetyLayer:
             self._to(t, "stopped", "non-finite joint state")
             zero = np.zeros(6)
             return SafeCommand(zero, zero, self.state, True)
-        self._last_state = (q, dq)
         if self._q_hold is None:
             self._q_hold = q.copy()
         g = self.gravity(q)  # type: ignore[misc]
         tau = np.asarray(tau, float)
         dq_r = np.zeros(6) if dq_r is None else np.asarray(dq_r, float)
+        p, Jv = self.tool_point(q)
         if self.state == "running":
-            self._checks(t, q, dq, tau, dq_r, frame_age)
+            self._checks(t, q, dq, tau, dq_r, frame_age, p, Jv @ dq)
         elif self.state == "hold" and self._stale and frame_age < c.stale_s:
             self._stale = False
             self._to(t, "running", "valid frames again")
@@ -254,10 +253,12 @@ class SafetyLayer:
             out_tau = g + scale * (self._kp * err - self._kd * dq)
             out_v = scale * np.clip(c.velocity_gain * err, -self._vlim, self._vlim)
         out_tau = self._limit_torque(out_tau, g)
-        self._account(q, dq, out_tau, g)
+        self._account(q, dq, out_tau, g, p)
         return SafeCommand(out_tau, out_v, self.state, self.state == "stopped")
 
-    def _checks(self, t: float, q: Array, dq: Array, tau: Array, dq_r: Array, frame_age: float) -> None:
+    def _checks(
+        self, t: float, q: Array, dq: Array, tau: Array, dq_r: Array, frame_age: float, p: Array, v: Array
+    ) -> None:
         c = self.cfg
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(dq_r))):
             return self.fault(t, "non-finite command")
@@ -273,8 +274,7 @@ class SafetyLayer:
         if np.any(np.abs(dq) > c.speed_stop * self._vlim):
             j = int(np.argmax(np.abs(dq) / self._vlim))
             return self.fault(t, f"joint {j + 1} at {abs(dq[j]):.2f} rad/s (limit {self._vlim[j]:g})")
-        p, Jv = self.tool_point(q)
-        ahead = p + c.lookahead_s * (Jv @ dq)
+        ahead = p + c.lookahead_s * v
         if np.any(ahead < self._lo + c.workspace_margin) or np.any(ahead > self._hi - c.workspace_margin):
             return self.fault(t, f"tool at {np.round(p, 3).tolist()} m heading out of the workspace box")
         if frame_age > c.stale_s:
@@ -316,7 +316,7 @@ class SafetyLayer:
             self.worst.clipped_steps += 1
         return out
 
-    def _account(self, q: Array, dq: Array, tau: Array, g: Array) -> None:
+    def _account(self, q: Array, dq: Array, tau: Array, g: Array, p: Array) -> None:
         w = self.worst
         w.joint_to_limit = min(w.joint_to_limit, float(np.min(self._qlim - np.abs(q))))
         w.speed_ratio = max(w.speed_ratio, float(np.max(np.abs(dq) / self._vlim)))
@@ -324,6 +324,5 @@ class SafetyLayer:
         if self._tau_prev is not None:
             rise = np.abs(tau - g) - np.abs(self._tau_prev - g)
             w.torque_rate_ratio = max(w.torque_rate_ratio, float(np.max(rise / self._rate)))
-        p, _ = self.tool_point(q)
         w.outside_box = max(w.outside_box, float(np.max(np.concatenate([self._lo - p, p - self._hi]))))
         self._tau_prev = tau

@@ -20,7 +20,8 @@ from harvestvs.transforms import Array
 
 MM_PER_M = 1000.0
 HINT_RADIUS_PX = 150.0
-"""How far [px] from a hint a target may be acquired (a projection through an uncalibrated camera is ~100 px off)."""
+"""How far [px] from a hint a target may be acquired: a hint is a projection through uncalibrated cameras (the fixed
+camera's estimate in the eye-in-hand view, ~100 px off)."""
 
 
 def feature_rows(res: PipelineResult, camera: RGBDCamera, margin_px: float) -> Array | None:

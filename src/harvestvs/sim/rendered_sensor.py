@@ -18,15 +18,12 @@ import numpy as np
 
 from harvestvs.perception import FeaturePipeline, PipelineResult, make_detector
 from harvestvs.perception.frames import RGBDFrame
+from harvestvs.perception.pair import HINT_RADIUS_PX, feature_rows
 from harvestvs.sim.render import SensorRenderer
 from harvestvs.sim.scene import Orchard
-from harvestvs.sim.sensors import MM_PER_M, FeatureSensor, Hint, SensorConfig
+from harvestvs.sim.sensors import FeatureSensor, Hint, SensorConfig
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import Array
-
-HINT_RADIUS_PX = 150.0
-"""How far [px] from a planner's hint (``retarget(apple, hints)``) the target may be found: the hint comes from
-the fixed camera's estimate through uncalibrated cameras, ~100 px off in the eye-in-hand view."""
 
 
 class RenderedFeatureSensor(FeatureSensor):
@@ -80,14 +77,7 @@ class RenderedFeatureSensor(FeatureSensor):
             )
             res = self.pipelines[name].process(frame, hint, radius)
             self.frames[name], self.results[name] = frame, res
-            y: Array | None = None
-            if res.target is not None:  # the markers it found (NaN rows: lost, or too near the border)
-                rows = res.markers.copy()
-                rows[:, 2] *= MM_PER_M
-                with np.errstate(invalid="ignore"):
-                    rows[~cam.in_image(rows, self.cfg.margin_px)] = np.nan
-                y = rows.ravel() if np.any(np.isfinite(rows[:, 0])) else None
-            out[k] = y
+            out[k] = feature_rows(res, cam, self.cfg.margin_px)  # NaN rows: lost, or too near the border
         return out[0], out[1]
 
     def boxes(self) -> Array:

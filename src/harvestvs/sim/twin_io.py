@@ -66,8 +66,6 @@ class SimArm:
         self.other = ArmHolder(orchard, 1 - arm)
         self.breaker = StemBreaker(orchard)
         self.brakes: ArmHolder | None = None
-        self.sent: Array = np.zeros(6)
-        """The torque applied in the last period [N m] (after the actuators' range)."""
         if motion is not None:
             motion.apply(data, float(data.time))
         mujoco.mj_forward(m, data)
@@ -83,8 +81,7 @@ class SimArm:
         else:
             if self.mode == "velocity":
                 tau = d.qfrc_bias[self.vadr] + VELOCITY_GAIN * (np.asarray(dq_r, float) - d.qvel[self.vadr])
-            self.sent = np.clip(np.asarray(tau, float), -self.lim, self.lim)
-            d.ctrl[self.act] = self.sent
+            d.ctrl[self.act] = np.clip(np.asarray(tau, float), -self.lim, self.lim)
         self.other.apply(d)
         mujoco.mj_step(m, d)
         self.breaker.update(d)

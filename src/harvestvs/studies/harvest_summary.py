@@ -157,7 +157,8 @@ def write(out: Path, trials: list[tuple[dict[str, Any], dict[str, Any]]], planne
     return rows
 
 
-def _parts(condition: str) -> dict[str, str]:
+def condition_parts(condition: str) -> dict[str, str]:
+    """A condition label's overrides: ``"controller=hybrid, wind.preset=gusty"`` -> ``{"controller": "hybrid", ...}``."""
     return dict(item.split("=", 1) for item in condition.split(", ") if "=" in item)
 
 
@@ -167,7 +168,7 @@ def wind_figure(rows: list[dict[str, Any]], path: Path) -> Path | None:
     order = ["calm", "breeze", "gusty"]
     lines: dict[str, dict[str, dict[str, Any]]] = {}
     for r in rows:
-        parts = _parts(r["condition"])
+        parts = condition_parts(r["condition"])
         wind = parts.get("wind.preset", "calm")
         if wind not in order:
             return None

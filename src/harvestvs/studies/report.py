@@ -261,10 +261,14 @@ def write_page(m: Manifest) -> tuple[Path, int]:
     return m.page, reported
 
 
+def _matches(parts: dict[str, str], want: dict[str, str]) -> bool:
+    return all(parts.get(k) == v for k, v in want.items())
+
+
 def harvest_headline(m: Manifest) -> str:
     """One row per harvest study with a ``headline`` (a condition, e.g. ``wind.preset=breeze``): per controller the
     success of attempted · of in reach and the cycle time per fruit per arm."""
-    from harvestvs.studies.harvest_summary import _parts
+    from harvestvs.studies.harvest_summary import condition_parts
 
     lines = [
         "| harvest | " + " | ".join(c.replace("_", " ") for c in HARVEST_ORDER) + " |",
@@ -277,11 +281,7 @@ def harvest_headline(m: Manifest) -> str:
         key, _, value = study.headline.partition("=")
         cells = []
         for ctrl in HARVEST_ORDER:
-            match = [
-                r
-                for r in got[0]
-                if _parts(r["condition"]).get(key) == value and _parts(r["condition"]).get("controller") == ctrl
-            ]
+            match = [r for r in got[0] if _matches(condition_parts(r["condition"]), {key: value, "controller": ctrl})]
             if not match:
                 cells.append("–")
                 continue

@@ -20,15 +20,12 @@ import numpy as np
 
 from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator, EstimatorConfig
-from harvestvs.estimation.factory import build_servo
+from harvestvs.estimation.factory import believed_calibration, build_servo, initial_estimates
 from harvestvs.servo._kernels import all_finite
 from harvestvs.servo.controller import ControllerConfig, HybridController, ReferenceController
 from harvestvs.servo.estimates import (
     Calibration,
     Uncertainty,
-    estimates_for,
-    pack_estimates,
-    perturbed_calibration,
 )
 from harvestvs.servo.trajectories import (
     BlendedStart,
@@ -218,13 +215,8 @@ def build(cfg: RunConfig, laws: Mapping[str, type] | None = None) -> Rig:
     arm = cfg.scene.target_arm  # it servos on the scene's target apple; the other arm is held where it is
     eih_true, fixed_true = true_cameras(orchard, data, arm)
     kind: Literal["hybrid", "reference"] = "reference" if cfg.controller == "reference" else "hybrid"
-    if cfg.controller == "oracle":
-        cal = Calibration(eih_true, fixed_true)
-        est, gains = pack_estimates(cal.eih, cal.fixed, cal.params), replace(cfg.gains, adapt=False)
-    else:
-        cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-        est = estimates_for(cal, cfg.uncertainty, rng)
-        gains = replace(cfg.gains, identify=False) if cfg.controller == "paper" else cfg.gains
+    cal = believed_calibration(cfg.controller, eih_true, fixed_true, cfg.uncertainty, rng)
+    est, gains = initial_estimates(cfg.controller, cal, cfg.uncertainty, cfg.gains, rng)
     ctrl, estimator = build_servo(kind, cal, est, cfg.sensor.camera, gains, cfg.estimator, laws)
     sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
     y0 = first_look(sensor, data)

@@ -19,13 +19,13 @@ from typing import Any, Literal
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
-from harvestvs.estimation.factory import build_servo
+from harvestvs.estimation.factory import believed_calibration, build_servo, initial_estimates
 from harvestvs.hardware.drive import DriveLoop, Servo
 from harvestvs.hardware.interfaces import Arm, ArmMode, CameraSource
 from harvestvs.hardware.safety import SafetyConfig, SafetyLayer
 from harvestvs.perception.pair import PairPerception
 from harvestvs.perception.registry import make_detector
-from harvestvs.servo.estimates import Calibration, estimates_for, pack_estimates, perturbed_calibration
+from harvestvs.servo.estimates import Calibration
 from harvestvs.transforms import Array, make_T, rot_x, rot_y, rot_z
 from harvestvs.validation import FieldError, bounded, check_fields
 
@@ -144,10 +144,7 @@ def build_drive(
     target_arm = cfg.scene.target_arm
     eih_true, fixed_true = true_cameras(orchard, data, target_arm)
     rng = np.random.default_rng(cfg.seed)
-    if cfg.controller == "oracle":
-        cal = Calibration(eih_true, fixed_true)
-    else:
-        cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
+    cal = believed_calibration(cfg.controller, eih_true, fixed_true, cfg.uncertainty, rng)
     if arm_kind == "ur":  # a lab's arm: the CAD poses (the twin's, or [drive]'s), no perturbation drawn
         eih_T = (
             eih_true.T_parent_cam
@@ -200,11 +197,7 @@ def build_drive(
             arm = URArm(address, mode, cfg.gains.dt, safety.gravity, drive.viscous_scale, drive.coulomb_scale)
         closers.append(arm.close)
         kind: Literal["hybrid", "reference"] = "reference" if cfg.controller == "reference" else "hybrid"
-        if cfg.controller == "oracle":
-            est, gains = pack_estimates(cal.eih, cal.fixed, cal.params), replace(cfg.gains, adapt=False)
-        else:
-            est = estimates_for(cal, cfg.uncertainty, rng)
-            gains = replace(cfg.gains, identify=False) if cfg.controller == "paper" else cfg.gains
+        est, gains = initial_estimates(cfg.controller, cal, cfg.uncertainty, cfg.gains, rng)
         ctrl, estimator = build_servo(kind, cal, est, cfg.sensor.camera, gains, cfg.estimator)
         det = cfg.sensor.detector
         perception = PairPerception(

@@ -25,14 +25,14 @@ import numpy as np
 
 from harvestvs.camera import Intrinsics
 from harvestvs.estimation.estimator import EstimatorConfig
-from harvestvs.estimation.factory import build_servo, make_estimator
+from harvestvs.estimation.factory import believed_calibration, build_servo, initial_estimates, make_estimator
 from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
 from harvestvs.robot.tool import SUCTION_CUP
 from harvestvs.servo.controller import ControllerConfig
-from harvestvs.servo.estimates import Calibration, Uncertainty, estimates_for, pack_estimates, perturbed_calibration
+from harvestvs.servo.estimates import Calibration, Uncertainty
 from harvestvs.sim.apples import StemBreaker
 from harvestvs.sim.bin_store import BinStore
 from harvestvs.sim.collisions import CollisionMonitor
@@ -278,13 +278,8 @@ class HarvestEpisode:
         self.arms: list[ArmRig] = []
         for k in range(2):
             eih_true, fixed_true = true_cameras(o, self.data, k)
-            gains = cfg.gains
-            if cfg.controller == "oracle":  # the truth, held: cameras, mounts and the arm's inertia
-                cal = Calibration(eih_true, fixed_true)
-                est, gains = pack_estimates(cal.eih, cal.fixed, cal.params), replace(cfg.gains, adapt=False)
-            else:
-                cal = perturbed_calibration(eih_true, fixed_true, rng, unc=cfg.uncertainty)
-                est = estimates_for(cal, cfg.uncertainty, rng)
+            cal = believed_calibration(cfg.controller, eih_true, fixed_true, cfg.uncertainty, rng)  # oracle: the truth
+            est, gains = initial_estimates(cfg.controller, cal, cfg.uncertainty, cfg.gains, rng)
             servo: Literal["hybrid", "reference"] = "reference" if cfg.controller == "reference" else "hybrid"
             # (look and move steps no servo: its phase machine uses the controller's dynamic estimate only)
             ctrl = build_servo(servo, cal, est, cfg.sensor.camera, gains, cfg.estimator).controller

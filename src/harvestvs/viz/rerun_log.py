@@ -51,10 +51,8 @@ def _uv(y: Array) -> Array:
 
 
 def _back_project(cam: RGBDCamera, T_b_c: Array, y: Array) -> Array:
-    rows = np.asarray(y, float).reshape(3, 3)
-    z = rows[:, 2] / cam.depth_scale
-    x_c = np.linalg.solve(cam.K, np.vstack([rows[:, 0], rows[:, 1], np.ones(3)])).T * z[:, None]
-    return x_c @ T_b_c[:3, :3].T + T_b_c[:3, 3]
+    """The markers of ``y`` (9,) [m] in the base frame, through ``cam`` at pose ``T_b_c``."""
+    return cam.back_project(np.asarray(y, float).reshape(3, 3)) @ T_b_c[:3, :3].T + T_b_c[:3, 3]
 
 
 class RerunLog:
