@@ -81,6 +81,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "sensor.source": ({"sensor.source": "rendered"}, {}, "built"),
     "sensor.image_noise": ({"sensor.image_noise": 20.0}, {"sensor.source": "rendered"}, "built"),
     "sensor.detector": ({"sensor.detector": "yolo"}, {"sensor.source": "rendered"}, "built"),
+    "sensor.features": ({"sensor.features": "apple"}, {}, "built"),
     "estimator.fruit_accel": ({"estimator.fruit_accel": 10.0}, {}, "built"),
     "estimator.coast_s": ({"estimator.coast_s": 0.0}, {}, "series"),
     "estimator.fruit_model": ({"estimator.fruit_model": "cv"}, {"sensor.pixel_noise": 0.5}, "built"),

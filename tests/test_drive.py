@@ -23,8 +23,9 @@ pytestmark = pytest.mark.slow
 SHORT = SafetyConfig(hold_s=0.2, ramp_s=0.1)
 
 
-def _cfg(duration: float = 1.0, preset: str = "realsense_d435") -> RunConfig:
-    return RunConfig(duration=duration, steady_from=duration / 2, sensor=SensorConfig(preset=preset))  # type: ignore[arg-type]
+def _cfg(duration: float = 1.0, preset: str = "realsense_d435", features: str | None = None) -> RunConfig:
+    sensor = SensorConfig(preset=preset, features=features)  # type: ignore[arg-type]
+    return RunConfig(duration=duration, steady_from=duration / 2, sensor=sensor)
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +67,11 @@ def _features(seq: list[Any], cal: Any) -> list[tuple[float, Any, Any]]:
     from harvestvs.perception.pair import PairPerception
     from harvestvs.perception.registry import make_detector
 
-    p = PairPerception((make_detector("classical"), make_detector("classical")), (cal.eih, cal.fixed))
+    p = PairPerception((make_detector("classical"), make_detector("classical")), (cal.eih, cal.fixed), features="apple")
+    q = np.array([1.2, -1.9, 1.7, -1.2, -1.57, 0.3])  # any joints, the same for both: the features' rotation
     out = []
     for k, pair in enumerate(seq):
-        fr = p.process(pair, pair.t_capture, ((320.0, 240.0), None) if k == 0 else (None, None))
+        fr = p.process(pair, pair.t_capture, ((320.0, 240.0), None) if k == 0 else (None, None), q)
         out.append((fr.t_capture, fr.y, fr.y_f))
     return out
 
@@ -115,7 +117,9 @@ def test_the_twin_arm_servoes_from_a_recording(recording: tuple[Path, list[Any],
 def test_injected_faults_keep_the_arm_inside_its_limits(fault: str) -> None:
     from harvestvs.hardware.faults import inject, workspace_ahead
 
-    d = build_drive(_cfg(0.7, "ideal"), DriveConfig(safety=SHORT), "sim", "sim")
+    # the markers: with the apple's features the wrist's torque at 0.3 s is under a fifth of its limit, so 10x is
+    # clipped to the limit, not a fault (torque_stop is 2x; docs/safety.md)
+    d = build_drive(_cfg(0.7, "ideal", "markers"), DriveConfig(safety=SHORT), "sim", "sim")
     try:
         if fault == "target_outside":  # the box's face 1 cm ahead: inside the stopping margin from the start (the
             workspace_ahead(d.loop, -0.02)  # study's 5 s drive runs into a face 3 cm beyond it: docs/safety.md)

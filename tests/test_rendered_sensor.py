@@ -18,6 +18,10 @@ from harvestvs.sim.sensors import FeatureSensor, SensorConfig
 from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 from harvestvs.validation import FieldError
 
+MARKERS = SensorConfig(source="rendered", features="markers")
+"""The marker pipeline's tests: the rendered source with the painted markers (the rendered default is the apple's
+features, tests/test_apple_features.py)."""
+
 
 @pytest.fixture(scope="module")
 def scene():
@@ -51,7 +55,7 @@ def _errors(sensor: RenderedFeatureSensor, data: mujoco.MjData) -> list[np.ndarr
 
 def test_rendered_markers_match_the_projection(scene):
     orchard, data = scene
-    sensor = RenderedFeatureSensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
+    sensor = RenderedFeatureSensor(orchard, 1, 0, MARKERS, np.random.default_rng(0))
     try:
         errs = []
         mocap = orchard.model.body(orchard.apples[0].anchor).mocapid[0]
@@ -74,7 +78,7 @@ def test_a_hidden_marker_loses_that_cameras_features(scene):
     m = orchard.model
     geom = m.geom(f"{orchard.apples[0].features[1]}_marker").id
     rgba = m.geom_rgba[geom].copy()
-    sensor = RenderedFeatureSensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
+    sensor = RenderedFeatureSensor(orchard, 1, 0, MARKERS, np.random.default_rng(0))
     try:
         y, yf = sensor.capture(data)
         assert y is not None and yf is not None
@@ -105,7 +109,7 @@ def test_make_sensor_picks_the_source(scene):
     s = make_sensor(orchard, 1, 0, SensorConfig(), np.random.default_rng(0))
     assert type(s) is FeatureSensor
     assert np.isnan(s.boxes()).all()  # no detector behind projected features
-    r = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
+    r = make_sensor(orchard, 1, 0, MARKERS, np.random.default_rng(0))
     assert isinstance(r, RenderedFeatureSensor)
     r.close()
     r.close()  # idempotent
@@ -143,8 +147,8 @@ def test_closed_loop_on_rendered_images_tracks():
 
 def test_a_sensor_nobody_reads_the_fixed_camera_of_renders_only_the_eye_in_hand(scene):
     orchard, data = scene
-    both = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0))
-    eih = make_sensor(orchard, 1, 0, SensorConfig(source="rendered"), np.random.default_rng(0), fixed=False)
+    both = make_sensor(orchard, 1, 0, MARKERS, np.random.default_rng(0))
+    eih = make_sensor(orchard, 1, 0, MARKERS, np.random.default_rng(0), fixed=False)
     try:
         assert isinstance(eih, RenderedFeatureSensor) and set(eih.renderers) == {eih.eih_name}
         y, y_f = eih.measure(data)

@@ -60,7 +60,7 @@ def test_committed_model_detects_the_target_in_a_rendered_frame():
     data = orchard.make_data()
     hold_arms(orchard, data, duration=0.2)
     sensor = RenderedFeatureSensor(
-        orchard, 1, 0, SensorConfig(source="rendered", detector="yolo"), np.random.default_rng(0)
+        orchard, 1, 0, SensorConfig(source="rendered", detector="yolo", features="markers"), np.random.default_rng(0)
     )
     try:
         assert all(

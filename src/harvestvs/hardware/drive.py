@@ -154,7 +154,7 @@ class DriveLoop:
                 if self.on_capture is not None:
                     self.on_capture(pair)
                 self.frames += 1
-                frame = sv.perception.process(pair, t, self._hints(pair, st.q))
+                frame = sv.perception.process(pair, t, self._hints(pair, st.q), st.q)
                 if self.frame_filter is not None:
                     frame = self.frame_filter(t, frame)
                 if features_valid(frame.y) and (features_valid(frame.y_f) or not sv.needs_fixed):

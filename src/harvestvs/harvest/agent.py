@@ -8,8 +8,8 @@
   side (:func:`retry_views`: a leaf that hid the markers from the front may not from above);
 - **approach**: the visual servo (hybrid or reference controller, its estimator fed by the camera frames)
   along an :class:`~harvestvs.servo.trajectories.ApproachSpiral` from where the fruit is first seen to the
-  *grasp image* (the markers' centroid on the tool axis at ``approach_depth_mm``, through the estimated
-  camera); converged when the RMS image error stays below ``approach_tol_px``;
+  *grasp image* (the fruit on the tool axis at ``approach_depth_mm``, through the estimated camera: the
+  markers' centroid, or the apple's centre with ``features = "apple"``); converged when the RMS image error stays below ``approach_tol_px``;
 - **grasp**: vacuum on, a blind move along the tool axis by the distance the last image says, plus
   ``grasp_overshoot``; it stops when the vacuum sensor reports a seal, and misses when the move ends without;
 - **pull**: back along the tool axis by ``pull_distance``; the stem let go when the flange follows the pull
@@ -167,8 +167,11 @@ class PickAgent:
         outward: float = 1.0,
         drops: Array | None = None,
         look_and_move: bool = False,
+        features: str = "markers",
     ) -> None:
         self.arm = arm
+        self.features = features
+        """What the three feature points are (``markers`` or ``apple``): where the fruit's centre is among them."""
         self.look_and_move = look_and_move
         """No visual servo: a joint move to the pre-grasp pose from the fixed camera's estimate, then the grasp."""
         self.retry_views = retry_views(outward)
@@ -365,8 +368,9 @@ class PickAgent:
         if self._traj is None:
             if obs.valid:
                 traj = ApproachSpiral.from_image(
-                    self.cal.eih, obs.y, self._goal_cam(), cfg.approach_s, cfg.spiral_radius_px, cfg.spiral_period_s
-                )
+                    self.cal.eih, obs.y, self._goal_cam(), cfg.approach_s, cfg.spiral_radius_px, cfg.spiral_period_s,
+                    anchor=0 if self.features == "apple" else None,
+                )  # fmt: skip
                 span = cfg.approach_s + cfg.approach_settle_s + 1.0
                 self._traj = TabulatedTrajectory.sample(traj, self.dt, span)
                 self._t_traj = t
@@ -394,17 +398,21 @@ class PickAgent:
     def _begin_grasp(self, t: float, q: Array, y: Array) -> None:
         assert self.record is not None
         self.record.approach_rms_px = float(np.sqrt(np.mean(self._err_sq))) if self._err_sq else float("nan")
-        # how far the lip must go: the markers' centroid along the flange z (the markers sit 45 deg off the
-        # fruit's axis, so their centroid is 0.71 r in front of its centre and 0.29 r behind its front), minus
-        # the lip; the move may go on by the overshoot
-        x_c = self.cal.eih.back_project(np.asarray(y, float).reshape(3, 3)).mean(axis=0)
+        # how far the lip must go: the fruit's front along the flange z, minus the lip; the move may go on by the
+        # overshoot. Markers: their centroid is 0.71 r in front of the fruit's centre (they sit 45 deg off its
+        # axis) and 0.29 r behind its front; the apple's features: point 1 is its centre, r behind its front
+        pts = self.cal.eih.back_project(np.asarray(y, float).reshape(3, 3))
+        r = self.cfg.fruit_radius
+        if self.features == "apple":
+            x_c, behind_front = pts[0], r
+        else:
+            x_c, behind_front = pts.mean(axis=0), (1.0 - np.cos(np.pi / 4)) * r
         T_e_c = np.asarray(self.cal.eih.T_parent_cam)
         z_e = float((T_e_c[:3, :3] @ x_c + T_e_c[:3, 3])[2])
-        # the fruit's centre: the markers' centroid pushed 0.71 r further along the optical axis
         T_b_c = flange_pose(q) @ T_e_c
-        centre_c = x_c + np.array([0.0, 0.0, np.cos(np.pi / 4) * self.cfg.fruit_radius])
+        centre_c = x_c + np.array([0.0, 0.0, r - behind_front])  # the markers' centroid pushed 0.71 r further
         self.record.p_b_seen = T_b_c[:3, :3] @ centre_c + T_b_c[:3, 3]
-        expected = z_e - (1.0 - np.cos(np.pi / 4)) * self.cfg.fruit_radius - self.tool.length
+        expected = z_e - behind_front - self.tool.length
         self._grasp_move(t, q, expected)
 
     def _blind_grasp(self, t: float, q: Array) -> None:

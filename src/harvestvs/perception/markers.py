@@ -59,8 +59,13 @@ class MarkerExtractor:
         self.depth_gate_m = depth_gate_m
         self._high = [np.array([c > 0.5 for c in m.rgb]) for m in markers]
 
-    def extract(self, frame: RGBDFrame, target: Detection) -> Array:
-        """(n_markers, 3) ``(u, v, d)`` of each marker in ``target``'s box; a lost marker's row is NaN."""
+    @property
+    def n_points(self) -> int:
+        return len(self.markers)
+
+    def extract(self, frame: RGBDFrame, target: Detection, R_cam_base: Array | None = None) -> Array:
+        """(n_markers, 3) ``(u, v, d)`` of each marker in ``target``'s box; a lost marker's row is NaN (``R_cam_base``
+        is not needed: the markers are physical points)."""
         w, h = frame.size
         m = self.margin_px + 0.15 * target.size
         x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)

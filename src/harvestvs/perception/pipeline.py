@@ -1,4 +1,5 @@
-"""One camera's perception chain: detect -> track the target -> extract its three markers."""
+"""One camera's perception chain: detect -> track the target -> extract its three feature points (the markers, or
+the apple's own points: :mod:`harvestvs.perception.apple`)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harvestvs.perception.apple import AppleExtractor
 from harvestvs.perception.detection import Detection, Detector
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.perception.markers import MarkerExtractor
@@ -31,28 +33,37 @@ class PipelineResult:
 
 
 class FeaturePipeline:
-    """Detector + tracker + marker extractor of one camera. Call :meth:`process` once per frame."""
+    """Detector + tracker + feature extractor of one camera (markers unless told). Call :meth:`process` once per
+    frame."""
 
     def __init__(
-        self, detector: Detector, extractor: MarkerExtractor | None = None, tracker: TargetTracker | None = None
+        self,
+        detector: Detector,
+        extractor: MarkerExtractor | AppleExtractor | None = None,
+        tracker: TargetTracker | None = None,
     ) -> None:
         self.detector = detector
         self.extractor = extractor or MarkerExtractor()
         self.tracker = tracker or TargetTracker()
 
     def process(
-        self, frame: RGBDFrame, hint_uv: tuple[float, float] | None = None, hint_radius_px: float | None = None
+        self,
+        frame: RGBDFrame,
+        hint_uv: tuple[float, float] | None = None,
+        hint_radius_px: float | None = None,
+        R_cam_base: Array | None = None,
     ) -> PipelineResult:
         """Detect and extract; ``hint_uv`` [px] (re)acquires the target near that image point (within
-        ``hint_radius_px`` when given, else the tracker's gate)."""
+        ``hint_radius_px`` when given, else the tracker's gate). ``R_cam_base``: the base frame's axes in this
+        camera as believed at the frame's capture (the apple's features need it, the markers do not)."""
         detections = self.detector.detect(frame)
         if hint_uv is not None:
             target = self.tracker.acquire(detections, hint_uv, frame.t, hint_radius_px)
         else:
             target = self.tracker.update(detections, frame.t)
-        n = len(self.extractor.markers)
+        n = self.extractor.n_points
         if target is None:
             return PipelineResult(None, np.full((n, 3), np.nan), None, detections)
-        markers = self.extractor.extract(frame, target)
+        markers = self.extractor.extract(frame, target, R_cam_base)
         features = None if np.any(np.isnan(markers)) else markers.ravel().copy()
         return PipelineResult(features, markers, target, detections)

@@ -302,13 +302,21 @@ class ApproachSpiral:
 
     @classmethod
     def from_image(
-        cls, camera: RGBDCamera, y0: Array, goal_cam: Array, duration_s: float, radius_px: float, period_s: float
+        cls,
+        camera: RGBDCamera,
+        y0: Array,
+        goal_cam: Array,
+        duration_s: float,
+        radius_px: float,
+        period_s: float,
+        anchor: int | None = None,
     ) -> ApproachSpiral:
-        """From the first measured image ``y0`` (9,) and a goal point of the centre ``goal_cam`` (3,) [m] in the
-        optical frame, both through the controller's *estimated* camera: ``y_d(0)`` reproduces ``y0`` (its
-        three points are back-projected and kept rigid about their centroid)."""
+        """From the first measured image ``y0`` (9,) and a goal point ``goal_cam`` (3,) [m] in the optical frame,
+        both through the controller's *estimated* camera: ``y_d(0)`` reproduces ``y0`` (its three points are
+        back-projected and kept rigid). The point brought to the goal is the three points' centroid, or point
+        ``anchor`` (the apple's features: 0, its centre)."""
         x = camera.back_project(np.asarray(y0, float).reshape(3, 3))
-        c = x.mean(axis=0)
+        c = x.mean(axis=0) if anchor is None else x[anchor]
         cu, cv, cd = camera.project(c)
         gu, gv, gd = camera.project(np.asarray(goal_cam, float))
         return cls(camera, x - c, (float(cu), float(cv)), (float(gu), float(gv)), float(cd), float(gd),

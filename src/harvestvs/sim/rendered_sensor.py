@@ -16,7 +16,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from harvestvs.camera import RGBDCamera
 from harvestvs.perception import FeaturePipeline, PipelineResult, make_detector
+from harvestvs.perception.apple import AppleExtractor
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.perception.pair import HINT_RADIUS_PX, feature_rows
 from harvestvs.sim.render import SensorRenderer
@@ -30,9 +32,16 @@ class RenderedFeatureSensor(FeatureSensor):
     """:class:`FeatureSensor` whose features are perceived in rendered RGB-D frames (module docstring)."""
 
     def __init__(
-        self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator, fixed: bool = True
+        self,
+        orchard: Orchard,
+        arm: int,
+        apple: int,
+        cfg: SensorConfig,
+        rng: np.random.Generator,
+        fixed: bool = True,
+        believed: tuple[RGBDCamera, RGBDCamera] | None = None,
     ) -> None:
-        super().__init__(orchard, arm, apple, cfg, rng)
+        super().__init__(orchard, arm, apple, cfg, rng, believed)
         self.cameras = (self.eih_name, "fixed_cam") if fixed else (self.eih_name,)
         """The cameras it renders: the fixed one only for a reader of its frames (``fixed``; the eye-in-hand-only
         reference controller reads none, and a fixed frame costs ~2x an eye-in-hand one on software OpenGL)."""
@@ -43,7 +52,7 @@ class RenderedFeatureSensor(FeatureSensor):
         except Exception:
             self.close()
             raise
-        self.pipelines = {name: FeaturePipeline(make_detector(cfg.detector)) for name in self.cameras}
+        self.pipelines = self._pipelines()
         self.frames: dict[str, RGBDFrame] = {}
         """The last corrupted frame of each camera (for videos and diagnostics)."""
         self.results: dict[str, PipelineResult] = {}
@@ -52,9 +61,20 @@ class RenderedFeatureSensor(FeatureSensor):
 
     def retarget(self, apple: int, hints: tuple[Hint | None, Hint | None] | None = None) -> None:
         super().retarget(apple, hints)
-        self.pipelines = {name: FeaturePipeline(make_detector(self.cfg.detector)) for name in self.cameras}
+        self.pipelines = self._pipelines()
         self.results.clear()
         self._acquired = False
+
+    def _pipelines(self) -> dict[str, FeaturePipeline]:
+        """One pipeline per rendered camera: the markers' extractor, or the apple's with the believed intrinsics."""
+        out = {}
+        for k, name in enumerate(self.cameras):
+            ex = None
+            if self.kind == "apple":
+                assert self.believed is not None  # checked by FeatureSensor
+                ex = AppleExtractor(self.believed[k].K)
+            out[name] = FeaturePipeline(make_detector(self.cfg.detector), ex)
+        return out
 
     def measure(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         hints: list[Hint | None] = [None, None]
@@ -67,15 +87,17 @@ class RenderedFeatureSensor(FeatureSensor):
             radius = HINT_RADIUS_PX
         elif not self._acquired:
             for i, p in enumerate(self.true_projection(data)[:2]):
-                hints[i] = (float(np.mean(p[0::3])), float(np.mean(p[1::3]))) if np.all(np.isfinite(p)) else None
+                at = (p[0], p[1]) if self.kind == "apple" else (np.mean(p[0::3]), np.mean(p[1::3]))  # the centre
+                hints[i] = (float(at[0]), float(at[1])) if np.all(np.isfinite(p)) else None
             self._acquired = True
         out: list[Array | None] = [None, None]
         m = self.model
+        rots = self.apple_truth.rotations(data) if self.kind == "apple" else (None, None)
         for k, (name, cam, hint) in enumerate(zip(self.cameras, (self.eih, self.fixed), hints, strict=False)):
             frame = stereo_frame(
                 self.renderers[name].render(data), m.depth_noise, m.depth_holes, m.image_noise, self.rng
             )
-            res = self.pipelines[name].process(frame, hint, radius)
+            res = self.pipelines[name].process(frame, hint, radius, rots[k])
             self.frames[name], self.results[name] = frame, res
             out[k] = feature_rows(res, cam, self.cfg.margin_px)  # NaN rows: lost, or too near the border
         return out[0], out[1]
@@ -95,10 +117,17 @@ class RenderedFeatureSensor(FeatureSensor):
 
 
 def make_sensor(
-    orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator, fixed: bool = True
+    orchard: Orchard,
+    arm: int,
+    apple: int,
+    cfg: SensorConfig,
+    rng: np.random.Generator,
+    fixed: bool = True,
+    believed: tuple[RGBDCamera, RGBDCamera] | None = None,
 ) -> FeatureSensor:
     """The configured feature sensor: ``projected`` or ``rendered`` (``cfg.source``); ``fixed=False``: nobody reads
-    the fixed camera's frames, so a rendered sensor renders none (the projected one still projects: it is free)."""
+    the fixed camera's frames, so a rendered sensor renders none (the projected one still projects: it is free).
+    ``believed``: the controller's eye-in-hand and fixed cameras (the apple's features are expressed through them)."""
     if cfg.source == "rendered":
-        return RenderedFeatureSensor(orchard, arm, apple, cfg, rng, fixed)
-    return FeatureSensor(orchard, arm, apple, cfg, rng)
+        return RenderedFeatureSensor(orchard, arm, apple, cfg, rng, fixed, believed)
+    return FeatureSensor(orchard, arm, apple, cfg, rng, believed)

@@ -6,8 +6,9 @@ stiff position actuators; two UR5 arms on a column of the base, each with an eye
 camera beside its flange; a metal stand on the base with the fixed RGB-D camera; an overview
 camera. Apple ``i`` hangs from a mocap anchor (its twig, drivable) through a two-segment stem
 of spring-damped hinges, held to the stem tip by a weld that :mod:`harvestvs.sim.apples`
-releases when pulled harder than ``detach_force``. Each apple carries three coloured markers
-(sites ``apple{i}_feat{j}``), the paper's feature points.
+releases when pulled harder than ``detach_force``. Each apple has three marker sites ``apple{i}_feat{j}`` (the
+paper's feature points), drawn as coloured dots only when ``build_orchard(..., markers=True)``: a run whose features
+are the plain apple's (``sensor.features = "apple"``) renders plain apples.
 """
 
 from __future__ import annotations
@@ -233,7 +234,9 @@ def _fruit_wall(
     return hangs, obstacles
 
 
-def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng: np.random.Generator) -> AppleInfo:
+def _add_apple(
+    spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng: np.random.Generator, markers: bool = True
+) -> AppleInfo:
     """Anchor (mocap twig) -> 2 stem segments (2 hinges each) -> apple (free body, welded to the stem tip)."""
     shape = AppleShape.random(rng, cfg.apple_radius, cfg.apple_radius_std)
     top = shape.surface_point(0.0, 0.0)[2]
@@ -281,15 +284,16 @@ def _add_apple(spec: mujoco.MjSpec, cfg: SceneConfig, i: int, centre: Array, rng
         p = direction * (shape.radius_along(direction) + 0.4 * MARKER_RADIUS)
         site = f"{name}_feat{j}"
         apple.add_site(name=site, pos=p, size=[0.001, 0, 0], rgba=[0, 0, 0, 0], group=4)
-        apple.add_geom(name=f"{site}_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=[MARKER_RADIUS, 0, 0],
-                       rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
+        if markers:
+            apple.add_geom(name=f"{site}_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=[MARKER_RADIUS, 0, 0],
+                           rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
         feats.append(site)
         marks.append(p)
     if cfg.bin:  # its stand-in in the bin's store (sim.bin_store): the same look, static, parked below the ground
         twin = spec.worldbody.add_body(name=f"{name}_binned", pos=[0.2 * i, 0.0, PARK_Z], mocap=True)
         twin.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", rgba=[*np.clip(red, 0, 1), 1.0],
                       contype=0, conaffinity=0, mass=0.0, group=HIDDEN_GROUP)  # fmt: skip
-        for j, pos in enumerate(marks):
+        for j, pos in enumerate(marks if markers else []):
             twin.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=pos, size=[MARKER_RADIUS, 0, 0], group=HIDDEN_GROUP,
                           rgba=list(MARKER_RGBA[j]), contype=0, conaffinity=0, mass=0.0)  # fmt: skip
         _geom(twin, BINNED_BITS, type=mujoco.mjtGeom.mjGEOM_ELLIPSOID, mass=0.0, size=bulk.size, rgba=[0, 0, 0, 0],
@@ -393,8 +397,9 @@ def _aim_arm(T_world_armbase: Array, cam_T_e_c: Array, target: Array, distance: 
     return q
 
 
-def build_orchard(config: SceneConfig | None = None) -> Orchard:
-    """Build and compile the orchard for ``config`` (deterministic for ``config.seed``)."""
+def build_orchard(config: SceneConfig | None = None, markers: bool = True) -> Orchard:
+    """Build and compile the orchard for ``config`` (deterministic for ``config.seed``); ``markers``: draw the three
+    feature markers on every apple (the sites exist either way)."""
     cfg = config or SceneConfig()
     rng = np.random.default_rng(cfg.layout_seed)
     spec = mujoco.MjSpec()
@@ -423,7 +428,7 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
 
     hangs, obstacles = _fruit_wall(spec, cfg, rng)
     target = np.asarray(cfg.target_apple_pos, dtype=float)
-    apples = [_add_apple(spec, cfg, 0, target, rng)]
+    apples = [_add_apple(spec, cfg, 0, target, rng, markers)]
     order = rng.permutation(len(hangs))
     placed = [target]
     for k in order:
@@ -439,7 +444,7 @@ def build_orchard(config: SceneConfig | None = None) -> Orchard:
         if any(_segment_distance(centre, a, b) < clear + r for a, b, r in obstacles):
             continue
         placed.append(centre)
-        apples.append(_add_apple(spec, cfg, len(apples), centre, rng))
+        apples.append(_add_apple(spec, cfg, len(apples), centre, rng, markers))
 
     base, mounts = _mobile_base(spec, cfg)
     # the optical axis along the flange z, pitched about the camera's x toward the tool axis by eih_pitch_deg

@@ -32,6 +32,7 @@ from numba import njit
 from harvestvs.camera import CameraSpec, RGBDCamera, features_valid
 from harvestvs.estimation.frames import Frame
 from harvestvs.perception.registry import DETECTORS, DetectorName
+from harvestvs.sim.apple_truth import AppleTruth
 from harvestvs.sim.config import eih_cam
 from harvestvs.sim.scene import R_MJ_CV, Orchard
 from harvestvs.transforms import Array
@@ -93,6 +94,7 @@ RENDERED_DEPTH_COEFF = 1.0
 from the visible cap of a 3.5 mm sphere varies with the view by ~0.1-0.7 mm)."""
 
 FeatureSource = Literal["projected", "rendered"]
+FeatureKind = Literal["markers", "apple"]
 Hint = tuple[float, float]
 """An image point (u, v) [px]."""
 
@@ -127,11 +129,17 @@ class SensorConfig:
     """The apple detector of the ``rendered`` source: ``classical`` (colour + depth) or ``yolo`` (the ONNX model)."""
     margin_px: float = bounded(2.0, ge=0, le=200)
     """A feature closer than this to the image border [px] counts as lost."""
+    features: FeatureKind | None = None
+    """What the three feature points are: ``markers`` (three painted dots, the paper's set-up) or ``apple`` (the
+    plain apple's centre and two points on it, :mod:`harvestvs.perception.apple`); None: ``apple`` for the
+    rendered source, ``markers`` for the projected one."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise FieldError("SensorConfig", "preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         check_fields(self)
+        if self.features not in (None, "markers", "apple"):
+            raise FieldError("SensorConfig", "features", f"must be markers or apple, got {self.features!r}")
         if self.source not in ("projected", "rendered"):
             raise FieldError("SensorConfig", "source", f"must be projected or rendered, got {self.source!r}")
         if self.detector not in DETECTORS:
@@ -149,6 +157,13 @@ class SensorConfig:
             )
         if self.jitter_s is not None and self.jitter_s >= 0.25 / self.rate_hz:
             raise FieldError("SensorConfig", "jitter_s", f"must be below a quarter frame period, got {self.jitter_s}")
+
+    @property
+    def feature_kind(self) -> FeatureKind:
+        """The features in use: ``features``, else ``apple`` when images are rendered and ``markers`` otherwise."""
+        if self.features is not None:
+            return self.features
+        return "apple" if self.source == "rendered" else "markers"
 
     @property
     def camera(self) -> CameraSpec:
@@ -195,8 +210,9 @@ def _part(y: Array | None) -> Array | None:
     return out.ravel()
 
 
-TRUTH_WIDTH = 9 + 2 * 12
-"""Length of :meth:`FeatureSensor.truth`: three marker positions, two camera poses (xmat, xpos)."""
+TRUTH_WIDTH = 2 * 9 + 2 * 12
+"""Length of :meth:`FeatureSensor.truth`: each camera's three feature points in the world (the markers: the same
+three sites twice), then the two camera poses (xmat, xpos)."""
 
 
 def _marker_sites(orchard: Orchard, apple: int) -> np.ndarray:
@@ -249,10 +265,26 @@ def _project_markers(pts, xmat, xpos, R_mj_cv, K, depth_scale, min_depth, width,
 
 
 class FeatureSensor:
-    """Samples the target apple's three markers in the eye-in-hand camera of ``arm`` and in the fixed camera."""
+    """Samples the target apple's three feature points in the eye-in-hand camera of ``arm`` and in the fixed camera.
 
-    def __init__(self, orchard: Orchard, arm: int, apple: int, cfg: SensorConfig, rng: np.random.Generator) -> None:
+    ``believed``: the eye-in-hand and fixed cameras as the controller believes them (its calibration); the apple's
+    features (``cfg.feature_kind == "apple"``) are expressed through their rotations, the markers need none."""
+
+    def __init__(
+        self,
+        orchard: Orchard,
+        arm: int,
+        apple: int,
+        cfg: SensorConfig,
+        rng: np.random.Generator,
+        believed: tuple[RGBDCamera, RGBDCamera] | None = None,
+    ) -> None:
         self.orchard = orchard
+        self.kind = cfg.feature_kind
+        if self.kind == "apple" and believed is None:
+            raise ValueError("the apple's features need the believed cameras (the sensor's `believed` argument)")
+        self.believed = believed
+        self.arm = arm
         self.cfg = cfg
         self.model = cfg.model
         self.rng = rng
@@ -260,6 +292,8 @@ class FeatureSensor:
         self.eih = _mm(orchard.camera(self.eih_name).model)
         self.fixed = _mm(orchard.camera("fixed_cam").model)
         self.site_ids = _marker_sites(orchard, apple)
+        self.apple = apple
+        self._apple: AppleTruth | None = None
         self._cams: list[tuple[int, Array, RGBDCamera]] | None = None
         self._cam_ids = np.zeros(2, dtype=np.int64)
         self.period = 1.0 / cfg.rate_hz
@@ -274,6 +308,9 @@ class FeatureSensor:
         schedule goes on. ``hints`` (the rendered source): where the planner expects the new target in the
         eye-in-hand and fixed images [px] (None: the projection of its markers)."""
         self.site_ids = _marker_sites(self.orchard, apple)
+        self.apple = apple
+        if self._apple is not None:
+            self._apple.retarget(apple)
         self._queue.clear()
         self._losing = False
         self._hints = hints
@@ -289,24 +326,42 @@ class FeatureSensor:
             self._cam_ids = np.array([c[0] for c in self._cams])
         return self._cams
 
+    @property
+    def apple_truth(self) -> AppleTruth:
+        """The apple's true geometry as features (``features = "apple"`` only)."""
+        if self._apple is None:
+            if self.believed is None:
+                raise ValueError("the apple's features need the believed cameras")
+            cams = self._cameras()
+            self._apple = AppleTruth(
+                self.orchard, self.arm, self.apple, self.believed, (self.eih, self.fixed), (cams[0][0], cams[1][0])
+            )
+        return self._apple
+
     def truth(self, data: mujoco.MjData) -> Array:
-        """What the noise-free projection is made of, now (33,): the markers' world positions [m] (9,), then per
-        camera (eye-in-hand, fixed) its ``xmat`` (9,) and ``xpos`` (3,) [m]. A cheap copy to log at the control
-        rate; :meth:`true_projection_of` projects it later."""
+        """What the noise-free projection is made of, now (:data:`TRUTH_WIDTH`,): each camera's three points in the
+        world [m] (9, eye-in-hand then fixed), then per camera its ``xmat`` (9,) and ``xpos`` (3,) [m]. A cheap copy
+        to log at the control rate; :meth:`true_projection_of` projects it later."""
         self._cameras()
-        out = np.empty(TRUTH_WIDTH)
+        g = np.empty(9 + 24)
         _gather_truth(
-            data.site_xpos, self.site_ids, data.cam_xmat, data.cam_xpos, self._cam_ids, out
+            data.site_xpos, self.site_ids, data.cam_xmat, data.cam_xpos, self._cam_ids, g
         )  # fmt: skip
+        out = np.empty(TRUTH_WIDTH)
+        if self.kind == "apple":
+            out[:18] = self.apple_truth.points(data).ravel()
+        else:
+            out[:9] = out[9:18] = g[:9]
+        out[18:] = g[9:]
         return out
 
     def _project_truth(self, truth: Array) -> list[tuple[Array | None, bool]]:
         """Per camera (eye-in-hand, fixed): the true (9,) projection of :meth:`truth` (None behind the camera) and
         whether every feature lies inside the image (``margin_px`` from the border)."""
-        pts = np.ascontiguousarray(truth[:9].reshape(3, 3))
         out: list[tuple[Array | None, bool]] = []
         for i, (_, K, cam) in enumerate(self._cameras()):
-            pose = truth[9 + 12 * i : 21 + 12 * i]
+            pts = np.ascontiguousarray(truth[9 * i : 9 * i + 9].reshape(3, 3))
+            pose = truth[18 + 12 * i : 30 + 12 * i]
             y = np.empty(3 * len(pts))
             front, inside = _project_markers(
                 pts, pose[:9], pose[9:], R_MJ_CV, K, cam.depth_scale, cam.min_depth,
@@ -371,8 +426,34 @@ class FeatureSensor:
     def measure(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         """What both cameras measure now: noisy ``(y, y_f)`` (9,) each, NaN rows where a camera lost one of the
         target's markers but saw others, None where it saw none (the projected source: all or None)."""
+        if self.kind == "apple":
+            return self._apple_measure(data)
         y, yf = self.true_features(data)
         return (None if y is None else self._noisy(y)), (None if yf is None else self._noisy(yf))
+
+    def _apple_measure(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
+        """The apple's features: noise on what a detector measures (the centre's ``u, v`` and ``rho`` [px], its
+        depth [mm]), then the three points of :func:`~harvestvs.perception.apple.apple_points`."""
+        a, m = self.apple_truth, self.model
+        rots = a.rotations(data)
+        out: list[Array | None] = [None, None]
+        for k, (view, cam) in enumerate(zip(a.centre_views(data), (self.eih, self.fixed), strict=True)):
+            if view is None:
+                continue
+            c, rho = view
+            c = c.copy()
+            c[2] *= cam.depth_scale
+            if m.pixel_noise > 0:
+                c[:2] += self.rng.normal(0, m.pixel_noise, 2)
+                rho += float(self.rng.normal(0, m.pixel_noise))
+            if m.depth_noise > 0:
+                c[2] += float(self.rng.normal(0, 1)) * m.depth_noise * (c[2] / MM_PER_M) ** 2
+            if m.depth_holes > 0 and self.rng.random() < m.depth_holes:
+                continue
+            rows = a.rows(c, rho, k, rots[k])
+            if np.all(rows[:, 2] > 0) and np.all(cam.in_image(rows, self.cfg.margin_px)):
+                out[k] = rows.ravel()
+        return out[0], out[1]
 
     def capture(self, data: mujoco.MjData) -> tuple[Array | None, Array | None]:
         """What both cameras measure now: noisy ``(y, y_f)``, None where a camera lost a feature."""

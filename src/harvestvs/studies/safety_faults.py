@@ -26,13 +26,18 @@ KEEP = {
 }
 
 
-def run_fault(fault: str, seed: int = 0, at: float = 2.0, duration: float = 5.0) -> dict[str, Any]:
-    """One drive of the twin with ``fault`` injected at ``at`` [s] (``none``: none); its worst values and times."""
+def run_fault(
+    fault: str, seed: int = 0, at: float = 2.0, duration: float = 5.0, features: str = "markers"
+) -> dict[str, Any]:
+    """One drive of the twin with ``fault`` injected at ``at`` [s] (``none``: none); its worst values and times.
+    ``features``: the table is of the markers (the drive's default is the apple's features, whose smaller wrist
+    torques a 10x fault only clips to the limit: docs/safety.md)."""
     from harvestvs.sim.sensors import SensorConfig
     from harvestvs.trials.closed_loop import RunConfig
     from harvestvs.trials.drive import DriveConfig, build_drive
 
-    cfg = RunConfig(seed=seed, duration=duration, steady_from=1.0, sensor=SensorConfig(preset="realsense_d435"))
+    sensor = SensorConfig(preset="realsense_d435", features=features)  # type: ignore[arg-type]
+    cfg = RunConfig(seed=seed, duration=duration, steady_from=1.0, sensor=sensor)
     d = build_drive(cfg, DriveConfig(), "sim", "sim")
     try:
         note = inject(d.loop, f"{fault}@{at}") if fault != "none" else ""
@@ -91,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     text = page.read_text() if page.exists() else ""
     marker = "<!-- fault table -->"
     block = (
-        f"{marker}\nSeed {args.seed}, faults at {args.at:g} s, the RealSense preset, defaults of `[drive.safety]` "
+        f"{marker}\nSeed {args.seed}, faults at {args.at:g} s, the RealSense preset, the markers' features, defaults of `[drive.safety]` "
         f"(speed limit {cfg.speed_limit} rad/s, stop at {cfg.speed_stop:g}x; stale after {cfg.stale_s:g} s; hold "
         f"{cfg.hold_s:g} s, ramp {cfg.ramp_s:g} s). target_outside is timed from the enable. Regenerate with "
         f"`python -m harvestvs.studies.safety_faults`.\n\n{table(rows)}{marker}"

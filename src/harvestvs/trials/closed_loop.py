@@ -208,7 +208,7 @@ def first_look(sensor: FeatureSensor, data: mujoco.MjData, looks: int = START_LO
 def build(cfg: RunConfig, laws: Mapping[str, type] | None = None) -> Rig:
     """Build the orchard, the controller from perturbed estimates, the sensor, the estimator and the desired image.
     ``laws``: a user's adaptive-law classes for the controller (``{"kinematic": MyLaw}``, ``examples/custom_law.py``)."""
-    orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
+    orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed), markers=cfg.sensor.feature_kind == "markers")
     m = orchard.model
     data = orchard.make_data()
     rng = np.random.default_rng(cfg.seed)
@@ -218,7 +218,9 @@ def build(cfg: RunConfig, laws: Mapping[str, type] | None = None) -> Rig:
     cal = believed_calibration(cfg.controller, eih_true, fixed_true, cfg.uncertainty, rng)
     est, gains = initial_estimates(cfg.controller, cal, cfg.uncertainty, cfg.gains, rng)
     ctrl, estimator = build_servo(kind, cal, est, cfg.sensor.camera, gains, cfg.estimator, laws)
-    sensor = make_sensor(orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000))
+    sensor = make_sensor(
+        orchard, arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(cfg.seed + 10_000), believed=(cal.eih, cal.fixed)
+    )
     y0 = first_look(sensor, data)
     if y0 is None:
         sensor.close()

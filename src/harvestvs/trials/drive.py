@@ -139,7 +139,7 @@ def build_drive(
             raise ValueError("sensor.pixel_noise does not apply to a drive (its features come from images)")
         cfg = replace(cfg, sensor=replace(cfg.sensor, source="rendered"))
     closers: list[Callable[[], None]] = []
-    orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
+    orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed), markers=cfg.sensor.feature_kind == "markers")
     data = orchard.make_data()
     target_arm = cfg.scene.target_arm
     eih_true, fixed_true = true_cameras(orchard, data, target_arm)
@@ -186,7 +186,9 @@ def build_drive(
             arm = SimArm(orchard, data, target_arm, make_motion(orchard, TARGET_APPLE, cfg.motion), mode)
             if abs(arm.dt - cfg.gains.dt) > 1e-12:
                 raise ValueError(f"the twin steps {arm.dt:g} s, the controller gains.dt = {cfg.gains.dt:g} s")
-            sensor = FeatureSensor(orchard, target_arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(0))
+            sensor = FeatureSensor(
+                orchard, target_arm, TARGET_APPLE, cfg.sensor, np.random.default_rng(0), (cal.eih, cal.fixed)
+            )
 
             def truth() -> Array:
                 y, _, _ = sensor.true_projection(data)
@@ -202,7 +204,7 @@ def build_drive(
         det = cfg.sensor.detector
         perception = PairPerception(
             (make_detector(det, cal.eih.intrinsics), make_detector(det, cal.fixed.intrinsics)),
-            (cal.eih, cal.fixed), cfg.sensor.margin_px,
+            (cal.eih, cal.fixed), cfg.sensor.margin_px, cfg.sensor.feature_kind,
         )  # fmt: skip
 
         def desired(y0: Array) -> Any:

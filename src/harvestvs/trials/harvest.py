@@ -262,7 +262,9 @@ class HarvestEpisode:
 
     def __init__(self, cfg: HarvestConfig) -> None:
         self.cfg = cfg
-        self.orchard = build_orchard(replace(cfg.scene, seed=cfg.scene_seed))
+        self.orchard = build_orchard(
+            replace(cfg.scene, seed=cfg.scene_seed), markers=cfg.sensor.feature_kind == "markers"
+        )
         o, m = self.orchard, self.orchard.model
         self.data = o.make_data()
         rng = np.random.default_rng(cfg.seed)
@@ -290,10 +292,12 @@ class HarvestEpisode:
             outward = float(np.sign((T_k[:3, :3].T @ (T_k[:3, 3] - T_o[:3, 3]))[0]))
             agent = PickAgent(
                 k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops,
-                look_and_move=cfg.controller == "look_and_move",
+                look_and_move=cfg.controller == "look_and_move", features=cfg.sensor.feature_kind,
             )  # fmt: skip
             rng_k = np.random.default_rng(cfg.seed + 10_000 + k)
-            sensor = make_sensor(o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller in ("hybrid", "oracle"))
+            sensor = make_sensor(
+                o, k, 0, cfg.sensor, rng_k, fixed=cfg.controller in ("hybrid", "oracle"), believed=(cal.eih, cal.fixed)
+            )
             qadr = np.array([m.joint(j).qposadr[0] for j in names.joints])
             vadr = np.array([m.joint(j).dofadr[0] for j in names.joints])
             act = np.array([m.actuator(a).id for a in names.actuators])

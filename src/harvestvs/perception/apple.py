@@ -1,0 +1,184 @@
+"""Markerless features: three points from a plain apple's image, the same physical points in both cameras.
+
+The image of a plain (near-spherical, untextured) apple fixes only its centre: ``(u_c, v_c, d_c)`` and its apparent
+radius ``rho = f r / Z`` [px]. The three feature points are therefore
+
+    p_1 = c,     p_2 = c + r a_2,     p_3 = c + r a_3          (a_2 = base z, up; a_3 = base x, along the row)
+
+the apple's centre and two points on its surface along directions fixed in the arm's base frame, which every
+camera expresses through the rotation it believes (``R_cam_base``: the fixed camera's believed ``R_fb^T``, the
+eye-in-hand camera's believed ``R_ce`` times ``R_eb(q)`` from the arm's kinematics). In lifted coordinates
+(``y_bar = mu K x``, spec section 1) with ``mu r = d rho / f``:
+
+    y_bar_j = y_bar_c + (d_c rho / f) K a_j,    a_j = R_cam_base a_j^base                    (one camera, j = 2, 3)
+
+Only the ratio ``K / f`` of the nominal intrinsics enters, and only through ``a_j``'s depth component: the focal
+length and the depth scale cancel. What holds and what is approximated is in ``docs/features.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvestvs.perception._kernels import components, red_mask
+from harvestvs.perception.detection import Detection
+from harvestvs.perception.frames import RGBDFrame
+from harvestvs.transforms import Array
+
+APPLE_AXES = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+"""The directions of points 2 and 3 from the apple's centre, in the arm's base frame (up; along the row)."""
+
+
+def apple_points(centre: Array, rho_px: float, R_cam_base: Array, K: Array) -> Array:
+    """The three feature rows ``(u [px], v [px], d)`` (3, 3) of an apple seen at ``centre`` ``(u_c, v_c, d_c)`` with
+    apparent radius ``rho_px`` [px] (module docstring); ``d`` in the unit of ``d_c``. ``R_cam_base`` (3, 3): the
+    base frame's axes in the camera's optical frame as the camera believes them; ``K`` (3, 3) its nominal
+    intrinsic matrix."""
+    u, v, d = (float(x) for x in centre)
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    base = np.array([u * d, v * d, d])
+    out = np.empty((3, 3))
+    out[0] = u, v, d
+    for j, a in enumerate(APPLE_AXES, start=1):
+        lifted = base + (d * rho_px / f) * (K @ (R_cam_base @ a))
+        out[j] = lifted[0] / lifted[2], lifted[1] / lifted[2], lifted[2]
+    return out
+
+
+def denoted_points(x_centre: Array, radius_m: float, R_cam_base: Array, K_true: Array, K_nominal: Array) -> Array:
+    """The camera-frame points (3, 3) [m] whose true projection :func:`apple_points` reports when it is given the
+    true centre and ``rho = f r / Z`` (``f`` the true camera's mean focal length):
+    ``x_j = x_c + r (f / f_hat) K^-1 K_hat a_j`` (equal to ``x_c + r a_j`` for a correctly believed camera)."""
+    f = 0.5 * (K_true[0, 0] + K_true[1, 1])
+    f_hat = 0.5 * (K_nominal[0, 0] + K_nominal[1, 1])
+    M = (f / f_hat) * np.linalg.solve(K_true, K_nominal) @ R_cam_base
+    out = np.empty((3, 3))
+    out[0] = x_centre
+    for j, a in enumerate(APPLE_AXES, start=1):
+        out[j] = x_centre + radius_m * (M @ a)
+    return out
+
+
+@dataclass(frozen=True)
+class AppleMeasurement:
+    """One apple in one frame: centre ``(u, v)`` [px], centre depth ``d`` [m], apparent radius ``rho`` [px]
+    (``f r / Z``), and how much of its disk was seen (``visible`` in [0, 1])."""
+
+    u: float
+    v: float
+    d: float
+    rho: float
+    visible: float
+
+    @property
+    def centre(self) -> Array:
+        return np.array([self.u, self.v, self.d])
+
+
+class AppleExtractor:
+    """The target apple's centre and apparent radius from its detection and the frame's pixels; :meth:`extract`
+    gives the three feature rows of :func:`apple_points` ``(u, v, d [m])`` (NaN rows when the apple is lost).
+
+    Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones at the target's depth
+    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple). An apple's silhouette is as wide as
+    its diameter from the side and from above, and from the side only ~0.8 as tall (it is squashed 0.85-0.95 and its
+    stem and calyx dimples flatten it). So its apparent radius is half the larger of its width and height,
+    corrected for perspective (``rho = rho_sil / sqrt(1 + (rho_sil / f)^2)``, the silhouette of a sphere being
+    ``f r / sqrt(Z^2 - r^2)``); the width is cut (a leaf, a neighbour, the image border) when it is less than the
+    height, the height when it is less than ``height_ratio`` of the width. Along a cut axis the centre is ``rho``
+    in from the edge farther from the visible pixels' centroid (a cut disk's centroid lies nearer the cut). The centre's
+    depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the median
+    offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels, or
+    less than ``min_visible`` of the disk: lost.
+    """
+
+    n_points = 3
+
+    def __init__(
+        self,
+        K: Array,
+        margin_px: float = 4.0,
+        depth_gate_m: float = 0.06,
+        red_ratio: float = 1.8,
+        red_min: int = 40,
+        min_px: int = 20,
+        min_visible: float = 0.35,
+        height_ratio: float = 0.7,
+    ) -> None:
+        self.K = np.asarray(K, dtype=float)
+        self.f = 0.5 * (self.K[0, 0] + self.K[1, 1])
+        self.margin_px, self.depth_gate_m = margin_px, depth_gate_m
+        self.red_ratio, self.red_min = red_ratio, red_min
+        self.min_px, self.min_visible = min_px, min_visible
+        self.height_ratio = height_ratio
+        self.last: AppleMeasurement | None = None
+        """The last measurement (diagnostics and tests)."""
+
+    def measure(self, frame: RGBDFrame, target: Detection) -> AppleMeasurement | None:
+        """The apple's centre, depth and apparent radius (class docstring), or None when it is lost."""
+        w, h = frame.size
+        m = self.margin_px
+        x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)
+        x1, y1 = min(int(np.ceil(target.box[2] + m)), w), min(int(np.ceil(target.box[3] + m)), h)
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return None
+        rgb = np.ascontiguousarray(frame.rgb[y0:y1, x0:x1])
+        dep = frame.depth[y0:y1, x0:x1]
+        red = red_mask(rgb, self.red_ratio, self.red_min).astype(bool)
+        z_ref = target.depth if np.isfinite(target.depth) else _median(dep[red & (dep > 0)])
+        if not np.isfinite(z_ref):
+            return None
+        near = (dep > 0) & (np.abs(dep - (z_ref - 0.5 * self.depth_gate_m)) <= self.depth_gate_m)
+        mask = red & near
+        labels, stats = components(mask.astype(np.uint8))
+        if len(stats) == 0:
+            return None
+        keep = np.flatnonzero(stats[:, 0] >= 0.1 * stats[:, 0].max()) + 1
+        mask = np.isin(labels, keep)
+        n = int(mask.sum())
+        if n < self.min_px:
+            return None
+        rows, cols = np.nonzero(mask)
+        ext_u = float(cols.max() - cols.min() + 1)
+        ext_v = float(rows.max() - rows.min() + 1)
+        rho_sil = 0.5 * max(ext_u, ext_v)
+        rho = rho_sil / np.sqrt(1.0 + (rho_sil / self.f) ** 2)
+        visible = n / (np.pi * 0.85 * rho_sil**2)
+        if visible < self.min_visible:
+            return None
+        cu, cv = float(cols.mean()) + 0.5, float(rows.mean()) + 0.5
+        u = _axis_centre(float(cols.min()), float(cols.max()) + 1.0, cu, rho_sil, ext_u >= ext_v) + x0
+        v = _axis_centre(
+            float(rows.min()), float(rows.max()) + 1.0, cv, rho_sil, ext_v >= self.height_ratio * ext_u
+        ) + y0  # fmt: skip
+        vv, uu = np.mgrid[y0:y1, x0:x1] + 0.5
+        core = mask & ((uu - u) ** 2 + (vv - v) ** 2 <= (0.5 * rho_sil) ** 2)
+        z_front = _median(dep[core]) if core.sum() >= 4 else _median(dep[mask])
+        if not np.isfinite(z_front):
+            return None
+        offset = np.sqrt(7.0 / 8.0) if core.sum() >= 4 else 1.0 / np.sqrt(2.0)
+        z = z_front + offset * rho * z_front / self.f
+        self.last = AppleMeasurement(u, v, float(z), float(rho), float(min(visible, 1.0)))
+        return self.last
+
+    def extract(self, frame: RGBDFrame, target: Detection, R_cam_base: Array | None = None) -> Array:
+        """(3, 3) feature rows ``(u, v, d [m])`` of :func:`apple_points`; NaN when lost or without ``R_cam_base``."""
+        self.last = None
+        meas = self.measure(frame, target)
+        if meas is None or R_cam_base is None:
+            return np.full((3, 3), np.nan)
+        return apple_points(meas.centre, meas.rho, R_cam_base, self.K)
+
+
+def _axis_centre(lo: float, hi: float, centroid: float, rho: float, full: bool) -> float:
+    """The disk's centre along one axis [px]: the middle of ``[lo, hi]`` when it is ``full`` (not cut), else
+    ``rho`` in from the edge farther from the visible pixels' ``centroid``."""
+    if full:
+        return 0.5 * (lo + hi)
+    return lo + rho if centroid - lo > hi - centroid else hi - rho
+
+
+def _median(z: np.ndarray) -> float:
+    return float(np.median(z)) if z.size else float("nan")
