@@ -82,15 +82,16 @@ class AppleExtractor:
     gives the three feature rows of :func:`apple_points` ``(u, v, d [m])`` (NaN rows when the apple is lost).
 
     Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones at the target's depth
-    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple). An apple's silhouette is as wide as
-    its diameter from the side and from above, and from the side only ~0.8 as tall (it is squashed 0.85-0.95 and its
-    stem and calyx dimples flatten it). So its apparent radius is half the larger of its width and height,
-    corrected for perspective (``rho = rho_sil / sqrt(1 + (rho_sil / f)^2)``, the silhouette of a sphere being
-    ``f r / sqrt(Z^2 - r^2)``); the width is cut (a leaf, a neighbour, the image border) when it is less than the
-    height, the height when it is less than ``height_ratio`` of the width. Along a cut axis the centre is ``rho``
-    in from the edge farther from the visible pixels' centroid (a cut disk's centroid lies nearer the cut). The centre's
-    depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the median
-    offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels, or
+    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple). Each edge of their extent is either
+    the apple's rim or a cut (a leaf, a neighbour, the image border), told apart by depth: at the rim a sphere's
+    surface has curved back to about its centre's depth, at a cut it is still near its front. The apparent radius
+    is half the width when both side edges are rim, else half the height over ``height_ratio`` when both the top
+    and the bottom are, else half the larger extent (a lower bound), corrected for
+    perspective (``rho = rho_sil / sqrt(1 + (rho_sil / f)^2)``, the silhouette of a sphere being
+    ``f r / sqrt(Z^2 - r^2)``). Along each axis the centre is the middle of two rim edges, or ``rho`` in from the
+    one rim edge (vertically ``height_ratio rho``: seen from the side an apple is ~0.87 as tall as wide). The
+    centre's depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the
+    median offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels, or
     less than ``min_visible`` of the disk: lost.
     """
 
@@ -99,20 +100,21 @@ class AppleExtractor:
     def __init__(
         self,
         K: Array,
-        margin_px: float = 4.0,
+        margin_px: float = 3.0,
         depth_gate_m: float = 0.06,
         red_ratio: float = 1.8,
         red_min: int = 40,
         min_px: int = 20,
         min_visible: float = 0.35,
-        height_ratio: float = 0.7,
+        height_ratio: float = 0.87,
+        rim_fraction: float = 0.25,
     ) -> None:
         self.K = np.asarray(K, dtype=float)
         self.f = 0.5 * (self.K[0, 0] + self.K[1, 1])
         self.margin_px, self.depth_gate_m = margin_px, depth_gate_m
         self.red_ratio, self.red_min = red_ratio, red_min
         self.min_px, self.min_visible = min_px, min_visible
-        self.height_ratio = height_ratio
+        self.height_ratio, self.rim_fraction = height_ratio, rim_fraction
         self.last: AppleMeasurement | None = None
         """The last measurement (diagnostics and tests)."""
 
@@ -131,35 +133,38 @@ class AppleExtractor:
         if not np.isfinite(z_ref):
             return None
         near = (dep > 0) & (np.abs(dep - (z_ref - 0.5 * self.depth_gate_m)) <= self.depth_gate_m)
-        mask = red & near
-        labels, stats = components(mask.astype(np.uint8))
+        labels, stats = components((red & near).astype(np.uint8))
         if len(stats) == 0:
             return None
-        keep = np.flatnonzero(stats[:, 0] >= 0.1 * stats[:, 0].max()) + 1
-        mask = np.isin(labels, keep)
+        mask = np.isin(labels, np.flatnonzero(stats[:, 0] >= 0.1 * stats[:, 0].max()) + 1)
         n = int(mask.sum())
         if n < self.min_px:
             return None
         rows, cols = np.nonzero(mask)
-        ext_u = float(cols.max() - cols.min() + 1)
-        ext_v = float(rows.max() - rows.min() + 1)
-        rho_sil = 0.5 * max(ext_u, ext_v)
+        lo_u, hi_u, lo_v, hi_v = float(cols.min()), float(cols.max()) + 1.0, float(rows.min()), float(rows.max()) + 1.0
+        big = 0.5 * max(hi_u - lo_u, hi_v - lo_v)
+        z_front = float(np.percentile(dep[mask], 10))
+        # the rim test's scale: the apple's radius is at least ``big`` [px], so at least big z / f [m]
+        rim = _rims(dep, rows, cols, (lo_u, hi_u, lo_v, hi_v), z_front, self.rim_fraction * big * z_front / self.f)
+        if rim[0] and rim[1]:
+            rho_sil = 0.5 * (hi_u - lo_u)
+        elif rim[2] and rim[3]:  # the width is cut, the height is whole: the apple is wider than that
+            rho_sil = max(0.5 * (hi_v - lo_v) / self.height_ratio, 0.5 * (hi_u - lo_u))
+        else:
+            rho_sil = big
         rho = rho_sil / np.sqrt(1.0 + (rho_sil / self.f) ** 2)
-        visible = n / (np.pi * 0.85 * rho_sil**2)
+        visible = n / (np.pi * self.height_ratio * rho_sil**2)
         if visible < self.min_visible:
             return None
-        cu, cv = float(cols.mean()) + 0.5, float(rows.mean()) + 0.5
-        u = _axis_centre(float(cols.min()), float(cols.max()) + 1.0, cu, rho_sil, ext_u >= ext_v) + x0
-        v = _axis_centre(
-            float(rows.min()), float(rows.max()) + 1.0, cv, rho_sil, ext_v >= self.height_ratio * ext_u
-        ) + y0  # fmt: skip
+        u = _axis_centre(lo_u, hi_u, rim[0], rim[1], rho_sil) + x0
+        v = _axis_centre(lo_v, hi_v, rim[2], rim[3], self.height_ratio * rho_sil) + y0
         vv, uu = np.mgrid[y0:y1, x0:x1] + 0.5
         core = mask & ((uu - u) ** 2 + (vv - v) ** 2 <= (0.5 * rho_sil) ** 2)
-        z_front = _median(dep[core]) if core.sum() >= 4 else _median(dep[mask])
-        if not np.isfinite(z_front):
+        z_core = _median(dep[core]) if core.sum() >= 4 else _median(dep[mask])
+        if not np.isfinite(z_core):
             return None
         offset = np.sqrt(7.0 / 8.0) if core.sum() >= 4 else 1.0 / np.sqrt(2.0)
-        z = z_front + offset * rho * z_front / self.f
+        z = z_core + offset * rho * z_core / self.f
         self.last = AppleMeasurement(u, v, float(z), float(rho), float(min(visible, 1.0)))
         return self.last
 
@@ -172,12 +177,35 @@ class AppleExtractor:
         return apple_points(meas.centre, meas.rho, R_cam_base, self.K)
 
 
-def _axis_centre(lo: float, hi: float, centroid: float, rho: float, full: bool) -> float:
-    """The disk's centre along one axis [px]: the middle of ``[lo, hi]`` when it is ``full`` (not cut), else
-    ``rho`` in from the edge farther from the visible pixels' ``centroid``."""
-    if full:
+def _rims(
+    dep: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    ext: tuple[float, float, float, float],
+    z_front: float,
+    behind_m: float,
+) -> tuple[bool, bool, bool, bool]:
+    """Whether the left, right, top and bottom edges of the apple's pixels (``rows``, ``cols``) are its rim: the
+    median depth of its pixels within a band of that edge lies ``behind_m`` [m] or more behind its front
+    (``z_front``). A leaf's edge or the image border cuts the apple where its surface is still near the front; a
+    band without depth counts as rim (nothing says otherwise)."""
+    lo_u, hi_u, lo_v, hi_v = ext
+    band = max(2.0, 0.1 * max(hi_u - lo_u, hi_v - lo_v))
+    z = dep[rows, cols]
+    out = []
+    for sel in (cols < lo_u + band, cols >= hi_u - band, rows < lo_v + band, rows >= hi_v - band):
+        zs = z[sel]
+        zs = zs[zs > 0]
+        out.append(bool(zs.size < 3 or float(np.median(zs)) - z_front >= behind_m))
+    return out[0], out[1], out[2], out[3]
+
+
+def _axis_centre(lo: float, hi: float, lo_rim: bool, hi_rim: bool, half: float) -> float:
+    """The apple's centre along one axis [px]: the middle of two rim edges, ``half`` in from the one rim edge, or
+    the middle when neither is (a guess a detector's box would make too)."""
+    if lo_rim == hi_rim:
         return 0.5 * (lo + hi)
-    return lo + rho if centroid - lo > hi - centroid else hi - rho
+    return lo + half if lo_rim else hi - half
 
 
 def _median(z: np.ndarray) -> float:
