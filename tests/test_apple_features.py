@@ -105,9 +105,9 @@ def test_the_hybrid_model_holds_for_the_apples_features_with_the_arm_and_the_app
 
 def test_a_wrong_belief_bends_the_model_by_a_bounded_fraction(setup):
     """With the rotations believed ~8 deg off, the eye-in-hand points turn with ``R(q) E R(q)^T`` and the two
-    cameras mean points up to ~1 cm apart: the model is then approximate (measured 2-6 %, docs/features.md)."""
+    cameras mean points up to ~1 cm apart: the model is then approximate (measured 1.1 %, docs/features.md)."""
     m = _fd_mismatch(setup, ROT_ERR)
-    assert 1e-4 < m < 0.1
+    assert 1e-4 < m < 0.05
 
 
 # -- the extractor on synthetic frames ------------------------------------------------------------------
