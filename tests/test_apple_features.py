@@ -261,3 +261,29 @@ def test_rendered_apple_features_match_the_true_geometry_as_it_swings_and_turns(
     for c in range(2):
         e = np.asarray(errs[c])
         assert np.median(e) < 1.5 and np.percentile(e, 95) < 3.0, (c, np.median(e), np.percentile(e, 95))
+
+
+def _two_apples(gap_px: float, z2: float = 0.4):
+    """The target at (300, 240) and a neighbour to its right, ``gap_px`` between their silhouettes."""
+    a, rho = _apple_frame(300.0, 240.0, 0.4)
+    rho_sil = F * RADIUS / np.sqrt(0.4**2 - RADIUS**2)
+    b, _ = _apple_frame(300.0 + 2 * rho_sil + gap_px, 240.0, z2)
+    red_b = b.rgb[..., 0] > 1.8 * b.rgb[..., 1]
+    rgb, depth = a.rgb.copy(), a.depth.copy()
+    take = red_b & ((depth >= 3.9) | (b.depth < depth))
+    rgb[take], depth[take] = b.rgb[take], b.depth[take]
+    frame = RGBDFrame(rgb, depth, 0.0)
+    box = lambda uc: (uc - rho_sil, 240.0 - 0.87 * rho_sil, uc + rho_sil, 240.0 + 0.87 * rho_sil)  # noqa: E731
+    target = Detection(box(300.0), 1.0, (300.0, 240.0), 0.39, rho_sil)
+    other = Detection(box(300.0 + 2 * rho_sil + gap_px), 1.0, (0.0, 0.0), z2 - 0.01, rho_sil)
+    return frame, target, other, rho
+
+
+@pytest.mark.parametrize("gap_px", [0.0, -6.0])  # touching, and overlapping by 6 px (the neighbour behind)
+def test_two_apples_touching_in_the_image_are_told_apart_by_their_boxes(gap_px):
+    frame, target, other, rho = _two_apples(gap_px, z2=0.41)
+    m = AppleExtractor(K).measure(frame, target, [target, other])
+    assert m is not None and abs(m.u - 300.0) < 2.0 and abs(m.v - 240.0) < 1.0
+    assert abs(m.rho / rho - 1.0) < 0.05
+    merged = Detection((target.box[0], target.box[1], other.box[2], other.box[3]), 1.0, (0.0, 0.0), 0.39, 0.0)
+    assert AppleExtractor(K).measure(frame, merged, [merged]) is None  # one box over two apples: lost, not averaged

@@ -18,6 +18,7 @@ length and the depth scale cancel. What holds and what is approximated is in ``d
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,8 +92,9 @@ class AppleExtractor:
     ``f r / sqrt(Z^2 - r^2)``). Along each axis the centre is the middle of two rim edges, or ``rho`` in from the
     one rim edge (vertically ``height_ratio rho``: seen from the side an apple is ~0.87 as tall as wide). The
     centre's depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the
-    median offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels, or
-    less than ``min_visible`` of the disk: lost.
+    median offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels,
+    less than ``min_visible`` of the disk, or a whole outline (every edge a rim) more than ``max_aspect`` times longer
+    one way than the other (two apples the detector saw as one): lost.
     """
 
     n_points = 3
@@ -108,18 +110,21 @@ class AppleExtractor:
         min_visible: float = 0.35,
         height_ratio: float = 0.87,
         rim_fraction: float = 0.25,
+        max_aspect: float = 1.6,
     ) -> None:
         self.K = np.asarray(K, dtype=float)
         self.f = 0.5 * (self.K[0, 0] + self.K[1, 1])
         self.margin_px, self.depth_gate_m = margin_px, depth_gate_m
         self.red_ratio, self.red_min = red_ratio, red_min
         self.min_px, self.min_visible = min_px, min_visible
-        self.height_ratio, self.rim_fraction = height_ratio, rim_fraction
+        self.height_ratio, self.rim_fraction, self.max_aspect = height_ratio, rim_fraction, max_aspect
         self.last: AppleMeasurement | None = None
         """The last measurement (diagnostics and tests)."""
 
-    def measure(self, frame: RGBDFrame, target: Detection) -> AppleMeasurement | None:
-        """The apple's centre, depth and apparent radius (class docstring), or None when it is lost."""
+    def measure(self, frame: RGBDFrame, target: Detection, others: Sequence[Detection] = ()) -> AppleMeasurement | None:
+        """The apple's centre, depth and apparent radius (class docstring), or None when it is lost. ``others``: the
+        frame's other detections; a pixel nearer (in box-size units) to another detection's centre than to the
+        target's belongs to that apple (two apples touching in the image)."""
         w, h = frame.size
         m = self.margin_px
         x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)
@@ -137,6 +142,8 @@ class AppleExtractor:
         if len(stats) == 0:
             return None
         mask = np.isin(labels, np.flatnonzero(stats[:, 0] >= 0.1 * stats[:, 0].max()) + 1)
+        if others:
+            mask &= ~_nearer_to_others(target, others, x0, y0, mask.shape)
         n = int(mask.sum())
         if n < self.min_px:
             return None
@@ -144,8 +151,13 @@ class AppleExtractor:
         lo_u, hi_u, lo_v, hi_v = float(cols.min()), float(cols.max()) + 1.0, float(rows.min()), float(rows.max()) + 1.0
         big = 0.5 * max(hi_u - lo_u, hi_v - lo_v)
         z_front = float(np.percentile(dep[mask], 10))
-        # the rim test's scale: the apple's radius is at least ``big`` [px], so at least big z / f [m]
-        rim = _rims(dep, rows, cols, (lo_u, hi_u, lo_v, hi_v), z_front, self.rim_fraction * big * z_front / self.f)
+        # the rim test's scale [px]: the apple's radius as its width and height say, the smaller (a cut shortens one;
+        # two apples seen as one lengthen one)
+        scale = 0.5 * min(hi_u - lo_u, (hi_v - lo_v) / self.height_ratio)
+        rim = _rims(dep, rows, cols, (lo_u, hi_u, lo_v, hi_v), z_front, self.rim_fraction * scale * z_front / self.f)
+        long_, short = max(hi_u - lo_u, hi_v - lo_v), min(hi_u - lo_u, hi_v - lo_v)
+        if all(rim) and long_ > self.max_aspect * short:
+            return None  # a whole outline that is not one apple's: two apples the detector saw as one
         if rim[0] and rim[1]:
             rho_sil = 0.5 * (hi_u - lo_u)
         elif rim[2] and rim[3]:  # the width is cut, the height is whole: the apple is wider than that
@@ -168,10 +180,16 @@ class AppleExtractor:
         self.last = AppleMeasurement(u, v, float(z), float(rho), float(min(visible, 1.0)))
         return self.last
 
-    def extract(self, frame: RGBDFrame, target: Detection, R_cam_base: Array | None = None) -> Array:
+    def extract(
+        self,
+        frame: RGBDFrame,
+        target: Detection,
+        R_cam_base: Array | None = None,
+        others: Sequence[Detection] = (),
+    ) -> Array:
         """(3, 3) feature rows ``(u, v, d [m])`` of :func:`apple_points`; NaN when lost or without ``R_cam_base``."""
         self.last = None
-        meas = self.measure(frame, target)
+        meas = self.measure(frame, target, others)
         if meas is None or R_cam_base is None:
             return np.full((3, 3), np.nan)
         return apple_points(meas.centre, meas.rho, R_cam_base, self.K)
@@ -186,18 +204,37 @@ def _rims(
     behind_m: float,
 ) -> tuple[bool, bool, bool, bool]:
     """Whether the left, right, top and bottom edges of the apple's pixels (``rows``, ``cols``) are its rim: the
-    median depth of its pixels within a band of that edge lies ``behind_m`` [m] or more behind its front
+    median depth of its pixels within a band of that edge (a tenth of the extent across it) lies ``behind_m`` [m] or more behind its front
     (``z_front``). A leaf's edge or the image border cuts the apple where its surface is still near the front; a
     band without depth counts as rim (nothing says otherwise)."""
     lo_u, hi_u, lo_v, hi_v = ext
-    band = max(2.0, 0.1 * max(hi_u - lo_u, hi_v - lo_v))
+    bu, bv = max(2.0, 0.1 * (hi_u - lo_u)), max(2.0, 0.1 * (hi_v - lo_v))
     z = dep[rows, cols]
     out = []
-    for sel in (cols < lo_u + band, cols >= hi_u - band, rows < lo_v + band, rows >= hi_v - band):
+    for sel in (cols < lo_u + bu, cols >= hi_u - bu, rows < lo_v + bv, rows >= hi_v - bv):
         zs = z[sel]
         zs = zs[zs > 0]
         out.append(bool(zs.size < 3 or float(np.median(zs)) - z_front >= behind_m))
     return out[0], out[1], out[2], out[3]
+
+
+def _nearer_to_others(
+    target: Detection, others: Sequence[Detection], x0: int, y0: int, shape: tuple[int, ...]
+) -> np.ndarray:
+    """The crop's pixels (``shape``, origin ``(x0, y0)``) nearer to another detection's box centre than to the
+    target's, distances in units of each box's half size."""
+    vv, uu = np.mgrid[y0 : y0 + shape[0], x0 : x0 + shape[1]] + 0.5
+
+    def dist(d: Detection) -> np.ndarray:
+        cx, cy = 0.5 * (d.box[0] + d.box[2]), 0.5 * (d.box[1] + d.box[3])
+        return np.hypot(uu - cx, vv - cy) / max(0.5 * d.size, 1.0)
+
+    mine = dist(target)
+    out = np.zeros(shape, dtype=bool)
+    for d in others:
+        if d is not target and d.box != target.box:
+            out |= dist(d) < mine
+    return out
 
 
 def _axis_centre(lo: float, hi: float, lo_rim: bool, hi_rim: bool, half: float) -> float:
