@@ -32,6 +32,8 @@ class Truth:
     centre: Array
     occlusion: float
     ignore: bool = False
+    radius: float = float("nan")
+    """The apple's equatorial radius [m] (NaN where not known)."""
 
     @property
     def distance(self) -> float:

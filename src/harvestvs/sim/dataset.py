@@ -55,8 +55,11 @@ def _two_band(rng: np.random.Generator, bands: tuple[tuple[float, float], ...]) 
     return float(rng.uniform(lo, hi))
 
 
-def samples(split: Split, n_scenes: int, seed: int = 0, depth_noise: float = 4.18) -> Iterator[Sample]:
-    """``3 * n_scenes`` labelled views of ``split`` (see the module docstring); deterministic in ``seed``."""
+def samples(
+    split: Split, n_scenes: int, seed: int = 0, depth_noise: float = 4.18, markers: bool = True
+) -> Iterator[Sample]:
+    """``3 * n_scenes`` labelled views of ``split`` (see the module docstring); deterministic in ``seed``.
+    ``markers``: paint the feature markers on the apples (False: plain apples)."""
     if split not in ("train", "test"):
         raise ValueError(f"split must be train or test, got {split!r}")
     rng = np.random.default_rng([seed, 0 if split == "train" else 1])
@@ -72,7 +75,7 @@ def samples(split: Split, n_scenes: int, seed: int = 0, depth_noise: float = 4.1
         )
         for _ in range(10):  # some distances put the arm's IK out of reach: draw another
             try:
-                orchard = build_orchard(replace(base, approach_distance=float(rng.uniform(0.3, 0.6))))
+                orchard = build_orchard(replace(base, approach_distance=float(rng.uniform(0.3, 0.6))), markers)
                 break
             except ValueError:
                 continue
@@ -118,5 +121,6 @@ def _scene_views(orchard: Orchard, split: Split, rng: np.random.Generator, depth
                 r_px = 0.5 * (intr.fu + intr.fv) * a.shape.radius / centre[2]
                 full = np.pi * r_px**2 * a.shape.height_ratio
                 cut = box[0] <= 0 or box[1] <= 0 or box[2] >= intr.width or box[3] >= intr.height
-                truths.append(Truth(box, centre, float(np.clip(1 - n / full, 0, 1)), ignore=n < MIN_VISIBLE_PX or cut))
+                occ = float(np.clip(1 - n / full, 0, 1))
+                truths.append(Truth(box, centre, occ, ignore=n < MIN_VISIBLE_PX or cut, radius=a.shape.radius))
             yield Sample(frame, truths, intr, orchard.config.layout_seed)
