@@ -6,8 +6,8 @@ harvestvs plot       RUN_DIR | REPRODUCE_DIR
 harvestvs reproduce  [CONFIG] --out DIR [--seeds N] [--duration S] [--workers W]
 harvestvs sweep      CONFIG --out DIR (--grid key=v1,v2 ... | --random N --param key=lo:hi ...) [--backend local|ray]
 harvestvs view       [CONFIG]
-harvestvs dataset    --split train|test --scenes N --seed S --out DIR
-harvestvs eval-detector --detector classical|yolo --scenes N --seed S --out DIR
+harvestvs dataset    --split train|test|orchard --scenes N --seed S --out DIR
+harvestvs eval-detector --detector classical|yolo --split test|orchard --scenes N --seed S --out DIR
 harvestvs train-detector --data DIR --out DIR [--epochs N --imgsz S]   (needs the train extra)
 harvestvs config     [CONFIG] [--set key=value ...] [--harvest] [--dump] [--grep TEXT]
 harvestvs report     [MANIFEST] [--run] [--only NAME]
@@ -543,7 +543,9 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     with tqdm(total=3 * args.scenes, desc=f"eval {args.detector}", unit="image", disable=args.quiet) as bar:
-        res = evaluate_detector(args.detector, out, args.scenes, args.seed, lambda k: bar.update(k - bar.n))
+        res = evaluate_detector(
+            args.detector, out, args.scenes, args.seed, lambda k: bar.update(k - bar.n), split=args.split
+        )
     keys = ("map50", "map50_95", "precision", "recall", "iou_mean", "centre_error_mm_median", "fps", "n_truths")
     print(json.dumps({k: res[k] for k in keys}, indent=1))
     print(f"wrote {out}/ (metrics.json, pr_curve.png, examples.png)")
@@ -651,7 +653,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=cmd_sweep)
 
     ds = sub.add_parser("dataset", help="render a labelled apple dataset (YOLO layout) from randomized scenes")
-    ds.add_argument("--split", choices=["train", "test"], default="train", help="test: the held-out scenes")
+    ds.add_argument(
+        "--split",
+        choices=["train", "test", "orchard"],
+        default="train",
+        help="test: the held-out scenes; orchard: the same with a real row's look (bicolour, wet, blur, backlight)",
+    )
     ds.add_argument(
         "--scenes",
         type=_number(int, 1, 10_000),
@@ -666,6 +673,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval-detector", help="detector metrics on held-out rendered scenes (metrics.json)")
     ev.add_argument("--detector", choices=["classical", "yolo"], default="classical")
     ev.add_argument("--scenes", type=_number(int, 1, 10_000), default=40, help="held-out scenes (3 images each)")
+    ev.add_argument(
+        "--split",
+        choices=["test", "orchard"],
+        default="test",
+        help="orchard: the held-out scenes with a real row's look",
+    )
     ev.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed of the held-out set")
     ev.add_argument("--out", default="runs/detector")
     ev.add_argument("--quiet", action="store_true")

@@ -10,6 +10,10 @@ false positive).
 
 Held out by construction: ``split="test"`` scenes use seeds from ``TEST_SEED_BASE`` on (training uses
 seeds below it), light and exposure from bands training never draws, and denser branches.
+
+``split="orchard"``: the same held-out scenes made to look more like a real row (:func:`orchard_look`, on the
+image with the segmentation): bicolour and partly green skins, specular highlights of wet fruit, a blurred
+background (depth of field), backlight and shade. The twin's apples are otherwise all one red.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from harvestvs.sim.scene import FIXED_CAM, Orchard, build_orchard, camera_pose_w
 from harvestvs.sim.stereo import stereo_frame
 from harvestvs.transforms import inv_T
 
-Split = Literal["train", "test"]
+Split = Literal["train", "test", "orchard"]
 TEST_SEED_BASE = 1_000_000
 MIN_VISIBLE_PX = 30
 VIEWS = (eih_cam(1), eih_cam(0), FIXED_CAM)
@@ -60,17 +64,19 @@ def samples(
 ) -> Iterator[Sample]:
     """``3 * n_scenes`` labelled views of ``split`` (see the module docstring); deterministic in ``seed``.
     ``markers``: paint the feature markers on the apples (False: plain apples)."""
-    if split not in ("train", "test"):
-        raise ValueError(f"split must be train or test, got {split!r}")
+    if split not in ("train", "test", "orchard"):
+        raise ValueError(f"split must be train, test or orchard, got {split!r}")
     rng = np.random.default_rng([seed, 0 if split == "train" else 1])
+    look = np.random.default_rng([seed, 2]) if split == "orchard" else None
+    scenes: Split = "test" if split == "orchard" else split  # the orchard split: the held-out scenes, another look
     for k in range(n_scenes):
-        scene_seed = (TEST_SEED_BASE if split == "test" else 0) + seed * 10_000 + k
+        scene_seed = (TEST_SEED_BASE if scenes == "test" else 0) + seed * 10_000 + k
         if split == "train" and scene_seed >= TEST_SEED_BASE:
             raise ValueError(f"training seed {seed} reaches the held-out seeds")
         base = SceneConfig(
             seed=scene_seed,
             apples_per_tree=int(rng.integers(3, 9)),
-            branches_per_tree=int(rng.integers(*_BRANCHES[split])),
+            branches_per_tree=int(rng.integers(*_BRANCHES[scenes])),
             apple_radius=float(rng.uniform(0.032, 0.045)),
         )
         for _ in range(10):  # some distances put the arm's IK out of reach: draw another
@@ -81,10 +87,12 @@ def samples(
                 continue
         else:
             raise RuntimeError(f"scene seed {scene_seed}: no approach distance in 0.3-0.6 m the arms can reach")
-        yield from _scene_views(orchard, split, rng, depth_noise)
+        yield from _scene_views(orchard, scenes, rng, depth_noise, look)
 
 
-def _scene_views(orchard: Orchard, split: Split, rng: np.random.Generator, depth_noise: float) -> Iterator[Sample]:
+def _scene_views(
+    orchard: Orchard, split: Split, rng: np.random.Generator, depth_noise: float, look: np.random.Generator | None
+) -> Iterator[Sample]:
     m = orchard.model
     data = orchard.make_data()
     light = _two_band(rng, _LIGHT[split])
@@ -99,6 +107,13 @@ def _scene_views(orchard: Orchard, split: Split, rng: np.random.Generator, depth
             clean = renderer.render(data, view, depth=True, segmentation=True)
             exposure = _two_band(rng, _EXPOSURE[split])
             rgb = np.clip(clean.rgb.astype(np.float32) * exposure, 0, 255).astype(np.uint8)
+            assert clean.seg is not None
+            if look is not None:
+                masks = [
+                    (clean.seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(clean.seg[..., 0], list(g))
+                    for g in apple_geoms.values()
+                ]
+                rgb = orchard_look(rgb, clean.depth, masks, look)
             frame = stereo_frame(
                 RGBDFrame(rgb, clean.depth, clean.seg, 0.0, view), depth_noise, 0.01, float(rng.uniform(1, 4)), rng
             )
@@ -124,3 +139,66 @@ def _scene_views(orchard: Orchard, split: Split, rng: np.random.Generator, depth
                 occ = float(np.clip(1 - n / full, 0, 1))
                 truths.append(Truth(box, centre, occ, ignore=n < MIN_VISIBLE_PX or cut, radius=a.shape.radius))
             yield Sample(frame, truths, intr, orchard.config.layout_seed)
+
+
+LOOK = {"bicolour": 0.45, "green": 0.2, "wet": 0.4, "blur": 0.6, "backlight": 0.3, "shade": 0.4}
+"""Probabilities of each part of :func:`orchard_look`: per apple (bicolour or green skin, a specular highlight), per
+view (a blurred background, backlight, patches of shade)."""
+
+
+def orchard_look(rgb: np.ndarray, depth: np.ndarray, apples: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """The rendered view ``rgb`` (H, W, 3) made to look like a real row, given each apple's pixel mask ``apples``:
+
+    - **skin** (per apple): bicolour, a red blush fading into yellow-green across the apple along a random direction
+      (``LOOK["bicolour"]``), or a mostly green skin (``"green"``), else the render's red;
+    - **wet** (per apple): a specular highlight, a white Gaussian spot 0.1-0.2 of the apple's radius in its upper half;
+    - **blur** (per view): the background farther than 0.5 m behind the nearest apple (or without depth) blurred by a
+      7-15 px box, as a lens focused on the fruit;
+    - **backlight** (per view): the background brightened 1.3-1.7x and the foreground darkened to 0.5-0.7x;
+    - **shade** (per view): 1-3 dark soft ellipses (0.4-0.7x) across the image.
+    """
+    from scipy.ndimage import uniform_filter
+
+    out = rgb.astype(np.float32)
+    h, w = depth.shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    fg = np.zeros((h, w), bool)
+    for mask in apples:
+        if not mask.any():
+            continue
+        fg |= mask
+        ys, xs = np.nonzero(mask)
+        cy, cx = float(ys.mean()), float(xs.mean())
+        r = max(0.5 * max(np.ptp(xs) + 1, np.ptp(ys) + 1), 2.0)
+        lum = out[mask].max(axis=1, keepdims=True) / 255.0  # the render's shading
+        kind = rng.random()
+        if kind < LOOK["bicolour"]:
+            th = rng.uniform(0, 2 * np.pi)
+            s = ((xs - cx) * np.cos(th) + (ys - cy) * np.sin(th)) / r  # -1..1 across the apple
+            blush = np.clip(0.5 + 0.5 * s + rng.uniform(-0.3, 0.3), 0, 1)[:, None]
+            red, yellow = np.array([210.0, 35.0, 30.0]), np.array([190.0, 185.0, 60.0])
+            out[mask] = lum * (blush * red + (1 - blush) * yellow)
+        elif kind < LOOK["bicolour"] + LOOK["green"]:
+            green = np.array([rng.uniform(110, 160), rng.uniform(170, 200), rng.uniform(40, 70)])
+            out[mask] = lum * green
+        if rng.random() < LOOK["wet"]:
+            sx, sy = cx + rng.uniform(-0.4, 0.4) * r, cy - rng.uniform(0.2, 0.6) * r
+            sig = rng.uniform(0.1, 0.2) * r
+            spot = np.exp(-((xs - sx) ** 2 + (ys - sy) ** 2) / (2 * sig**2))[:, None]
+            out[mask] = out[mask] * (1 - spot) + 255.0 * spot
+    z_near = float(np.percentile(depth[fg & (depth > 0)], 5)) if np.any(fg & (depth > 0)) else 1.0
+    far = ~fg & ((depth <= 0) | (depth > z_near + 0.5))
+    if rng.random() < LOOK["blur"]:
+        k = int(rng.integers(7, 16))
+        blurred = np.stack([uniform_filter(out[..., c], size=k, mode="nearest") for c in range(3)], axis=-1)
+        out[far] = blurred[far]
+    if rng.random() < LOOK["backlight"]:
+        out[far] *= rng.uniform(1.3, 1.7)
+        out[~far] *= rng.uniform(0.5, 0.7)
+    if rng.random() < LOOK["shade"]:
+        for _ in range(int(rng.integers(1, 4))):
+            cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+            ax, ay = rng.uniform(0.1, 0.4) * w, rng.uniform(0.1, 0.4) * h
+            e = np.exp(-(((uu - cx) / ax) ** 2 + ((vv - cy) / ay) ** 2))
+            out *= (1 - (1 - rng.uniform(0.4, 0.7)) * e)[..., None]
+    return np.clip(out, 0, 255).astype(np.uint8)

@@ -80,14 +80,22 @@ def _metrics_dict(m: Any) -> dict[str, Any]:
 
 
 def evaluate_detector(
-    detector: str, out: Path, n_scenes: int, seed: int = 0, progress: Callable[[int], None] | None = None
+    detector: str,
+    out: Path,
+    n_scenes: int,
+    seed: int = 0,
+    progress: Callable[[int], None] | None = None,
+    split: Split = "test",
 ) -> dict[str, Any]:
-    """Evaluate ``detector`` on ``3 * n_scenes`` held-out views; writes ``out/metrics.json`` and figures."""
+    """Evaluate ``detector`` on ``3 * n_scenes`` held-out views of ``split`` (``test``, or ``orchard``: the same
+    scenes with a real row's look); writes ``out/metrics.json`` and figures."""
+    if split not in ("test", "orchard"):
+        raise ValueError(f"evaluate on a held-out split (test or orchard), not {split!r}")
     images: list[ImageResult] = []
     examples: list[tuple[Sample, list[Any]]] = []
     seconds = 0.0
     detectors: dict[Intrinsics, Detector] = {}
-    for k, s in enumerate(samples("test", n_scenes, seed)):
+    for k, s in enumerate(samples(split, n_scenes, seed)):
         det = detectors.get(s.intrinsics) or detectors.setdefault(s.intrinsics, make_detector(detector, s.intrinsics))
         t0 = time.perf_counter()
         found = det.detect(s.frame)
@@ -101,8 +109,13 @@ def evaluate_detector(
     w, h = examples[0][0].frame.size if examples else (0, 0)
     result = {
         "detector": detector,
-        "data": "synthetic: rendered held-out scenes (seeds, light, exposure and branch density never used in training)",
-        "split": "test",
+        "data": "synthetic: rendered held-out scenes (seeds, light, exposure and branch density never used in training)"
+        + (
+            "; bicolour and green skins, wet highlights, blurred background, backlight and shade (sim.dataset.orchard_look)"
+            if split == "orchard"
+            else ""
+        ),
+        "split": split,
         "seed": seed,
         **_metrics_dict(overall),
         "fps": len(images) / seconds if seconds > 0 else float("nan"),
