@@ -685,7 +685,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_eval_detector)
 
     tr = sub.add_parser("train-detector", help="train the YOLO apple detector from scratch (the train extra)")
-    tr.add_argument("--data", default="data/apples", help="a `harvestvs dataset` folder")
+    tr.add_argument(
+        "--data",
+        default="data/apples",
+        help="a `harvestvs dataset` folder, or a lab's photos in the YOLO layout (images/train, labels/train; "
+        "images/val, labels/val optional; one line per apple: 0 cx cy w h, normalized)",
+    )
     tr.add_argument("--out", default="runs/train-detector")
     tr.add_argument("--epochs", type=_number(int, 1, 10_000), default=60)
     tr.add_argument("--imgsz", type=_number(int, 32, 1280), default=320, help="network input size [px]")
