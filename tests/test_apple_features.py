@@ -287,3 +287,97 @@ def test_two_apples_touching_in_the_image_are_told_apart_by_their_boxes(gap_px):
     assert abs(m.rho / rho - 1.0) < 0.05
     merged = Detection((target.box[0], target.box[1], other.box[2], other.box[3]), 1.0, (0.0, 0.0), 0.39, 0.0)
     assert AppleExtractor(K).measure(frame, merged, [merged]) is None  # one box over two apples: lost, not averaged
+
+
+def _eih_error(orchard, data, detector="classical"):
+    """The eye-in-hand features' worst point error [px] on a rendered frame (None: lost), and the apple's rho."""
+    sensor = _rendered_sensor(orchard, data, detector=detector)
+    try:
+        y, _ = sensor.measure(data)
+        true, _, _ = sensor.true_projection(data)
+        rho = sensor.apple_truth.centre_views(data)[0][1]
+    finally:
+        sensor.close()
+    if y is None or not np.all(np.isfinite(y)):
+        return None, rho
+    d = (y - true).reshape(3, 3)
+    return float(np.max(np.hypot(d[:, 0], d[:, 1]))), rho
+
+
+def _in_front(orchard, data, lateral: float, up: float, ahead: float = 0.08):
+    """A world point ``ahead`` [m] in front of the target apple toward the eye-in-hand camera, shifted ``lateral`` and
+    ``up`` [m] in the camera's image plane."""
+    import mujoco
+
+    from harvestvs.sim.scene import camera_pose_world
+
+    mujoco.mj_forward(orchard.model, data)
+    T = camera_pose_world(orchard, data, "right_eih_cam")
+    c = data.xpos[orchard.model.body(orchard.apples[0].body).id].copy()
+    toward = T[:3, 3] - c
+    toward /= np.linalg.norm(toward)
+    return c + ahead * toward + lateral * T[:3, 0] - up * T[:3, 1], T
+
+
+@pytest.mark.parametrize("cover, tol_rho", [(0.5, 0.12), (0.0, 0.2)], ids=["a third hidden", "half hidden"])
+def test_a_leaf_across_the_target_in_a_rendered_frame_moves_the_features_little_or_loses_them(
+    plain_scene, cover, tol_rho
+):
+    """A leaf of the twin moved in front of the target (toward the eye-in-hand camera): the features stay within
+    ``tol_rho`` of the apple's radius, or the apple is lost; never a large error."""
+    import mujoco
+
+    orchard, data = plain_scene
+    m = orchard.model
+    leaf = next(g for g in range(m.ngeom) if m.geom_matid[g] == m.material("leaf").id and m.geom_bodyid[g] == 0)
+    saved = m.geom_pos[leaf].copy(), m.geom_quat[leaf].copy(), m.geom_size[leaf].copy()
+    try:
+        r = orchard.apples[0].shape.radius
+        p, T = _in_front(orchard, data, lateral=(cover + 0.6) * r, up=0.0)
+        m.geom_pos[leaf] = p
+        m.geom_size[leaf] = (0.6 * r, 0.004, 1.6 * r)  # a leaf standing across the apple's side
+        R = T[:3, :3] @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, R.ravel())
+        m.geom_quat[leaf] = q
+        mujoco.mj_forward(m, data)
+        err, rho = _eih_error(orchard, data)
+        assert err is None or err < tol_rho * rho + 1.5, (err, rho)
+        assert err is not None or cover < 0.3  # a third hidden is still measured
+    finally:
+        m.geom_pos[leaf], m.geom_quat[leaf], m.geom_size[leaf] = saved
+        mujoco.mj_forward(m, data)
+
+
+@pytest.mark.parametrize("detector", ["classical", "yolo"])
+def test_a_neighbour_touching_the_target_in_a_rendered_frame_is_told_apart_or_lost(plain_scene, detector):
+    """Another apple swung in beside the target, touching it in the eye-in-hand image and partly in front: the
+    features stay within a fifth of the apple's radius, or the apple is lost (the classical detector merges the two
+    into one box; the apple's size jumps, so the frame is rejected), never averaged."""
+
+    from harvestvs.sim.holding import hold_arms
+
+    orchard, data = plain_scene
+    m = orchard.model
+    other = orchard.apples[1]
+    mocap = m.body(other.anchor).mocapid[0]
+    saved = data.mocap_pos[mocap].copy()
+    try:
+        sensor = _rendered_sensor(orchard, data, detector=detector)
+        true = sensor.true_projection(data)[0]
+        y, _ = sensor.measure(data)  # the target alone: measured
+        assert y is not None and np.max(np.abs(y - true)[[0, 1, 3, 4, 6, 7]]) < 3.0
+        r0, r1 = orchard.apples[0].shape.radius, other.shape.radius
+        p, _ = _in_front(orchard, data, lateral=r0 + r1 + 0.002, up=0.0, ahead=0.0)
+        anchor_off = data.xpos[m.body(other.anchor).id] - data.xpos[m.body(other.body).id]
+        data.mocap_pos[mocap] = p + anchor_off  # the neighbour swings in: beside the target and partly before it
+        hold_arms(orchard, data, duration=0.3)
+        y, _ = sensor.measure(data)
+        true = sensor.true_projection(data)[0]
+        sensor.close()
+        rho = sensor.apple_truth.centre_views(data)[0][1]
+        err = None if y is None else float(np.max(np.hypot(*(y - true).reshape(3, 3)[:, :2].T)))
+        assert err is None or err < 0.2 * rho, (err, rho)  # partly hidden by it: a fifth of its radius at most
+    finally:
+        data.mocap_pos[mocap] = saved
+        hold_arms(orchard, data, duration=0.3)

@@ -94,7 +94,10 @@ class AppleExtractor:
     centre's depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the
     median offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels,
     less than ``min_visible`` of the disk, or a whole outline (every edge a rim) more than ``max_aspect`` times longer
-    one way than the other (two apples the detector saw as one): lost.
+    one way than the other (two apples the detector saw as one): lost. The apple's metric size ``rho d`` does not
+    change as the camera moves: a frame whose size is more than ``size_jump`` off the median of the last ten
+    accepted ones (a neighbour swung into the target's detection, a leaf cut it where the depth did not tell) is
+    lost too. One extractor follows one apple (the pipelines are rebuilt on a retarget).
     """
 
     n_points = 3
@@ -111,6 +114,7 @@ class AppleExtractor:
         height_ratio: float = 0.87,
         rim_fraction: float = 0.25,
         max_aspect: float = 1.6,
+        size_jump: float = 0.2,
     ) -> None:
         self.K = np.asarray(K, dtype=float)
         self.f = 0.5 * (self.K[0, 0] + self.K[1, 1])
@@ -118,6 +122,11 @@ class AppleExtractor:
         self.red_ratio, self.red_min = red_ratio, red_min
         self.min_px, self.min_visible = min_px, min_visible
         self.height_ratio, self.rim_fraction, self.max_aspect = height_ratio, rim_fraction, max_aspect
+        self.size_jump = size_jump
+        self.sizes: list[float] = []
+        """The apple's metric size ``rho d`` [px m] of the last accepted frames (it does not change with distance)."""
+        self.rejected = 0
+        """Frames rejected because the size jumped (another apple merged into the target, or one cut it)."""
         self.last: AppleMeasurement | None = None
         """The last measurement (diagnostics and tests)."""
 
@@ -177,6 +186,11 @@ class AppleExtractor:
             return None
         offset = np.sqrt(7.0 / 8.0) if core.sum() >= 4 else 1.0 / np.sqrt(2.0)
         z = z_core + offset * rho * z_core / self.f
+        size = float(rho * z)
+        if self.sizes and abs(size / float(np.median(self.sizes)) - 1.0) > self.size_jump:
+            self.rejected += 1
+            return None
+        self.sizes = [*self.sizes[-9:], size]
         self.last = AppleMeasurement(u, v, float(z), float(rho), float(min(visible, 1.0)))
         return self.last
 
