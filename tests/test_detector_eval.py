@@ -60,3 +60,40 @@ def test_eval_detector_rejects_an_unknown_detector(tmp_path, capsys):
         cli.main(["eval-detector", "--detector", "sift", "--out", str(tmp_path)])
     assert exit_.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_the_orchard_look_changes_the_skins_and_the_background_not_the_labels(monkeypatch):
+    from harvestvs.sim import dataset
+
+    rng = np.random.default_rng(0)
+    h, w = 60, 80
+    rgb = np.full((h, w, 3), (140, 180, 230), np.uint8)
+    vv, uu = np.mgrid[0:h, 0:w]
+    apple = (uu - 40) ** 2 + (vv - 30) ** 2 <= 15**2
+    rgb[apple] = (200, 40, 30)
+    depth = np.where(apple, 0.5, 3.0).astype(np.float32)
+    for key in dataset.LOOK:
+        monkeypatch.setitem(dataset.LOOK, key, 0.0)
+    monkeypatch.setitem(dataset.LOOK, "bicolour", 1.0)
+    monkeypatch.setitem(dataset.LOOK, "wet", 1.0)
+    out = dataset.orchard_look(rgb, depth, [apple], rng)
+    assert np.array_equal(out[~apple], rgb[~apple])  # no blur, backlight or shade asked: the background is as rendered
+    g_over_r = out[apple][:, 1].astype(float) / np.maximum(out[apple][:, 0], 1)
+    assert g_over_r.min() < 0.45 and g_over_r.max() > 0.8  # a red blush fading into yellow-green
+    assert (out[apple].min(axis=1) > 230).any()  # a wet highlight
+    for key in ("bicolour", "wet"):
+        monkeypatch.setitem(dataset.LOOK, key, 0.0)
+    monkeypatch.setitem(dataset.LOOK, "blur", 1.0)
+    rgb[~apple & ((uu // 4 + vv // 4) % 2 == 0)] = (60, 120, 40)  # a sharp background: leaves and sky
+    blurred = dataset.orchard_look(rgb, depth, [apple], np.random.default_rng(0))
+    assert np.array_equal(blurred[apple], rgb[apple])  # the fruit stays sharp
+    edges = lambda im: np.abs(np.diff(im[..., 1].astype(float), axis=1))[~apple[:, 1:] & ~apple[:, :-1]].mean()  # noqa: E731
+    assert edges(blurred) < 0.5 * edges(rgb)  # the background lost its sharp edges
+
+
+def test_the_orchard_split_is_the_held_out_scenes_with_another_look():
+    test = next(iter(samples("test", 1, 0)))
+    orchard = next(iter(samples("orchard", 1, 0)))
+    assert test.scene_seed == orchard.scene_seed >= TEST_SEED_BASE
+    assert [t.box for t in test.truths] == [t.box for t in orchard.truths]  # the same apples, the same labels
+    assert not np.array_equal(test.frame.rgb, orchard.frame.rgb)

@@ -530,7 +530,9 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     with tqdm(total=3 * args.scenes, desc=f"dataset {args.split}", unit="image", disable=args.quiet) as bar:
-        n = export_dataset(out, args.split, args.scenes, args.seed, lambda k: bar.update(k - bar.n))
+        n = export_dataset(
+            out, args.split, args.scenes, args.seed, lambda k: bar.update(k - bar.n), orchard_look=args.orchard_look
+        )
     print(f"wrote {n} {args.split} images to {out}/ (images/, labels/, depth/, truth/, dataset.yaml)")
     return 0
 
@@ -666,6 +668,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="scenes (3 images each; seed S uses scene seeds S*10000+k)",
     )
     ds.add_argument("--seed", type=_number(int, 0, 99), default=0, help="data seed")
+    ds.add_argument(
+        "--orchard-look",
+        action="store_true",
+        help="training images look like a real row too (bicolour and green skins, wet highlights, blur, backlight)",
+    )
     ds.add_argument("--out", default="data/apples")
     ds.add_argument("--quiet", action="store_true")
     ds.set_defaults(func=cmd_dataset)

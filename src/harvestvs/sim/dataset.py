@@ -60,14 +60,20 @@ def _two_band(rng: np.random.Generator, bands: tuple[tuple[float, float], ...]) 
 
 
 def samples(
-    split: Split, n_scenes: int, seed: int = 0, depth_noise: float = 4.18, markers: bool = True
+    split: Split,
+    n_scenes: int,
+    seed: int = 0,
+    depth_noise: float = 4.18,
+    markers: bool = True,
+    orchard_look_train: bool = False,
 ) -> Iterator[Sample]:
     """``3 * n_scenes`` labelled views of ``split`` (see the module docstring); deterministic in ``seed``.
-    ``markers``: paint the feature markers on the apples (False: plain apples)."""
+    ``markers``: paint the feature markers on the apples (False: plain apples). ``orchard_look_train``: training
+    views get :func:`orchard_look` too (a detector for a real row; the shipped model was trained without it)."""
     if split not in ("train", "test", "orchard"):
         raise ValueError(f"split must be train, test or orchard, got {split!r}")
     rng = np.random.default_rng([seed, 0 if split == "train" else 1])
-    look = np.random.default_rng([seed, 2]) if split == "orchard" else None
+    look = np.random.default_rng([seed, 2]) if split == "orchard" or (split == "train" and orchard_look_train) else None
     scenes: Split = "test" if split == "orchard" else split  # the orchard split: the held-out scenes, another look
     for k in range(n_scenes):
         scene_seed = (TEST_SEED_BASE if scenes == "test" else 0) + seed * 10_000 + k

@@ -34,11 +34,17 @@ def _json(path: Path, obj: Any) -> None:
 
 
 def export_dataset(
-    out: Path, split: Split, n_scenes: int, seed: int = 0, progress: Callable[[int], None] | None = None
+    out: Path,
+    split: Split,
+    n_scenes: int,
+    seed: int = 0,
+    progress: Callable[[int], None] | None = None,
+    orchard_look: bool = False,
 ) -> int:
-    """Write ``3 * n_scenes`` labelled views of ``split`` under ``out`` (module docstring); returns the count."""
+    """Write ``3 * n_scenes`` labelled views of ``split`` under ``out`` (module docstring); returns the count.
+    ``orchard_look``: training views look like a real row too (``sim.dataset.orchard_look``)."""
     n = 0
-    for k, s in enumerate(samples(split, n_scenes, seed)):
+    for k, s in enumerate(samples(split, n_scenes, seed, orchard_look_train=orchard_look)):
         name = f"{s.scene_seed:07d}_{s.frame.camera}"
         part = "val" if split == "train" and (k // 3) % 10 == 9 else split
         w, h = s.frame.size
