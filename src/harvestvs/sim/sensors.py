@@ -1,4 +1,5 @@
-"""Feature sensor: the three marker sites projected through the true camera models, as a camera sees them.
+"""Feature sensor: the target's three feature points projected through the true camera models, as a camera sees
+them (the marker sites, or the plain apple's own points: ``features``, :mod:`harvestvs.sim.apple_truth`).
 
 Frames are captured at ``rate_hz`` (capture times jittered by ``jitter_s``), delivered
 ``latency_frames`` frames later with their capture timestamp, lost with probability ``dropout``
