@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvestvs.perception.apple import APPLE_AXES, AppleExtractor, apple_points, denoted_points
+from harvestvs.perception.apple import APPLE_AXES, AppleExtractor, apple_points, belief_distortion, denoted_points
 from harvestvs.perception.detection import Detection
 from harvestvs.perception.frames import RGBDFrame
 from harvestvs.robot.kinematics import flange_pose
@@ -73,7 +73,7 @@ def test_the_denoted_points_project_to_the_features_under_any_belief(setup):
     K_hat[:2, 2] += (30.0, -20.0)
     for k, (x, y, rho) in enumerate(_centre_views(setup, q, setup.centre)):
         cam = (setup.eih, setup.fixed)[k]
-        pts = denoted_points(x, RADIUS, rots[k], cam.K, K_hat)
+        pts = denoted_points(x, RADIUS, rots[k], belief_distortion(cam.K, K_hat))
         np.testing.assert_allclose(cam.project(pts), apple_points(y, rho, rots[k], K_hat), rtol=1e-11)
         # the focal lengths and the depth scale cancel: only the rotation and, off the image plane, K's shape move
         # the points, here by at most a few mm on a 40 mm offset

@@ -48,13 +48,19 @@ def apple_points(centre: Array, rho_px: float, R_cam_base: Array, K: Array) -> A
     return out
 
 
-def denoted_points(x_centre: Array, radius_m: float, R_cam_base: Array, K_true: Array, K_nominal: Array) -> Array:
-    """The camera-frame points (3, 3) [m] whose true projection :func:`apple_points` reports when it is given the
-    true centre and ``rho = f r / Z`` (``f`` the true camera's mean focal length):
-    ``x_j = x_c + r (f / f_hat) K^-1 K_hat a_j`` (equal to ``x_c + r a_j`` for a correctly believed camera)."""
+def belief_distortion(K_true: Array, K_nominal: Array) -> Array:
+    """``(f / f_hat) K^-1 K_hat`` (3, 3): how a camera believed to have ``K_nominal`` bends the offsets
+    :func:`apple_points` draws (the identity for a right belief; only its depth column matters when ``f`` cancels)."""
     f = 0.5 * (K_true[0, 0] + K_true[1, 1])
     f_hat = 0.5 * (K_nominal[0, 0] + K_nominal[1, 1])
-    M = (f / f_hat) * np.linalg.solve(K_true, K_nominal) @ R_cam_base
+    return (f / f_hat) * np.linalg.solve(K_true, K_nominal)
+
+
+def denoted_points(x_centre: Array, radius_m: float, R_cam_base: Array, distortion: Array) -> Array:
+    """The camera-frame points (3, 3) [m] whose true projection :func:`apple_points` reports when it is given the
+    true centre and ``rho = f r / Z`` (``f`` the true camera's mean focal length):
+    ``x_j = x_c + r D a_j^cam`` with ``D`` the :func:`belief_distortion` (``x_c + r a_j`` for a right belief)."""
+    M = distortion @ R_cam_base
     out = np.empty((3, 3))
     out[0] = x_centre
     for j, a in enumerate(APPLE_AXES, start=1):
@@ -158,13 +164,12 @@ class AppleExtractor:
             return None
         rows, cols = np.nonzero(mask)
         lo_u, hi_u, lo_v, hi_v = float(cols.min()), float(cols.max()) + 1.0, float(rows.min()), float(rows.max()) + 1.0
-        big = 0.5 * max(hi_u - lo_u, hi_v - lo_v)
+        long_, short = max(hi_u - lo_u, hi_v - lo_v), min(hi_u - lo_u, hi_v - lo_v)
         z_front = float(np.percentile(dep[mask], 10))
         # the rim test's scale [px]: the apple's radius as its width and height say, the smaller (a cut shortens one;
         # two apples seen as one lengthen one)
         scale = 0.5 * min(hi_u - lo_u, (hi_v - lo_v) / self.height_ratio)
         rim = _rims(dep, rows, cols, (lo_u, hi_u, lo_v, hi_v), z_front, self.rim_fraction * scale * z_front / self.f)
-        long_, short = max(hi_u - lo_u, hi_v - lo_v), min(hi_u - lo_u, hi_v - lo_v)
         if all(rim) and long_ > self.max_aspect * short:
             return None  # a whole outline that is not one apple's: two apples the detector saw as one
         if rim[0] and rim[1]:
@@ -172,7 +177,7 @@ class AppleExtractor:
         elif rim[2] and rim[3]:  # the width is cut, the height is whole: the apple is wider than that
             rho_sil = max(0.5 * (hi_v - lo_v) / self.height_ratio, 0.5 * (hi_u - lo_u))
         else:
-            rho_sil = big
+            rho_sil = 0.5 * long_  # a lower bound
         rho = rho_sil / np.sqrt(1.0 + (rho_sil / self.f) ** 2)
         visible = n / (np.pi * self.height_ratio * rho_sil**2)
         if visible < self.min_visible:
@@ -181,10 +186,11 @@ class AppleExtractor:
         v = _axis_centre(lo_v, hi_v, rim[2], rim[3], self.height_ratio * rho_sil) + y0
         vv, uu = np.mgrid[y0:y1, x0:x1] + 0.5
         core = mask & ((uu - u) ** 2 + (vv - v) ** 2 <= (0.5 * rho_sil) ** 2)
-        z_core = _median(dep[core]) if core.sum() >= 4 else _median(dep[mask])
+        whole_core = int(core.sum()) >= 4
+        z_core = _median(dep[core]) if whole_core else _median(dep[mask])
         if not np.isfinite(z_core):
             return None
-        offset = np.sqrt(7.0 / 8.0) if core.sum() >= 4 else 1.0 / np.sqrt(2.0)
+        offset = np.sqrt(7.0 / 8.0) if whole_core else 1.0 / np.sqrt(2.0)
         z = z_core + offset * rho * z_core / self.f
         size = float(rho * z)
         if self.sizes and abs(size / float(np.median(self.sizes)) - 1.0) > self.size_jump:

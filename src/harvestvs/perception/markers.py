@@ -12,6 +12,7 @@ marker with fewer than ``min_px`` pixels, or no valid depth, is lost (NaN), neve
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,9 +64,15 @@ class MarkerExtractor:
     def n_points(self) -> int:
         return len(self.markers)
 
-    def extract(self, frame: RGBDFrame, target: Detection, R_cam_base: Array | None = None) -> Array:
+    def extract(
+        self,
+        frame: RGBDFrame,
+        target: Detection,
+        R_cam_base: Array | None = None,
+        others: Sequence[Detection] = (),
+    ) -> Array:
         """(n_markers, 3) ``(u, v, d)`` of each marker in ``target``'s box; a lost marker's row is NaN (``R_cam_base``
-        is not needed: the markers are physical points)."""
+        and the other detections are not needed: the markers are physical points, told apart by colour)."""
         w, h = frame.size
         m = self.margin_px + 0.15 * target.size
         x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)

@@ -64,9 +64,6 @@ class FeaturePipeline:
         n = self.extractor.n_points
         if target is None:
             return PipelineResult(None, np.full((n, 3), np.nan), None, detections)
-        if isinstance(self.extractor, AppleExtractor):  # the others: an apple touching the target is not it
-            markers = self.extractor.extract(frame, target, R_cam_base, detections)
-        else:
-            markers = self.extractor.extract(frame, target, R_cam_base)
+        markers = self.extractor.extract(frame, target, R_cam_base, detections)
         features = None if np.any(np.isnan(markers)) else markers.ravel().copy()
         return PipelineResult(features, markers, target, detections)

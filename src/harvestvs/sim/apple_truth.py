@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from harvestvs.camera import RGBDCamera
-from harvestvs.perception.apple import apple_points, denoted_points
+from harvestvs.perception.apple import apple_points, belief_distortion, denoted_points
 from harvestvs.sim.scene import R_MJ_CV, Orchard
 from harvestvs.transforms import Array
 
@@ -44,6 +44,7 @@ class AppleTruth:
         self.R_fb_hat = np.asarray(believed[1].T_parent_cam)[:3, :3].T
         self.K_hat = (believed[0].K, believed[1].K)
         self.K_true = (cams[0].K, cams[1].K)
+        self.distortion = tuple(belief_distortion(k, kh) for k, kh in zip(self.K_true, self.K_hat, strict=True))
         self.cam_ids = cam_ids
         self.retarget(apple)
 
@@ -95,6 +96,6 @@ class AppleTruth:
             if x[2] <= self.radius:
                 out[k] = c
                 continue
-            pts = denoted_points(x, self.radius, Rs[k], self.K_true[k], self.K_hat[k])
+            pts = denoted_points(x, self.radius, Rs[k], self.distortion[k])
             out[k] = pts @ R_wc.T + t_wc
         return out
