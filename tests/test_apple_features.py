@@ -192,6 +192,46 @@ def test_too_little_of_the_apple_is_lost_not_guessed():
     assert np.isnan(whole).all()
 
 
+def test_the_stereo_band_without_depth_along_the_outline_is_the_apples():
+    """A stereo camera reports no depth along a depth edge (sim/stereo.py): the outline's pixels there are red and
+    without depth, and the radius still spans them."""
+    from harvestvs.sim.stereo import stereo_frame
+
+    frame, rho = _apple_frame(310.0, 250.0, 0.4)
+    banded = stereo_frame(frame, 0.0, 0.0, 0.0, np.random.default_rng(0))  # no noise: only the edge band
+    assert (banded.depth == 0).sum() > 100
+    clean, cut = _measure(frame), _measure(banded)
+    assert clean is not None and cut is not None
+    assert abs(cut.rho - clean.rho) < 0.3 and abs(cut.u - clean.u) < 0.3 and abs(cut.v - clean.v) < 0.3
+    assert abs(cut.rho / rho - 1.0) < 0.01
+
+
+def test_a_pixel_the_outline_crosses_counts_when_it_is_mostly_apple():
+    """Rim pixels that mix 70 % of a shaded rim's colour with the sky's (anti-aliasing, a lens): still the apple's;
+    the radius does not shrink by the ring."""
+    frame, rho = _apple_frame(320.0, 240.0, 0.4)
+    inside = frame.depth < 4.0
+    ring = inside & ~(np.roll(inside, 1, 0) & np.roll(inside, -1, 0) & np.roll(inside, 1, 1) & np.roll(inside, -1, 1))
+    rgb = frame.rgb.astype(float)
+    rgb[ring] = 0.7 * np.array([90.0, 18.0, 13.0]) + 0.3 * np.array([140.0, 180.0, 230.0])
+    mixed = RGBDFrame(rgb.astype(np.uint8), frame.depth, 0.0)
+    a, b = _measure(frame), _measure(mixed)
+    assert a is not None and b is not None and abs(b.rho - a.rho) < 0.3 and abs(b.rho / rho - 1.0) < 0.01
+
+
+def test_the_apples_centre_is_the_middle_of_its_extent():
+    """The truth's centre (sim/apple_mesh.py): a sphere's outline fits the middle of the mesh's extent, which five
+    lobes move along x (by ~ l R) and a stem cavity deeper than the calyx's moves down."""
+    from harvestvs.sim.apple_mesh import AppleShape
+
+    plain = AppleShape(stem_dimple=0.1, calyx_dimple=0.1, lobes=0.0)
+    np.testing.assert_allclose(plain.extent_centre(), 0.0, atol=2e-5)
+    lobed = AppleShape(stem_dimple=0.1, calyx_dimple=0.1, lobes=0.03)
+    assert lobed.extent_centre()[0] == pytest.approx(0.03 * lobed.radius, rel=0.05)
+    assert abs(lobed.extent_centre()[1]) < 1e-4
+    assert AppleShape(stem_dimple=0.3, calyx_dimple=0.1, lobes=0.0).extent_centre()[2] < -3e-4
+
+
 # -- on rendered frames of plain apples -------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def plain_scene():

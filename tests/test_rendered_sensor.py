@@ -14,7 +14,7 @@ from harvestvs.sim.holding import hold_arms
 from harvestvs.sim.render import Renderer, SensorRenderer
 from harvestvs.sim.rendered_sensor import RenderedFeatureSensor, make_sensor
 from harvestvs.sim.scene import build_orchard
-from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+from harvestvs.sim.sensors import APPLE_PIXEL_SIGMA, FeatureSensor, SensorConfig
 from harvestvs.trials.closed_loop import RunConfig, run_closed_loop
 from harvestvs.validation import FieldError
 
@@ -122,11 +122,15 @@ def test_rendered_source_rejects_pixel_noise_and_unknown_detectors():
         SensorConfig(image_noise=2.0)
     with pytest.raises(FieldError, match="detector"):
         SensorConfig(source="rendered", detector="sift")  # type: ignore[arg-type]
-    rs = SensorConfig(source="rendered", preset="realsense_d435").camera
+    rs = SensorConfig(source="rendered", preset="realsense_d435", features="markers").camera
     assert (rs.pixel_sigma, rs.depth_coeff) == (0.2, pytest.approx(4.18, abs=0.01))
     assert rs.latency_s == pytest.approx(1 / 30) and rs.rate_hz == 30.0  # the preset's frame of latency
-    floor = SensorConfig(source="rendered", rate_hz=15.0).camera
+    floor = SensorConfig(source="rendered", rate_hz=15.0, features="markers").camera
     assert (floor.pixel_sigma, floor.depth_coeff, floor.rate_hz) == (0.2, 1.0, 15.0)  # the perception floor
+    # the apple's own features (the rendered default) move in whole pixels: the estimator is told their noise
+    apple = SensorConfig(source="rendered", preset="realsense_d435").camera
+    assert (apple.pixel_sigma, apple.depth_coeff) == (APPLE_PIXEL_SIGMA, rs.depth_coeff) and APPLE_PIXEL_SIGMA > 0.2
+    assert SensorConfig(source="rendered", pixel_noise=None, features="apple").camera.pixel_sigma == APPLE_PIXEL_SIGMA
     assert SensorConfig().camera == CameraSpec(30.0, 0.0, 0.0, 0.0)
 
 

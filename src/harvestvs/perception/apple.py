@@ -89,7 +89,9 @@ class AppleExtractor:
     gives the three feature rows of :func:`apple_points` ``(u, v, d [m])`` (NaN rows when the apple is lost).
 
     Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones at the target's depth
-    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple). Each edge of their extent is either
+    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple), grown into the red pixels next to them
+    that have no depth (the stereo band along the outline) and by the pixels the outline crosses that are more than
+    half the apple's (:func:`_half_covered`: a shaded rim mixed with the sky is no longer red, yet it is the apple's). Each edge of their extent is either
     the apple's rim or a cut (a leaf, a neighbour, the image border), told apart by depth: at the rim a sphere's
     surface has curved back to about its centre's depth, at a cut it is still near its front. The apparent radius
     is half the width when both side edges are rim, else half the height over ``height_ratio`` when both the top
@@ -157,6 +159,10 @@ class AppleExtractor:
         if len(stats) == 0:
             return None
         mask = np.isin(labels, np.flatnonzero(stats[:, 0] >= 0.1 * stats[:, 0].max()) + 1)
+        # the outline's pixels: a stereo camera has no depth in the band along a depth edge, and a pixel the rim
+        # crosses mixes the apple's colour with the background's
+        mask = _grow(mask, red & (dep <= 0), EDGE_BAND_PX)
+        mask |= _half_covered(rgb, mask) & ((dep <= 0) | near)
         if others:
             mask &= ~_nearer_to_others(target, others, x0, y0, mask.shape)
         n = int(mask.sum())
@@ -213,6 +219,58 @@ class AppleExtractor:
         if meas is None or R_cam_base is None:
             return np.full((3, 3), np.nan)
         return apple_points(meas.centre, meas.rho, R_cam_base, self.K)
+
+
+EDGE_BAND_PX = 2
+"""How far [px] the apple's pixels grow into red pixels without depth (the stereo camera's band along a depth
+edge, :mod:`harvestvs.sim.stereo`: one pixel; two for the rim's own slope)."""
+
+
+def _half_covered(rgb: np.ndarray, mask: np.ndarray, contrast: float = 30.0) -> np.ndarray:
+    """Pixels just outside ``mask`` that the outline covers more than half of: for a pixel ``P`` next to a mask pixel
+    ``A`` (inside) with ``B`` beyond it (outside), the coverage ``alpha = (P - B).(A - B) / |A - B|^2`` of the colour
+    mix ``P = alpha A + (1 - alpha) B`` is above 1/2 (and ``|A - B|`` above ``contrast`` levels: a real edge)."""
+    c = rgb.astype(np.float32)
+    h, w = mask.shape
+    out = np.zeros_like(mask)
+    for axis in (0, 1):
+        n = (h, w)[axis]
+        if n < 3:
+            continue
+        for step in (1, -1):
+            # P at index i, A at i - step (inside the mask), B at i + step (outside it)
+            sl = slice(1, n - 1)
+            P = np.take(c, range(1, n - 1), axis=axis)
+            A = np.take(c, range(1 - step, n - 1 - step), axis=axis)
+            B = np.take(c, range(1 + step, n - 1 + step), axis=axis)
+            m_p = np.take(mask, range(1, n - 1), axis=axis)
+            m_a = np.take(mask, range(1 - step, n - 1 - step), axis=axis)
+            m_b = np.take(mask, range(1 + step, n - 1 + step), axis=axis)
+            d = A - B
+            dd = np.sum(d * d, axis=-1)
+            alpha = np.sum((P - B) * d, axis=-1) / np.maximum(dd, 1e-6)
+            hit = m_a & ~m_p & ~m_b & (dd > contrast**2) & (alpha > 0.5)
+            if axis == 0:
+                out[sl] |= hit
+            else:
+                out[:, sl] |= hit
+    return out
+
+
+def _grow(mask: np.ndarray, into: np.ndarray, steps: int) -> np.ndarray:
+    """``mask`` grown ``steps`` 4-neighbour steps into the pixels of ``into``."""
+    out = mask.copy()
+    for _ in range(steps):
+        nb = out.copy()
+        nb[1:] |= out[:-1]
+        nb[:-1] |= out[1:]
+        nb[:, 1:] |= out[:, :-1]
+        nb[:, :-1] |= out[:, 1:]
+        new = nb & into & ~out
+        if not new.any():
+            break
+        out |= new
+    return out
 
 
 def _rims(

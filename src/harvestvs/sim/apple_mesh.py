@@ -52,6 +52,13 @@ class AppleShape:
             [r * np.sin(phi) * np.cos(a), r * np.sin(phi) * np.sin(a), self.height_ratio * r * np.cos(phi)], axis=-1
         )
 
+    def extent_centre(self) -> Array:
+        """The middle of the mesh's extent along each apple-frame axis [m]: the centre of the sphere an outline
+        fits. It is off the frame's origin by the lobes (``~ l R`` along x: five lobes are not point-symmetric) and
+        the stem dimple being deeper than the calyx's (``~ -0.03 h R`` along z), about 1 mm each."""
+        verts, _ = apple_mesh(self)
+        return 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+
     def radius_along(self, direction: Array) -> float:
         """Distance [m] from the centre to the surface along a unit ``direction`` (apple frame)."""
         dvec = np.asarray(direction, float) / np.linalg.norm(direction)

@@ -1,7 +1,8 @@
 """The apple's markerless features from the twin's true geometry (the projected source's ``features = "apple"``).
 
 What a perfect detector would measure of apple ``apple`` in both cameras of arm ``arm``: the projection of its
-centre (the apple body's origin) and its apparent radius ``rho = f r / Z`` (``r`` its equatorial radius, ``f``
+centre (the middle of its extent, :meth:`~harvestvs.sim.apple_mesh.AppleShape.extent_centre`, the centre of the
+sphere its outline fits) and its apparent radius ``rho = f r / Z`` (``r`` its equatorial radius, ``f``
 the true camera's mean focal length), turned into three points by
 :func:`~harvestvs.perception.apple.apple_points` through the rotations and intrinsics the controller *believes*
 (the same call the rendered source makes). :meth:`AppleTruth.points` gives each camera's three points in the world
@@ -53,6 +54,11 @@ class AppleTruth:
         info = self.orchard.apples[apple]
         self.body_id = self.orchard.model.body(info.body).id
         self.radius = float(info.shape.radius)
+        self.offset = info.shape.extent_centre()
+
+    def centre(self, data: mujoco.MjData) -> Array:
+        """The apple's centre in the world [m] (the middle of its extent)."""
+        return data.xpos[self.body_id] + data.xmat[self.body_id].reshape(3, 3) @ self.offset
 
     def rotations(self, data: mujoco.MjData) -> tuple[Array, Array]:
         """The believed ``R_cam_base`` of the eye-in-hand camera (``R_ce_hat R_eb(q)``) and of the fixed camera."""
@@ -66,7 +72,7 @@ class AppleTruth:
 
     def centre_views(self, data: mujoco.MjData) -> list[tuple[Array, float] | None]:
         """Per camera: the apple centre's true ``(u, v, z [m])`` and ``rho`` [px], or None behind the camera."""
-        c = data.xpos[self.body_id]
+        c = self.centre(data)
         out: list[tuple[Array, float] | None] = []
         for k in range(2):
             R_wc, t_wc = self._pose(data, k)
@@ -87,7 +93,7 @@ class AppleTruth:
     def points(self, data: mujoco.MjData) -> Array:
         """(2, 3, 3) each camera's three points in the world [m] whose true projection is the noise-free feature
         (behind a camera: its centre repeated, which its projection rejects)."""
-        c = data.xpos[self.body_id]
+        c = self.centre(data)
         Rs = self.rotations(data)
         out = np.empty((2, 3, 3))
         for k in range(2):

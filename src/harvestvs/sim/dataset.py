@@ -130,7 +130,9 @@ def _scene_views(
             ids = clean.seg[..., 0]
             is_geom = clean.seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
             for a in orchard.apples:
-                centre = T_cam_w[:3, :3] @ data.xpos[m.body(a.body).id] + T_cam_w[:3, 3]
+                bid = m.body(a.body).id
+                mid = data.xpos[bid] + data.xmat[bid].reshape(3, 3) @ a.shape.extent_centre()
+                centre = T_cam_w[:3, :3] @ mid + T_cam_w[:3, 3]
                 if centre[2] <= 0.05:
                     continue
                 mask = is_geom & np.isin(ids, list(apple_geoms[a.index]))

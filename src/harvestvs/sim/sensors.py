@@ -90,6 +90,10 @@ PRESETS: dict[str, SensorModel] = {
 RENDERED_PIXEL_SIGMA = 0.2
 """Marker-centroid noise [px] the estimator assumes for the rendered source at least (measured on rendered
 frames of seed 0 without added noise: error std 0.08-0.11 px, 95th percentile 0.36-0.50 px)."""
+APPLE_PIXEL_SIGMA = 0.8
+"""The apple's own features' pixel noise [px] the estimator assumes on rendered frames (held-out rendered frames,
+RealSense noise: the centre's error 0.7 px per axis, the apparent radius's 0.5-1.1 px, which points 2-3 carry; the
+outline moves in whole pixels, so no marker's sub-pixel centroid)."""
 RENDERED_DEPTH_COEFF = 1.0
 """Depth noise coefficient [mm per m^2] the estimator assumes for the rendered source at least (marker depth
 from the visible cap of a 3.5 mm sphere varies with the view by ~0.1-0.7 mm)."""
@@ -170,11 +174,12 @@ class SensorConfig:
     def camera(self) -> CameraSpec:
         """The description of the frames this sensor delivers (rate, the features' pixel and depth noise, latency),
         what the estimator and the identification are told (a rendered source's features are at least
-        ``RENDERED_PIXEL_SIGMA`` / ``RENDERED_DEPTH_COEFF`` noisy)."""
+        ``RENDERED_PIXEL_SIGMA`` / ``RENDERED_DEPTH_COEFF`` noisy, the apple's own ``APPLE_PIXEL_SIGMA``)."""
         m = self.model
         pixel, depth = m.pixel_noise, m.depth_noise
         if self.source == "rendered":
-            pixel, depth = max(pixel, RENDERED_PIXEL_SIGMA), max(depth, RENDERED_DEPTH_COEFF)
+            floor = APPLE_PIXEL_SIGMA if self.feature_kind == "apple" else RENDERED_PIXEL_SIGMA
+            pixel, depth = max(pixel, floor), max(depth, RENDERED_DEPTH_COEFF)
         return CameraSpec(self.rate_hz, pixel, depth, m.latency_frames / self.rate_hz)
 
     @property
