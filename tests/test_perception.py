@@ -19,6 +19,7 @@ from harvestvs.perception import (
 from harvestvs.perception._kernels import colour_mask, components, red_mask
 from harvestvs.perception.detection import box_iou, centre_from_surface
 from harvestvs.perception.evaluate import ImageResult, Truth, average_precision, by_band, evaluate
+from harvestvs.perception.tracking import constellation_support
 from harvestvs.sim.stereo import stereo_frame
 
 W, H = 320, 240
@@ -171,6 +172,24 @@ def test_tracker_keeps_the_target_among_neighbours_and_reports_it_lost():
     assert tr.missed == 1
     # it reappears where the velocity says
     assert tr.update([_det(230, 100), _det(188, 101)], 11 / 30).centroid == (188, 101)
+
+
+def test_the_constellation_picks_the_target_over_a_neighbour_nearer_the_hint():
+    """Harvest seed 0, fruit 10: a hint 157 px off (the fixed camera's calibration) with a neighbour 100 px from
+    it. The planner's prediction of the neighbour, shifted like the target's, lands on the neighbour only when
+    the target is taken."""
+    target, neighbour = _det(428, 72, size=140), _det(263, 310, size=100)
+    hint, around = (309.0, 216.0), [(309.0 - 165.0, 216.0 + 238.0)]  # the neighbour predicted with the same error
+    assert TargetTracker().acquire([target, neighbour], hint, radius_px=150.0).centroid == (263, 310)  # nearest
+    got = TargetTracker().acquire([target, neighbour], hint, radius_px=150.0, neighbours=around)
+    assert got is not None and got.centroid == (428, 72)
+    assert constellation_support(target, np.array(hint), around, [target, neighbour]) == 1
+    assert constellation_support(neighbour, np.array(hint), around, [target, neighbour]) == 0
+    # nothing to tell them apart (the neighbour's prediction lands on nothing): the nearest, as before
+    lone = TargetTracker().acquire([target, neighbour], hint, radius_px=150.0, neighbours=[(900.0, 900.0)])
+    assert lone is not None and lone.centroid == (263, 310)
+    # the constellation never reaches past the hint's radius
+    assert TargetTracker().acquire([_det(600, 400)], hint, radius_px=150.0, neighbours=around) is None
 
 
 def test_tracker_rejects_a_detection_at_another_depth():

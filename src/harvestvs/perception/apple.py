@@ -88,8 +88,9 @@ class AppleExtractor:
     """The target apple's centre and apparent radius from its detection and the frame's pixels; :meth:`extract`
     gives the three feature rows of :func:`apple_points` ``(u, v, d [m])`` (NaN rows when the apple is lost).
 
-    Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones at the target's depth
-    (``depth_gate_m``: a nearer leaf or a neighbour behind is not the apple), grown into the red pixels next to them
+    Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones within ``depth_gate_m`` of the
+    depth most of the box's red pixels share (a nearer leaf or a neighbour behind is not the apple; the detection's
+    own depth is not used: a box two apples merged into has a depth between them), grown into the red pixels next to them
     that have no depth (the stereo band along the outline) and by the pixels the outline crosses that are more than
     half the apple's (:func:`_half_covered`: a shaded rim mixed with the sky is no longer red, yet it is the apple's). Each edge of their extent is either
     the apple's rim or a cut (a leaf, a neighbour, the image border), told apart by depth: at the rim a sphere's
@@ -151,10 +152,13 @@ class AppleExtractor:
         rgb = np.ascontiguousarray(frame.rgb[y0:y1, x0:x1])
         dep = frame.depth[y0:y1, x0:x1]
         red = red_mask(rgb, self.red_ratio, self.red_min).astype(bool)
-        z_ref = target.depth if np.isfinite(target.depth) else _median(dep[red & (dep > 0)])
-        if not np.isfinite(z_ref):
+        theirs = _nearer_to_others(target, others, x0, y0, red.shape) if others else None
+        if theirs is not None:
+            red &= ~theirs
+        z_front = _densest(dep[red & (dep > 0)], self.depth_gate_m)
+        if not np.isfinite(z_front):
             return None
-        near = (dep > 0) & (np.abs(dep - (z_ref - 0.5 * self.depth_gate_m)) <= self.depth_gate_m)
+        near = (dep > 0) & (np.abs(dep - z_front) <= self.depth_gate_m)
         labels, stats = components((red & near).astype(np.uint8))
         if len(stats) == 0:
             return None
@@ -163,8 +167,8 @@ class AppleExtractor:
         # crosses mixes the apple's colour with the background's
         mask = _grow(mask, red & (dep <= 0), EDGE_BAND_PX)
         mask |= _half_covered(rgb, mask) & ((dep <= 0) | near)
-        if others:
-            mask &= ~_nearer_to_others(target, others, x0, y0, mask.shape)
+        if theirs is not None:
+            mask &= ~theirs
         n = int(mask.sum())
         if n < self.min_px:
             return None
@@ -321,6 +325,18 @@ def _axis_centre(lo: float, hi: float, lo_rim: bool, hi_rim: bool, half: float) 
     if lo_rim == hi_rim:
         return 0.5 * (lo + hi)
     return lo + half if lo_rim else hi - half
+
+
+def _densest(z: np.ndarray, width: float) -> float:
+    """The median of the values of ``z`` in the ``width`` window that holds most of them (NaN when empty): the red
+    surface the box is mostly of. A detection's own depth may be its box's, and a box two apples merged into has
+    both."""
+    if z.size == 0:
+        return float("nan")
+    z = np.sort(z.ravel())
+    counts = np.searchsorted(z, z + width, side="right") - np.arange(z.size)
+    i = int(np.argmax(counts))
+    return float(np.median(z[i : i + int(counts[i])]))
 
 
 def _median(z: np.ndarray) -> float:

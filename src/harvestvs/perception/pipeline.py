@@ -3,6 +3,7 @@ the apple's own points: :mod:`harvestvs.perception.apple`)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,13 +53,15 @@ class FeaturePipeline:
         hint_uv: tuple[float, float] | None = None,
         hint_radius_px: float | None = None,
         R_cam_base: Array | None = None,
+        neighbours: Sequence[tuple[float, float]] = (),
     ) -> PipelineResult:
         """Detect and extract; ``hint_uv`` [px] (re)acquires the target near that image point (within
-        ``hint_radius_px`` when given, else the tracker's gate). ``R_cam_base``: the base frame's axes in this
+        ``hint_radius_px`` when given, else the tracker's gate; ``neighbours``: the same prediction's image points
+        of the fruit around it, :meth:`TargetTracker.acquire`). ``R_cam_base``: the base frame's axes in this
         camera as believed at the frame's capture (the apple's features need it, the markers do not)."""
         detections = self.detector.detect(frame)
         if hint_uv is not None:
-            target = self.tracker.acquire(detections, hint_uv, frame.t, hint_radius_px)
+            target = self.tracker.acquire(detections, hint_uv, frame.t, hint_radius_px, neighbours)
         else:
             target = self.tracker.update(detections, frame.t)
         n = self.extractor.n_points

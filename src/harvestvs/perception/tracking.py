@@ -10,6 +10,8 @@ frame (None), never swapped for a neighbour far away.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from harvestvs.perception.detection import Detection
@@ -42,14 +44,27 @@ class TargetTracker:
         self.missed = 0
 
     def acquire(
-        self, detections: list[Detection], hint_uv: tuple[float, float], t: float = 0.0, radius_px: float | None = None
+        self,
+        detections: list[Detection],
+        hint_uv: tuple[float, float],
+        t: float = 0.0,
+        radius_px: float | None = None,
+        neighbours: Sequence[tuple[float, float]] = (),
     ) -> Detection | None:
         """Take the detection nearest to ``hint_uv`` [px] whose box contains it or lies within ``gate_px``, or within
-        ``radius_px`` [px] when given (a hint with a known uncertainty, e.g. a planner's prediction)."""
+        ``radius_px`` [px] when given (a hint with a known uncertainty, e.g. a planner's prediction).
+
+        ``neighbours``: where the same prediction puts the fruit around the target [px]. A prediction through an
+        uncalibrated camera is off by about one shift for apples a few cm apart, so among the detections in reach
+        the one whose shift from the hint puts the most neighbours on other detections is taken, then the nearest
+        (:func:`constellation_support`): a neighbour nearer the hint than the target is not taken for it."""
         gate = self.gate_px if radius_px is None else radius_px
-        best = _nearest(detections, np.asarray(hint_uv, float), lambda d: gate + 0.5 * d.size)
-        if best is not None:
-            self._accept(best, t, None)
+        hint = np.asarray(hint_uv, float)
+        reach = [d for d in detections if _distance(d, hint) <= gate + 0.5 * d.size]
+        if not reach:
+            return None
+        best = min(reach, key=lambda d: (-constellation_support(d, hint, neighbours, detections), _distance(d, hint)))
+        self._accept(best, t, None)
         return best
 
     def update(self, detections: list[Detection], t: float) -> Detection | None:
@@ -79,6 +94,26 @@ class TargetTracker:
         self.uv, self.size, self.t, self.missed = uv, d.size, t, 0
         if np.isfinite(d.depth):
             self.depth = d.depth
+
+
+def constellation_support(
+    candidate: Detection, hint: np.ndarray, neighbours: Sequence[tuple[float, float]], detections: list[Detection]
+) -> int:
+    """How many ``neighbours`` [px], shifted by the candidate's offset from ``hint``, land on another detection
+    (within half its size)."""
+    if not neighbours:
+        return 0
+    shift = np.asarray(candidate.centroid, float) - hint
+    others = [d for d in detections if d is not candidate]
+    n = 0
+    for nb in neighbours:
+        at = np.asarray(nb, float) + shift
+        n += any(_distance(d, at) <= 0.5 * d.size for d in others)
+    return n
+
+
+def _distance(d: Detection, uv: np.ndarray) -> float:
+    return float(np.hypot(d.centroid[0] - uv[0], d.centroid[1] - uv[1]))
 
 
 def _nearest(detections: list[Detection], uv: np.ndarray, gate: object) -> Detection | None:

@@ -8,10 +8,13 @@ Frame timing, latency and dropout are :class:`~harvestvs.sim.sensors.FeatureSens
 ground truth used is the target's choice: the first frame acquires the apple nearest to the projection of
 its markers' centroid (what an operator's click gives); from then on the tracker keeps it or reports it lost.
 A harvest's planner instead hands each camera a hint (``retarget(apple, hints)``, no truth): the nearest
-detection within ``HINT_RADIUS_PX`` is acquired, tried at every frame until one is.
+detection within ``HINT_RADIUS_PX`` is acquired (the one whose shift from the hint puts the most of the planner's
+neighbours on detections, then the nearest), tried at every frame until one is.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -59,8 +62,13 @@ class RenderedFeatureSensor(FeatureSensor):
         """The last perception result of each camera."""
         self._acquired = False
 
-    def retarget(self, apple: int, hints: tuple[Hint | None, Hint | None] | None = None) -> None:
-        super().retarget(apple, hints)
+    def retarget(
+        self,
+        apple: int,
+        hints: tuple[Hint | None, Hint | None] | None = None,
+        neighbours: tuple[Sequence[Hint], Sequence[Hint]] = ((), ()),
+    ) -> None:
+        super().retarget(apple, hints, neighbours)
         self.pipelines = self._pipelines()
         self.results.clear()
         self._acquired = False
@@ -97,7 +105,7 @@ class RenderedFeatureSensor(FeatureSensor):
             frame = stereo_frame(
                 self.renderers[name].render(data), m.depth_noise, m.depth_holes, m.image_noise, self.rng
             )
-            res = self.pipelines[name].process(frame, hint, radius, rots[k])
+            res = self.pipelines[name].process(frame, hint, radius, rots[k], self._neighbours[k] if hint else ())
             self.frames[name], self.results[name] = frame, res
             out[k] = feature_rows(res, cam, self.cfg.margin_px)  # NaN rows: lost, or too near the border
         return out[0], out[1]

@@ -23,6 +23,7 @@ and ``depth_holes`` is the fraction of depth-image blocks without depth.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -308,11 +309,18 @@ class FeatureSensor:
         self._queue: deque[tuple[float, Array | None, Array | None]] = deque()
         self._losing = False
         self._hints: tuple[Hint | None, Hint | None] | None = None
+        self._neighbours: tuple[Sequence[Hint], Sequence[Hint]] = ((), ())
 
-    def retarget(self, apple: int, hints: tuple[Hint | None, Hint | None] | None = None) -> None:
+    def retarget(
+        self,
+        apple: int,
+        hints: tuple[Hint | None, Hint | None] | None = None,
+        neighbours: tuple[Sequence[Hint], Sequence[Hint]] = ((), ()),
+    ) -> None:
         """Follow ``apple`` from now on: frames in flight are dropped (they show the old target), the frame
         schedule goes on. ``hints`` (the rendered source): where the planner expects the new target in the
-        eye-in-hand and fixed images [px] (None: the projection of its markers)."""
+        eye-in-hand and fixed images [px] (None: the projection of its markers); ``neighbours``: where it expects
+        the fruit around it, per camera (the acquisition's constellation, :meth:`TargetTracker.acquire`)."""
         self.site_ids = _marker_sites(self.orchard, apple)
         self.apple = apple
         if self._apple is not None:
@@ -320,6 +328,7 @@ class FeatureSensor:
         self._queue.clear()
         self._losing = False
         self._hints = hints
+        self._neighbours = neighbours
 
     def _cameras(self) -> list[tuple[int, Array, RGBDCamera]]:
         """Per camera (eye-in-hand, fixed): its MuJoCo id, intrinsic matrix and model (looked up once)."""

@@ -41,7 +41,6 @@ def measure(n_scenes: int, detector: str = "yolo", seed: int = 0) -> list[dict[s
         found = det.detect(s.frame)
         K = s.intrinsics.K
         f = 0.5 * (K[0, 0] + K[1, 1])
-        ex = AppleExtractor(K)
         camera = "fixed" if s.frame.camera == "fixed_cam" else "eye-in-hand"
         for t in s.truths:
             if t.ignore or not found or not np.isfinite(t.radius):
@@ -54,7 +53,7 @@ def measure(n_scenes: int, detector: str = "yolo", seed: int = 0) -> list[dict[s
             uv = (K @ x)[:2] / x[2]
             rho = f * t.radius / x[2]
             row: dict[str, Any] = {"camera": camera, "occlusion": t.occlusion, "lost": True}
-            m = ex.measure(s.frame, target, found)
+            m = AppleExtractor(K).measure(s.frame, target, found)  # one extractor per apple: it keeps its size
             if m is not None:
                 true_pts = apple_points(np.array([uv[0], uv[1], x[2]]), rho, R_VIEW, K)
                 got_pts = apple_points(m.centre, m.rho, R_VIEW, K)

@@ -42,7 +42,7 @@ from harvestvs.sim.gripper import SuctionCup
 from harvestvs.sim.odometry import Odometry, OdometryConfig
 from harvestvs.sim.rendered_sensor import make_sensor
 from harvestvs.sim.scene import FIXED_CAM, BinInfo, build_orchard, camera_pose_world
-from harvestvs.sim.sensors import FeatureSensor, SensorConfig
+from harvestvs.sim.sensors import FeatureSensor, Hint, SensorConfig
 from harvestvs.sim.wind import Wind, WindConfig
 from harvestvs.transforms import Array, inv_T, make_T
 from harvestvs.trials.closed_loop import StageTimes, true_cameras
@@ -74,6 +74,9 @@ def harvest_scene() -> SceneConfig:
     )  # fmt: skip
 
 
+NEIGHBOUR_M = 0.35
+"""The planner's fruit within this of a target [m] are handed to the cameras with it (their predicted image points:
+the acquisition's constellation, :meth:`~harvestvs.perception.tracking.TargetTracker.acquire`)."""
 HARVEST_CONTROLLERS = ("hybrid", "reference", "look_and_move", "oracle")
 """What a harvest's ``controller`` may be (:class:`HarvestConfig`)."""
 
@@ -483,23 +486,39 @@ class HarvestEpisode:
                 rig.apple = self.truth.get(f.id)
                 break
 
-    def _hints(self, rig: ArmRig) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
-        """Where the arm expects its fruit in both images (estimated cameras, nominal kinematics)."""
+    def _hints(self, rig: ArmRig) -> tuple[tuple[Hint | None, Hint | None], tuple[list[Hint], list[Hint]]]:
+        """Where the arm expects its fruit in both images (estimated cameras, nominal kinematics), and where it
+        expects the fruit still on the tree within ``NEIGHBOUR_M`` of it (the acquisition's constellation)."""
         from harvestvs.robot.kinematics import flange_pose
 
         agent = rig.agent
         assert agent.target is not None
-        p_b = agent.target.p_b
+        k = self.arms.index(rig)
         q = self.data.qpos[rig.qadr]
-        T_b_c = flange_pose(q) @ np.asarray(rig.calibration.eih.T_parent_cam)
-        x_c = inv_T(T_b_c)[:3, :3] @ p_b + inv_T(T_b_c)[:3, 3]
+        T_c_b = inv_T(flange_pose(q) @ np.asarray(rig.calibration.eih.T_parent_cam))
         T_f_b = inv_T(np.asarray(rig.calibration.fixed.T_parent_cam))
-        x_f = T_f_b[:3, :3] @ p_b + T_f_b[:3, 3]
-        out: list[tuple[float, float] | None] = []
-        for cam, x in ((rig.calibration.eih, x_c), (rig.calibration.fixed, x_f)):
-            uv = cam.project(x) if x[2] > 0.05 else None
-            out.append(None if uv is None else (float(uv[0]), float(uv[1])))
-        return out[0], out[1]
+        cams = ((rig.calibration.eih, T_c_b), (rig.calibration.fixed, T_f_b))
+
+        def project(p_b: Array) -> list[Hint | None]:
+            out: list[Hint | None] = []
+            for cam, T in cams:
+                x = T[:3, :3] @ p_b + T[:3, 3]
+                uv = cam.project(x) if x[2] > 0.05 else None
+                out.append(None if uv is None else (float(uv[0]), float(uv[1])))
+            return out
+
+        target = project(agent.target.p_b)
+        around: tuple[list[Hint], list[Hint]] = ([], [])
+        p_target = self.planner.estimate(self.planner.fruits[agent.target.id])
+        for f in self.planner.fruits:
+            if f.id == agent.target.id or f.status == "harvested":
+                continue
+            p_row = self.planner.estimate(f)
+            if float(np.linalg.norm(p_row - p_target)) <= NEIGHBOUR_M:
+                for c, uv in enumerate(project(self._p_base(k, p_row))):
+                    if uv is not None:
+                        around[c].append(uv)
+        return (target[0], target[1]), around
 
     # -- the base ---------------------------------------------------------------------------------
     def _base(self, t: float) -> None:
@@ -569,8 +588,12 @@ class HarvestEpisode:
                     assert agent.target is not None and agent.record is not None
                     now = (agent.target.id, agent.record.attempts)
                     if rig.sensing != now:  # a new approach: point the camera pipeline at this fruit, afresh
-                        hints = self._hints(rig) if cfg.sensor.source == "rendered" else None
-                        rig.sensor.retarget(rig.apple if rig.apple is not None else 0, hints)
+                        apple = rig.apple if rig.apple is not None else 0
+                        if cfg.sensor.source == "rendered":
+                            hints, around = self._hints(rig)
+                            rig.sensor.retarget(apple, hints, around)
+                        else:
+                            rig.sensor.retarget(apple)
                         rig.sensing = now
                     frame = rig.sensor.update(d, t)
                     if rig.apple is None and frame is not None and cfg.sensor.source == "projected":
