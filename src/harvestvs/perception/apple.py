@@ -88,25 +88,25 @@ class AppleExtractor:
     """The target apple's centre and apparent radius from its detection and the frame's pixels; :meth:`extract`
     gives the three feature rows of :func:`apple_points` ``(u, v, d [m])`` (NaN rows when the apple is lost).
 
-    Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones within ``depth_gate_m`` of the
-    depth most of the box's red pixels share (a nearer leaf or a neighbour behind is not the apple; the detection's
-    own depth is not used: a box two apples merged into has a depth between them), grown into the red pixels next to them
-    that have no depth (the stereo band along the outline) and by the pixels the outline crosses that are more than
-    half the apple's (:func:`_half_covered`: a shaded rim mixed with the sky is no longer red, yet it is the apple's). Each edge of their extent is either
-    the apple's rim or a cut (a leaf, a neighbour, the image border), told apart by depth: at the rim a sphere's
-    surface has curved back to about its centre's depth, at a cut it is still near its front. The apparent radius
-    is half the width when both side edges are rim, else half the height over ``height_ratio`` when both the top
-    and the bottom are, else half the larger extent (a lower bound), corrected for
-    perspective (``rho = rho_sil / sqrt(1 + (rho_sil / f)^2)``, the silhouette of a sphere being
-    ``f r / sqrt(Z^2 - r^2)``). Along each axis the centre is the middle of two rim edges, or ``rho`` in from the
-    one rim edge (vertically ``height_ratio rho``: seen from the side an apple is ~0.87 as tall as wide). The
-    centre's depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the
-    median offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels,
-    less than ``min_visible`` of the disk, or a whole outline (every edge a rim) more than ``max_aspect`` times longer
-    one way than the other (two apples the detector saw as one): lost. The apple's metric size ``rho d`` does not
-    change as the camera moves: a frame whose size is more than ``size_jump`` off the median of the last ten
-    accepted ones (a neighbour swung into the target's detection, a leaf cut it where the depth did not tell) is
-    lost too. One extractor follows one apple (the pipelines are rebuilt on a retarget).
+    Inside the target's box (grown by ``margin_px``) the apple's pixels are the red ones within ``depth_gate_m`` of
+    the depth most of the box's red pixels share (a nearer leaf or a neighbour behind is not the apple; the
+    detection's own depth is not used: a box two apples merged into has a depth between them), grown into the red
+    pixels next to them that have no depth (the stereo band along the outline) and by the pixels the outline crosses
+    that are more than half the apple's (:func:`_half_covered`: a shaded rim mixed with the sky is no longer red,
+    yet it is the apple's). Each edge of their extent is either the apple's rim or a cut (a leaf, a neighbour, the
+    image border), told apart by depth: at the rim a sphere's surface has curved back to about its centre's depth,
+    at a cut it is still near its front. The apparent radius is half the width when both side edges are rim, else
+    half the height over ``height_ratio`` when both the top and the bottom are, else half the larger extent (a lower
+    bound), corrected for perspective (``rho = rho_sil / sqrt(1 + (rho_sil / f)^2)``, the silhouette of a sphere
+    being ``f r / sqrt(Z^2 - r^2)``). Along each axis the centre is the middle of two rim edges, or ``rho`` in from
+    the one rim edge (vertically ``height_ratio rho``: seen from the side an apple is ~0.87 as tall as wide). The
+    centre's depth is the median depth over the central disk of radius ``rho / 2`` plus ``r sqrt(7/8)`` (the median
+    offset of a sphere's surface over that disk), ``r = rho Z / f``. Fewer than ``min_px`` apple pixels, less than
+    ``min_visible`` of the disk, or a whole outline (every edge a rim) more than ``max_aspect`` times longer one way
+    than the other (two apples the detector saw as one): lost. The apple's metric size ``rho d`` does not change as
+    the camera moves: a frame whose size is more than ``size_jump`` off the median of the last ten accepted ones (a
+    neighbour swung into the target's detection, a leaf cut it where the depth did not tell) is lost too. One
+    extractor follows one apple (the pipelines are rebuilt on a retarget).
     """
 
     n_points = 3
