@@ -473,3 +473,34 @@ def test_look_and_move_grasps_from_the_fixed_cameras_estimate_without_an_image()
         np.testing.assert_allclose(T[:3, 2], STRAIGHT, atol=2e-3)  # the cup's axis along the approach
     finally:
         ep.close()
+
+
+def test_the_cameras_are_handed_the_targets_neighbours_with_its_hint():
+    """``_hints``: the target's predicted image points, and those of every fruit still on the tree within
+    ``NEIGHBOUR_M`` of it, through the same believed cameras (the acquisition's constellation)."""
+    from harvestvs.harvest.agent import Target
+    from harvestvs.trials.harvest import NEIGHBOUR_M
+
+    ep = HarvestEpisode(_cfg(SHORT))
+    try:
+        ep._search(0.0)
+        fruits = ep.planner.fruits
+        P = np.array([ep.planner.estimate(f) for f in fruits])
+        near = (np.linalg.norm(P[:, None] - P[None], axis=-1) <= NEIGHBOUR_M).sum(axis=1) - 1
+        i = int(np.argmax(near))
+        assert near[i] >= 2
+        rig = ep.arms[1]
+        rig.agent.target = Target(fruits[i].id, ep._p_base(1, P[i]))
+        (_, fixed), (around_eih, around_fixed) = ep._hints(rig)  # from home the eye-in-hand camera sees no fruit
+        assert fixed is not None
+        assert len(around_fixed) == near[i] and len(around_eih) <= near[i]  # the fixed camera sees them all
+        # a neighbour's prediction is where the same projection puts its estimate
+        j = next(k for k in range(len(fruits)) if k != i and np.linalg.norm(P[k] - P[i]) <= NEIGHBOUR_M)
+        rig.agent.target = Target(fruits[j].id, ep._p_base(1, P[j]))
+        (_, fixed_j), _ = ep._hints(rig)
+        assert any(np.hypot(u - fixed_j[0], v - fixed_j[1]) < 1e-9 for u, v in around_fixed)
+        fruits[j].status = "harvested"  # a fruit in the bin is no neighbour
+        rig.agent.target = Target(fruits[i].id, ep._p_base(1, P[i]))
+        assert len(ep._hints(rig)[1][1]) == near[i] - 1
+    finally:
+        ep.close()

@@ -14,8 +14,6 @@ neighbours on detections, then the nearest), tried at every frame until one is.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import mujoco
 import numpy as np
 
@@ -62,13 +60,8 @@ class RenderedFeatureSensor(FeatureSensor):
         """The last perception result of each camera."""
         self._acquired = False
 
-    def retarget(
-        self,
-        apple: int,
-        hints: tuple[Hint | None, Hint | None] | None = None,
-        neighbours: tuple[Sequence[Hint], Sequence[Hint]] = ((), ()),
-    ) -> None:
-        super().retarget(apple, hints, neighbours)
+    def _retargeted(self) -> None:
+        """A new target: fresh pipelines (their trackers and the apple extractor's size history are the old one's)."""
         self.pipelines = self._pipelines()
         self.results.clear()
         self._acquired = False

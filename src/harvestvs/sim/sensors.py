@@ -329,6 +329,10 @@ class FeatureSensor:
         self._losing = False
         self._hints = hints
         self._neighbours = neighbours
+        self._retargeted()
+
+    def _retargeted(self) -> None:
+        """What a subclass resets on a retarget (its perception state); nothing here."""
 
     def _cameras(self) -> list[tuple[int, Array, RGBDCamera]]:
         """Per camera (eye-in-hand, fixed): its MuJoCo id, intrinsic matrix and model (looked up once)."""
