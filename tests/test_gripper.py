@@ -286,6 +286,26 @@ def test_the_bin_store_takes_resting_apples_out_of_the_dynamics_and_carries_them
     assert touched and deepest > -0.5 * orchard.apples[2].shape.radius  # a soft impact, not through it
 
 
+def test_before_the_base_drives_off_every_loose_apple_in_the_bin_is_stored(orchard):
+    """``BinStore.secure``: an apple still falling into the bin is stored (at rest or not); one that is not in
+    the bin, or not loose, is not."""
+    from harvestvs.sim.bin_store import BinStore
+
+    m = orchard.model
+    data = orchard.make_data()
+    store = BinStore(orchard)
+    _drop_into_bin(orchard, data, 0, 0.0, dz=0.15)
+    for _ in range(40):  # 40 ms: still falling
+        mujoco.mj_step(m, data)
+    assert np.linalg.norm(data.body(orchard.apples[0].body).cvel[3:]) > 0.1
+    assert store.update(data, data.time, np.eye(len(orchard.apples), dtype=bool)[0]) == []  # not at rest
+    loose = np.zeros(len(orchard.apples), bool)
+    loose[[0, 1]] = True  # apple 1 is loose but hangs on its tree, far from the bin
+    assert store.secure(data, loose) == [0]
+    assert 0 in store.stored and 1 not in store.stored
+    assert store.secure(data, loose) == []  # once
+
+
 def test_the_bin_store_needs_a_bin():
     from harvestvs.sim.bin_store import BinStore
 

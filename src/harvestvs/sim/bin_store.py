@@ -80,6 +80,20 @@ class BinStore:
                 now.append(i)
         return now
 
+    def secure(self, data: mujoco.MjData, loose: Array) -> list[int]:
+        """Store every apple of ``loose`` that lies in the bin now, at rest or not (call it before the base drives
+        off): an apple still rolling on the pile would otherwise slide out over the rear wall as the base
+        accelerates (harvest seed 37: it rolled at 3-10 cm/s on the stand-ins for 7 s, then fell out at the move).
+        Returns the indices stored now."""
+        T_mb_w = inv_T(self._T_world_mobile(data))
+        now: list[int] = []
+        for i in (int(k) for k in np.flatnonzero(loose)):
+            p = T_mb_w[:3, :3] @ data.xpos[self.bodies[i]] + T_mb_w[:3, 3]
+            if i not in self.stored and self.bin.contains(p):
+                self._store(data, i, T_mb_w)
+                now.append(i)
+        return now
+
     def _store(self, data: mujoco.MjData, i: int, T_mb_w: Array) -> None:
         m, b = self.model, int(self.bodies[i])
         T_w_a = make_T(data.xmat[b].reshape(3, 3), data.xpos[b])

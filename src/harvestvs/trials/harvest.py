@@ -553,6 +553,7 @@ class HarvestEpisode:
         self.stop += 1
         self._move_from = float(self.data.qpos[self.base_adr])
         self._move_to = self._move_from + self.cfg.stop_spacing
+        self.store.secure(self.data, self._loose())  # nothing loose in the bin when the base drives off
         self.mode, self._t_mode = "move", t
 
     # -- stepping ---------------------------------------------------------------------------------
