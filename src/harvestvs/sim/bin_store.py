@@ -7,7 +7,9 @@ in it costs its six dofs and its contacts at every step (a 6-stop episode's full
 the same mesh, markers and bulk ellipsoid, built by the scene when it has a bin) to its pose and parks the
 apple itself below the ground (collisions off, welded to the world, asleep). The stand-ins follow the base
 along the row. What a later apple falls on is the stand-in's ellipsoid, fixed like the apple resting there
-(it no longer rolls or slides when hit: a resting apple in a bin rarely does).
+(it no longer rolls or slides when hit: a resting apple in a bin rarely does). Before the base drives off,
+:meth:`BinStore.secure` stores what still lies loose in the bin, at rest or not: an apple rolling on the pile would
+slide out over the rear wall (the stand-in is then frozen where the apple was at that instant).
 
 Truth only (the robot knows nothing of it): the inventory counts the stored apples as in the bin.
 """
