@@ -145,8 +145,7 @@ class AppleExtractor:
         target's belongs to that apple (two apples touching in the image)."""
         w, h = frame.size
         m = self.margin_px
-        x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)
-        x1, y1 = min(int(np.ceil(target.box[2] + m)), w), min(int(np.ceil(target.box[3] + m)), h)
+        x0, y0, x1, y1 = target.crop(m, w, h)
         if x1 - x0 < 2 or y1 - y0 < 2:
             return None
         rgb = np.ascontiguousarray(frame.rgb[y0:y1, x0:x1])

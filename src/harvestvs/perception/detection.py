@@ -34,6 +34,12 @@ class Detection:
         """The box's larger side [px]."""
         return max(self.box[2] - self.box[0], self.box[3] - self.box[1])
 
+    def crop(self, margin_px: float, width: int, height: int) -> tuple[int, int, int, int]:
+        """The pixel window ``(x0, y0, x1, y1)`` of the box grown by ``margin_px``, clipped to the image."""
+        x0, y0 = max(int(self.box[0] - margin_px), 0), max(int(self.box[1] - margin_px), 0)
+        x1, y1 = min(int(np.ceil(self.box[2] + margin_px)), width), min(int(np.ceil(self.box[3] + margin_px)), height)
+        return x0, y0, x1, y1
+
 
 class Detector(Protocol):
     """Finds apples in an RGB-D frame."""

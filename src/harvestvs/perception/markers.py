@@ -75,8 +75,7 @@ class MarkerExtractor:
         and the other detections are not needed: the markers are physical points, told apart by colour)."""
         w, h = frame.size
         m = self.margin_px + 0.15 * target.size
-        x0, y0 = max(int(target.box[0] - m), 0), max(int(target.box[1] - m), 0)
-        x1, y1 = min(int(np.ceil(target.box[2] + m)), w), min(int(np.ceil(target.box[3] + m)), h)
+        x0, y0, x1, y1 = target.crop(m, w, h)
         out = np.full((len(self.markers), 3), np.nan)
         if x1 <= x0 or y1 <= y0:
             return out
