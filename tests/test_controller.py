@@ -163,7 +163,7 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
     from harvestvs.servo import parameterization as par
     from harvestvs.servo.controller import Measurement
 
-    setup, ctrl, y, y_f = _frames_setup(rng)
+    setup, ctrl, y, y_f = _frames_setup(rng, image_error="tracking")
     dt = ctrl.cfg.dt
     q_now, dq_now = setup.q0 + 0.01, np.full(6, 0.3)
     q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
@@ -193,6 +193,44 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
     np.testing.assert_allclose(ctrl.theta_m.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12)
 
 
+def test_the_blend_steps_the_image_laws_on_the_faded_tracking_error_plus_the_innovation(rng):
+    """``gains.image_error = "blend"`` (the default): a frame steps theta_k / theta_m as the tracking law does, with
+    ``w (y_c - y_d(t_c)) + innovation`` (``w = 1 / (1 + |q_dot_c|^2 / blend_speed^2)``) for ``y_c - y_d(t_c)``; a
+    frame without an innovation does not step them."""
+    from harvestvs.robot.fast import FastKinematics
+    from harvestvs.servo import parameterization as par
+    from harvestvs.servo.controller import Measurement
+
+    setup, ctrl, y, y_f = _frames_setup(rng, blend_speed=0.2)
+    dt = ctrl.cfg.dt
+    q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
+    refs = {k: TrajectorySample(y + 3.0 + 0.1 * k, np.zeros(9), np.zeros(9)) for k in range(90)}
+    inn = np.tile([0.7, -0.4, 1.5], 3)
+    frames = {
+        20: Measurement(0.010, q_c, dq_c, y, y_f, np.zeros(9), None),  # starts the clock
+        53: Measurement(0.043, q_c, dq_c, y + 1.0, y_f, np.zeros(9), None),  # no innovation: no step
+        86: Measurement(0.076, q_c, dq_c, y + 1.0, y_f, np.zeros(9), inn),
+    }
+    th_k0 = th_m0 = None
+    for k in range(90):
+        if k == 86:
+            assert ctrl.frames_used == 0
+            th_k0, th_m0 = ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy()
+        ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), refs[k])
+    assert ctrl.frames_used == 1 and th_k0 is not None and th_m0 is not None
+    w = 1.0 / (1.0 + dq_c @ dq_c / 0.2**2)
+    e = w * (y + 1.0 - refs[76].y) + inn  # y_d at the capture time 0.076 s = step 76
+    arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
+    dk, dm = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * e)
+    h = (0.076 - 0.043) / (1.0 + dq_c @ dq_c / ctrl.cfg.normalize_speed**2)
+    p, pm = ctrl.theta_k, ctrl.theta_m
+    np.testing.assert_allclose(p.theta, np.clip(th_k0 + h * p.gain * dk, p.lo, p.hi), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pm.theta, np.clip(th_m0 + h * pm.gain * dm, pm.lo, pm.hi), rtol=1e-12, atol=1e-15)
+    assert not np.allclose(p.theta, th_k0)
+    with pytest.raises(ValueError, match="image_error must be tracking or blend"):
+        ControllerConfig(image_error="innov")  # type: ignore[arg-type]
+
+
 def test_frames_law_waits_for_settling_and_skips_gaps(rng, monkeypatch):
     from harvestvs.servo.controller import Measurement
 
@@ -203,7 +241,7 @@ def test_frames_law_waits_for_settling_and_skips_gaps(rng, monkeypatch):
         dq = np.full(6, 0.1)
         for t_c in (0.0, gap, 2 * gap):
             t = t_c + 0.001
-            m = Measurement(t_c, setup.q0, dq, y + 1.0, y_f, np.zeros(9))
+            m = Measurement(t_c, setup.q0, dq, y + 1.0, y_f, np.zeros(9), np.full(9, 0.5))  # with its innovation
             ctrl.step(_predicted(t, setup.q0, dq, y, y_f, m, settled=settled), ref)
         return ctrl, th_d0
 
@@ -266,7 +304,8 @@ def _estimates(ctrl):
      ("hybrid", {"torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
      ("hybrid", {"freeze_when_saturated": False, "torque_limit": (20.0, 20.0, 8.0, 2.0, 2.0, 2.0)}),
      ("reference", {"normalize_speed": float("inf"), "deadzone_px": 0.0}),
-     ("hybrid", {"kinematic": AdaptationConfig(gamma=3.0), "dynamic": AdaptationConfig(gamma=0.2, box=0.5)})],
+     ("hybrid", {"kinematic": AdaptationConfig(gamma=3.0), "dynamic": AdaptationConfig(gamma=0.2, box=0.5)}),
+     ("hybrid", {"image_error": "tracking"})],
 )  # fmt: skip
 def test_the_compiled_step_equals_the_readable_control_law(kind, cfg):
     """Closed loop on the rigid arm with measured, predicted (with and without a frame), unsettled and lost
@@ -291,7 +330,8 @@ def test_the_compiled_step_equals_the_readable_control_law(kind, cfg):
         else:  # predicted, a frame every 33 steps, unsettled in phase 2
             m = None
             if k % 33 == 0:
-                m = Measurement(t - 0.004, arm.q - 0.001, arm.dq.copy(), y + 0.5, y_f, dy_f)
+                inn = None if k % 99 == 0 else np.full(9, 0.3)  # now and then a frame without an innovation
+                m = Measurement(t - 0.004, arm.q - 0.001, arm.dq.copy(), y + 0.5, y_f, dy_f, inn)
                 t_prev_frame = t
             obs = Observation(t, arm.q.copy(), arm.dq.copy(), y + 0.2, y_f, dy_f, predicted=True, measurement=m,
                               settled=phase != 2)  # fmt: skip

@@ -487,6 +487,32 @@ def test_a_late_frame_is_carried_forward_to_now_through_the_predicted_rate(laten
     assert arrivals == 10
 
 
+@pytest.mark.parametrize("latency", [0.0, 0.066])
+def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(latency):
+    """``Measurement.innovation``: None on the first frame; then the carried-forward frame minus the prediction. With
+    the controller's rate off by ``delta`` the prediction drifts ``delta`` per second, so each frame's innovation is
+    ``-delta`` times the time between captures, the same for any latency (what ``gains.image_error`` steps on)."""
+    est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
+    delta = np.linspace(-30.0, 30.0, 9)
+    innovations = []
+    for k in range(400):
+        t = k * DT
+        frame = None
+        if k >= 70 and (k - 70) % 33 == 0:
+            tc = t - latency
+            frame = _frame(tc, t, Y0 + V * tc)
+        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V + delta)
+        if obs.measurement is not None:
+            innovations.append(obs.measurement.innovation)
+    assert innovations[0] is None and len(innovations) == 10
+    for inn in innovations[1:]:
+        np.testing.assert_allclose(inn, -delta * 33 * DT, atol=1e-9)
+    # after a loss longer than coast_s the prediction is stale: no innovation on the re-acquiring frame
+    t = 400 * DT + EstimatorConfig().coast_s + 0.05
+    obs = est.update(t, np.zeros(6), np.zeros(6), _frame(t, t, Y0 + V * t), V)
+    assert obs.measurement is not None and obs.measurement.innovation is None
+
+
 @pytest.mark.parametrize(("f_hz", "h"), [(0.5, 0.033), (2.0, 0.033), (1.0, 0.7), (0.01, 0.033)])
 def test_the_harmonic_models_discretization_is_van_loans(f_hz, h):
     """``harmonic_fq`` (the swinging model of ``estimator.swing_bank_hz``: ``d^3p/dt^3 = -w^2 dp/dt`` + white jerk)

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
 from harvestvs.estimation.estimator import EstimatorConfig
 from harvestvs.estimation.factory import make_estimator
 from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target, retry_views
 from harvestvs.harvest.config import PickConfig
+from harvestvs.harvest.correction import FixedCameraCorrection
 from harvestvs.harvest.motion import JointPath, JointTracker
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import IK_TOL, VIEW_POSTURE, aim_camera, along_tool, cup_down, flange_pose, solve_ik
@@ -169,9 +171,10 @@ def test_cup_down_points_the_cup_at_the_ground():
 
 def test_planner_dedupes_updates_and_keeps_the_arms_apart():
     pl = Planner(min_separation=0.3)
-    new = pl.add_detections(np.array([[-0.2, 0, 1.0], [0.1, 0, 1.0], [0.5, 0, 1.1], [np.nan, 0, 1]]), stop=0)
+    I4 = np.eye(4)
+    new = pl.add_detections(np.array([[-0.2, 0, 1.0], [0.1, 0, 1.0], [0.5, 0, 1.1], [np.nan, 0, 1]]), I4, stop=0)
     assert [f is not None for f in new] == [True, True, True, False]
-    again = pl.add_detections(np.array([[-0.17, 0.01, 1.0]]), stop=1)
+    again = pl.add_detections(np.array([[-0.17, 0.01, 1.0]]), I4, stop=1)
     assert again == [None] and pl.fruits[0].p_row[0] == pytest.approx(-0.17)  # the latest look wins
     ids = [f.id for f in pl.fruits]
     assert pl.next_for(0, 0.0, None, ids).id == 0  # left arm: x < 0
@@ -181,21 +184,56 @@ def test_planner_dedupes_updates_and_keeps_the_arms_apart():
     assert pl.waiting_for(1, 0.0, ids) and not pl.waiting_for(0, 0.0, [1, 2])
 
 
-def test_planner_learns_the_fixed_cameras_error_from_harvested_fruit():
-    pl = Planner(min_separation=0.3, learn_window=3)
-    bias = np.array([-0.10, 0.07, -0.03])  # what a 3 deg / 2 cm fixed camera does at 2 m, alike for neighbours
-    truth = np.array([[-0.3, 0.0, 1.0], [-0.1, 0.05, 0.9], [0.2, 0.0, 1.2], [0.4, 0.02, 1.0]])
-    fruits = pl.add_detections(truth - bias, stop=0)
-    np.testing.assert_array_equal(pl.correction, 0.0)
-    np.testing.assert_allclose(pl.estimate(fruits[1]), truth[1] - bias)  # nothing learnt yet
-    pl.learn(fruits[0], truth[0] + np.array([0.005, -0.004, 0.002]))  # the eye-in-hand camera's own error
-    np.testing.assert_allclose(pl.estimate(fruits[2]), truth[2], atol=0.01)
-    pl.learn(fruits[1], truth[2])  # the wrong apple was picked (a neighbour 0.36 m away): ignored, too far
-    pl.learn(fruits[1], truth[1] + np.array([0.0, 0.03, 0.0]))
-    pl.learn(fruits[2], truth[2])
-    np.testing.assert_allclose(pl.estimate(fruits[3]), truth[3], atol=0.01)  # the median of the last three
-    pl.learn(fruits[3], np.array([np.nan, 0.0, 1.0]))
-    assert len(pl.offsets) == 3
+def _affine_camera_error(p: np.ndarray) -> np.ndarray:
+    """What a fixed camera 2 m away with 20 % focal, 25 % depth scale, 6 deg and 3 cm errors does to base points:
+    an affine map (module docstring of harvest.correction)."""
+    R = Rotation.from_euler("xyz", [6, -4, 5], degrees=True).as_matrix()
+    cam = np.array([0.0, -0.35, 2.4])
+    S = np.diag([1.2, 0.8, 1.25])  # scales along the camera's axes, depth last
+    x = p - cam
+    return cam + np.array([0.03, -0.02, 0.01]) + x @ (R @ S).T
+
+
+def test_the_fixed_camera_correction_learns_an_affine_error_from_seals_and_leaves_out_a_wrong_fruit():
+    rng = np.random.default_rng(3)
+    truth = np.column_stack([rng.uniform(-0.6, 0.6, 12), rng.uniform(0.55, 0.8, 12), rng.uniform(0.85, 1.3, 12)])
+    est = _affine_camera_error(truth)
+    assert np.linalg.norm(est - truth, axis=1).min() > 0.15  # the paper's uncertainty: tens of cm off
+    corr = FixedCameraCorrection()
+    np.testing.assert_array_equal(corr(est[0]), est[0])  # nothing learnt: the estimate as it is
+    for i in range(3):
+        assert corr.learn(est[i], truth[i] + rng.normal(0, 0.005, 3))
+    assert corr.used == 3 and np.all(corr.A == 0)  # the median offset only
+    for i in range(3, 8):
+        assert corr.learn(est[i], truth[i] + rng.normal(0, 0.005, 3))
+    held_out = np.linalg.norm(corr(est[8:]) - truth[8:], axis=1)
+    assert held_out.max() < 0.04, held_out  # fruit it never saw: within a cup's reach
+    # the cup sealed on a neighbour 0.2 m away: refused, the fit unchanged
+    b = corr.b.copy()
+    assert not corr.learn(est[9], truth[9] + np.array([0.2, 0.0, 0.05]))
+    np.testing.assert_array_equal(corr.b, b)
+    assert not corr.learn(est[9], np.array([np.nan, 0.0, 1.0]))
+    assert not corr.learn(est[9], est[9] + 1.0)  # more than any camera here is off
+
+
+def test_the_planner_moves_every_estimate_by_what_a_harvested_fruit_taught():
+    pl = Planner(min_separation=0.3)
+    T = np.eye(4)
+    T[:3, 3] = [2.4, 0.0, 0.0]  # the row frame <- this stop's base
+    bias = np.array([-0.10, 0.07, -0.03])
+    truth_b = np.array([[-0.3, 0.6, 1.0], [-0.1, 0.65, 0.9], [0.2, 0.6, 1.2]])
+    fruits = pl.add_detections(truth_b + bias, T, stop=2)
+    np.testing.assert_allclose(pl.estimate(fruits[1]), truth_b[1] + bias + T[:3, 3])
+    assert pl.learn(fruits[0], truth_b[0] + T[:3, 3])  # sealed where it hangs: the row frame
+    for f, p in zip(fruits, truth_b, strict=True):
+        np.testing.assert_allclose(pl.estimate(f), p + T[:3, 3], atol=1e-9)
+    # a look at a later stop is corrected as it is registered: the same fruit, not a new one
+    T2 = T.copy()
+    T2[0, 3] += 1.2
+    assert pl.add_detections(truth_b[2:] + bias - [1.2, 0, 0], T2, stop=3) == [None]
+    off = Planner(min_separation=0.3, learn=False)
+    f = off.add_detections(truth_b[:1] + bias, T, stop=0)[0]
+    assert not off.learn(f, truth_b[0] + T[:3, 3])
 
 
 # -- the phase machine --------------------------------------------------------------------------------
@@ -279,10 +317,12 @@ def test_agent_retries_a_missed_grasp_then_skips_it():
     y = CAM.project(np.array([[0.0, 0.06, 0.3], [0.01, 0.05, 0.3], [-0.01, 0.05, 0.3]])).ravel()
     agent._begin_grasp(0.0, q, y)
     assert agent.phase is Phase.GRASP and agent._vacuum
-    _follow(agent, 0.0, 4.0)  # never a seal: the move ends, the grasp is missed, a second attempt starts
+    _follow(agent, 0.0, 8.0)  # never a seal: the move ends, the grasp is missed, a second attempt starts
     fails = [(e[3], e[4]) for e in agent.events if e[3] == "failed"]
     assert fails[0] == ("failed", "missed_grasp")
-    assert "approach" in [e[3] for e in agent.events]  # the retry went back to the view and approach
+    events = [e[3] for e in agent.events]
+    assert "approach" in events  # the retry went back to the view and approach
+    assert events.count("search") == 1  # ... looked from farther once, where nothing showed either
     (rec,) = agent.records  # ... and with no camera frames there the fruit is skipped, the arm idle
     assert rec.attempts == 2 and rec.outcome == "skipped" and agent.phase is Phase.IDLE
 

@@ -233,11 +233,14 @@ class PredictingEstimator:
             assert frame.y is not None
             i_c = self._hist.nearest(frame.t_capture)  # the step logged nearest to the capture
             carried = frame.y + (self._I - self._hist.I[i_c])
+            innovation = None  # measurement minus prediction of now, only while the prediction ran on
+            if t - self._eih_seen <= self.cfg.coast_s and bool(np.all(np.isfinite(self.y_hat))):
+                innovation = carried - self.y_hat
             self.y_hat = carried  # the prediction is reset to the frame, carried forward to now
             self._eih_seen = t
             if self.fruit.initialized:
                 yf_c, dyf_c = self.fruit.output(frame.t_capture)
             else:
                 yf_c, dyf_c = None, None
-            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c)
+            measurement = Measurement(frame.t_capture, *self._hist.joints(i_c), frame.y, yf_c, dyf_c, innovation)
         return measurement

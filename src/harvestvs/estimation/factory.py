@@ -111,8 +111,9 @@ def initial_estimates(
     controller: str, cal: Calibration, unc: Uncertainty, gains: ControllerConfig, rng: np.random.Generator
 ) -> tuple[Estimates, ControllerConfig]:
     """The controller's starting estimates and gains: ``oracle`` packs ``cal`` (the truth) and does not adapt;
-    otherwise the estimates are drawn around ``cal`` within ``unc``, and ``paper`` runs without the identification."""
+    otherwise the estimates are drawn around ``cal`` within ``unc``, and ``paper`` runs without the identification and with
+    the paper's tracking error in its image laws (``image_error = "tracking"``)."""
     if controller == "oracle":
         return pack_estimates(cal.eih, cal.fixed, cal.params), replace(gains, adapt=False)
     est = estimates_for(cal, unc, rng)
-    return est, replace(gains, identify=False) if controller == "paper" else gains
+    return est, replace(gains, identify=False, image_error="tracking") if controller == "paper" else gains

@@ -33,9 +33,11 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
+from harvestvs.camera import RGBDCamera
 from harvestvs.estimation.estimator import Estimator
 from harvestvs.estimation.frames import Frame
 from harvestvs.harvest.config import PickConfig
@@ -128,11 +130,39 @@ class PickRecord:
     phase_s: dict[str, float] = field(default_factory=dict)
     approach_rms_px: float = float("nan")
     p_b_seen: Array | None = None
-    """Where the eye-in-hand camera put the fruit's centre at the end of the approach [m, base frame] (estimated
-    camera and kinematics: what the planner learns the fixed camera's error from)."""
+    """Where the eye-in-hand camera put the fruit's centre at the end of the approach [m, base frame] (through the
+    estimated camera)."""
+    p_b_found: Array | None = None
+    """Where the search found the fruit [m, base frame] when that is in the other arm's half (handed over)."""
+    p_b_sealed: Array | None = None
+    """Where the fruit's centre was when the cup sealed on it [m, base frame]: the lip (the arm's kinematics) plus
+    the fruit's radius along the tool axis; no camera (what the planner learns the fixed camera's error from)."""
 
 
 EstimatorFactory = Callable[[], Estimator]
+
+
+class GraspImage(NamedTuple):
+    """Where the eye-in-hand camera sees the fruit when the arm is ready for the grasp: ``image`` (3,) the fruit's
+    point ``(u, v, depth)`` [px, px, camera units] and ``flange_z`` [m] how far along the flange's axis that point is.
+    A lab teaches it by showing (holds a fruit on the cup's axis ``flange_z`` out and records the image): the approach
+    that ends on it needs no calibration."""
+
+    image: Array
+    flange_z: float
+
+
+def grasp_image(camera: RGBDCamera, approach_depth_mm: float) -> GraspImage:
+    """The grasp image of a point on the flange's axis at depth ``approach_depth_mm`` [camera units] in ``camera``
+    (``T_parent_cam`` = flange -> camera): through the true camera, what teaching by showing records; through a
+    believed one, what that belief expects."""
+    T_e_c = np.asarray(camera.T_parent_cam)
+    R, p = T_e_c[:3, :3], T_e_c[:3, 3]
+    z_c = approach_depth_mm / camera.depth_scale  # [m]
+    # a point (0, 0, s) of the flange in the camera: R^T ((0,0,s) - p); pick s so its z is z_c
+    s = float((z_c + (R.T @ p)[2]) / R.T[2, 2])
+    x = R.T @ (np.array([0.0, 0.0, s]) - p)
+    return GraspImage(np.asarray(camera.project(x), float), s)
 
 
 def pixel_rms(e: Array) -> float:
@@ -168,8 +198,15 @@ class PickAgent:
         drops: Array | None = None,
         look_and_move: bool = False,
         features: str = "markers",
+        grasp: GraspImage | None = None,
+        mine: Callable[[Array], bool] | None = None,
     ) -> None:
         self.arm = arm
+        self.mine = mine
+        """Whether a fruit at a base-frame point is in this arm's half of the row (None: every point); one the search
+        finds in the other half is handed over, not reached for across the other arm."""
+        self.grasp = grasp_image(calibration.eih, cfg.approach_depth_mm) if grasp is None else grasp
+        """The grasp image the approach ends on (taught by showing; default: through the believed camera)."""
         self.features = features
         """What the three feature points are (``markers`` or ``apple``): where the fruit's centre is among them."""
         self.look_and_move = look_and_move
@@ -201,8 +238,11 @@ class PickAgent:
         self._err_sq: list[float] = []
         self._vacuum = False
         self._pull_end: Array | None = None
-        self._plan: list[Array] = []
-        """The current fruit's view poses in the order they are tried (:meth:`_views`)."""
+        self._plan: list[tuple[Array, Array]] = []
+        """The current fruit's view poses and their directions, in the order they are tried (:meth:`_view_plan`)."""
+        self._direction = STRAIGHT
+        self._search_state = ""
+        """This attempt's search: "" (none yet), "far" (looking from ``search_distance``), "done"."""
         self._handlers: dict[Phase, Callable[[ArmInput], ArmOutput]] = {
             Phase.IDLE: self._idle, Phase.VIEW: self._view, Phase.APPROACH: self._approach, Phase.GRASP: self._grasp,
             Phase.PULL: self._pull, Phase.PLACE: self._place, Phase.RELEASE: self._release,
@@ -235,7 +275,7 @@ class PickAgent:
         """Start on ``target`` from joint state ``q``; returns None, or the reason it cannot (then nothing starts)."""
         if self.busy:
             raise RuntimeError(f"arm {self.arm} is busy ({self.phase.value}); wait until it is idle")
-        views = self._views(target.p_b)
+        views = self._view_plan(target.p_b)
         if not views:
             return "unreachable"
         self._plan = views
@@ -252,6 +292,10 @@ class PickAgent:
         """The view poses (joints) for a fruit at ``p_b`` [m, base frame], in the order they are tried: straight at
         the wall, then :attr:`retry_views`; a direction counts where both the view (``view_distance`` away) and
         the lip at the fruit's front along it (the blind move's end) are within reach."""
+        return [q for q, _ in self._view_plan(p_b)]
+
+    def _view_plan(self, p_b: Array) -> list[tuple[Array, Array]]:
+        """:meth:`_views` with each pose's view direction (base frame)."""
         out = []
         for d in (STRAIGHT, *self.retry_views):
             lip = p_b - self.cfg.fruit_radius * d / np.linalg.norm(d)
@@ -262,18 +306,19 @@ class PickAgent:
             if q_view is None:
                 continue
             if aim_camera(lip, 0.0, self.tool.T_flange_lip, q_view, d) is not None:
-                out.append(q_view)
+                out.append((q_view, d))
         return out
 
     def _start_attempt(self, t: float, q: Array) -> str | None:
         assert self.target is not None and self.record is not None
         if not self._plan:
-            self._plan = self._views(self.target.p_b)
+            self._plan = self._view_plan(self.target.p_b)
         if not self._plan:
             self._finish(t, "skipped", "unreachable")
             return "unreachable"
         # a retry looks from another side (past the leaf that hid the fruit), where one is in reach
-        q_view = self._plan[self.record.attempts % len(self._plan)]
+        q_view, self._direction = self._plan[self.record.attempts % len(self._plan)]
+        self._search_state = ""
         self.record.attempts += 1
         self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_view]), t, self.cfg.joint_speed))
         return None
@@ -350,15 +395,6 @@ class PickAgent:
             self._event(inp.t, "approach")
         return ArmOutput(tau, False)
 
-    def _goal_cam(self) -> Array:
-        """The grasp image's 3-D point in the *estimated* camera frame: on the tool axis at the approach depth."""
-        T_e_c = np.asarray(self.cal.eih.T_parent_cam)
-        R, p = T_e_c[:3, :3], T_e_c[:3, 3]
-        z_c = self.cfg.approach_depth_mm / self.cal.eih.depth_scale  # [m]
-        # a point (0, 0, s) of the flange in the camera: R^T ((0,0,s) - p); pick s so its z is z_c
-        s = (z_c + (R.T @ p)[2]) / R.T[2, 2]
-        return R.T @ (np.array([0.0, 0.0, s]) - p)
-
     def _approach(self, inp: ArmInput) -> ArmOutput:
         assert self._estimator is not None
         t, cfg = inp.t, self.cfg
@@ -366,16 +402,20 @@ class PickAgent:
         if obs.valid:
             self._last_valid = t
         if self._traj is None:
+            if obs.valid and self._search_state == "far":
+                self._aim_again(t, inp.q, obs.y)
+                return ArmOutput(self._track(inp), False)
             if obs.valid:
-                traj = ApproachSpiral.from_image(
-                    self.cal.eih, obs.y, self._goal_cam(), cfg.approach_s, cfg.spiral_radius_px, cfg.spiral_period_s,
+                traj = ApproachSpiral.to_image(
+                    self.cal.eih, obs.y, self.grasp.image, cfg.approach_s, cfg.spiral_radius_px, cfg.spiral_period_s,
                     anchor=0 if self.features == "apple" else None,
                 )  # fmt: skip
                 span = cfg.approach_s + cfg.approach_settle_s + 1.0
                 self._traj = TabulatedTrajectory.sample(traj, self.dt, span)
                 self._t_traj = t
             elif t - self._t_phase > cfg.lost_s:
-                self._fail(t, inp.q, "not_in_view")
+                if not self._search(t, inp.q):
+                    self._fail(t, inp.q, "not_in_view")
                 return ArmOutput(self._track(inp), False)
             else:
                 return ArmOutput(self._track(inp), False)
@@ -395,23 +435,69 @@ class PickAgent:
             self._err_sq.append(err**2)
         return ArmOutput(cmd.tau, False, err)
 
-    def _begin_grasp(self, t: float, q: Array, y: Array) -> None:
-        assert self.record is not None
-        self.record.approach_rms_px = float(np.sqrt(np.mean(self._err_sq))) if self._err_sq else float("nan")
-        # how far the lip must go: the fruit's front along the flange z, minus the lip; the move may go on by the
-        # overshoot. Markers: their centroid is 0.71 r in front of the fruit's centre (they sit 45 deg off its
-        # axis) and 0.29 r behind its front; the apple's features: point 1 is its centre, r behind its front
+    def _search(self, t: float, q: Array) -> bool:
+        """The fruit is not in view: look for it from ``search_distance`` along the attempt's direction (once per
+        attempt). Whether a search move started."""
+        cfg = self.cfg
+        if self._search_state or cfg.search_distance <= 0 or self.target is None:
+            return False
+        self._search_state = "done"
+        q_far = aim_camera(
+            self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, self._direction
+        )
+        if q_far is None:
+            return False
+        self._search_state = "far"
+        self._event(t, "search", f"{cfg.search_distance:g} m")
+        self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_far]), t, cfg.joint_speed))
+        return True
+
+    def _aim_again(self, t: float, q: Array, y: Array) -> None:
+        """Seen from the search pose: the target moves to where this image puts it (the believed camera) and the view
+        is aimed at it again from ``view_distance`` along the same direction (where that is out of reach: the
+        approach fails as not in view)."""
+        assert self.target is not None
+        self._search_state = "done"
+        p_b, _ = self._seen_centre(q, y)
+        q_view = aim_camera(p_b, self.cfg.view_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, self._direction)
+        if q_view is None or not np.all(np.isfinite(p_b)):
+            self._fail(t, q, "not_in_view")
+            return
+        moved = float(np.linalg.norm(p_b - self.target.p_b))
+        self.target = Target(self.target.id, p_b)
+        self._event(t, "found", f"{moved:.3f} m from the estimate")
+        if self.mine is not None and not self.mine(p_b) and self.record is not None:
+            self.record.p_b_found = p_b
+            self._finish(t, "handed_over", "other_half")  # the planner gives it to the other arm
+            self._go_home(t, q)
+            return
+        self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_view]), t, self.cfg.joint_speed))
+
+    def _seen_centre(self, q: Array, y: Array) -> tuple[Array, float]:
+        """Where image ``y`` (9,) puts the fruit's centre [m, base frame] through the believed camera, and how far its
+        front is behind the image's anchor point [m]. Markers: their centroid is 0.71 r in front of the fruit's centre
+        (they sit 45 deg off its axis) and 0.29 r behind its front; the apple's features: point 1 is its centre."""
         pts = self.cal.eih.back_project(np.asarray(y, float).reshape(3, 3))
         r = self.cfg.fruit_radius
         if self.features == "apple":
             x_c, behind_front = pts[0], r
         else:
             x_c, behind_front = pts.mean(axis=0), (1.0 - np.cos(np.pi / 4)) * r
-        T_e_c = np.asarray(self.cal.eih.T_parent_cam)
-        z_e = float((T_e_c[:3, :3] @ x_c + T_e_c[:3, 3])[2])
-        T_b_c = flange_pose(q) @ T_e_c
+        T_b_c = flange_pose(q) @ np.asarray(self.cal.eih.T_parent_cam)
         centre_c = x_c + np.array([0.0, 0.0, r - behind_front])  # the markers' centroid pushed 0.71 r further
-        self.record.p_b_seen = T_b_c[:3, :3] @ centre_c + T_b_c[:3, 3]
+        return T_b_c[:3, :3] @ centre_c + T_b_c[:3, 3], behind_front
+
+    def _begin_grasp(self, t: float, q: Array, y: Array) -> None:
+        assert self.record is not None
+        self.record.approach_rms_px = float(np.sqrt(np.mean(self._err_sq))) if self._err_sq else float("nan")
+        # how far the lip must go: the fruit's front along the flange z, minus the lip; the move may go on by the
+        # overshoot
+        y3 = np.asarray(y, float).reshape(3, 3)
+        d = y3[0, 2] if self.features == "apple" else y3[:, 2].mean()  # the anchor's depth
+        self.record.p_b_seen, behind_front = self._seen_centre(q, y)
+        # the taught distance of the grasp image, plus what the depth still differs from it (small once converged,
+        # so the believed depth scale barely matters)
+        z_e = self.grasp.flange_z + float(d - self.grasp.image[2]) / self.cal.eih.depth_scale
         expected = z_e - behind_front - self.tool.length
         self._grasp_move(t, q, expected)
 
@@ -437,6 +523,9 @@ class PickAgent:
         t, q = inp.t, inp.q
         if inp.holding:
             self._event(t, "sealed")
+            if self.record is not None:
+                T_lip = flange_pose(q) @ self.tool.T_flange_lip
+                self.record.p_b_sealed = T_lip[:3, 3] + self.cfg.fruit_radius * T_lip[:3, 2]
             path = along_tool(q, -self.cfg.pull_distance, self.tool.T_flange_lip)
             if path is None:
                 self._fail(t, q, "pull_unreachable")

@@ -14,6 +14,10 @@ class PickConfig:
 
     view_distance: float = bounded(0.42, ge=0.15, le=1.5)
     """Eye-in-hand camera to the fruit at the start of the approach [m]."""
+    search_distance: float = bounded(0.85, ge=0, le=2.0)
+    """When the eye-in-hand camera does not see the fruit from the view pose, look for it from this far [m] along the
+    same direction (a wider field: ~0.9 x 0.7 m at 0.85 m); seen there, the view is aimed again at where that image
+    puts it (through the believed camera) and the approach starts from ``view_distance``. 0: no search."""
     joint_speed: float = bounded(2.2, gt=0, le=3.0)
     """Peak joint speed of point-to-point moves [rad/s] (the UR5 allows pi)."""
     approach_s: float = bounded(3.0, gt=0, le=60)
@@ -64,6 +68,10 @@ class PickConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if 0 < self.search_distance <= self.view_distance:
+            raise FieldError(
+                "PickConfig", "search_distance", f"must be 0 (off) or beyond view_distance ({self.view_distance} m)"
+            )
         if self.approach_depth_mm / 1000.0 >= self.view_distance:
             raise FieldError(
                 "PickConfig", "approach_depth_mm", f"must end nearer than view_distance ({self.view_distance} m)"

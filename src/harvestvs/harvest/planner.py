@@ -7,9 +7,10 @@ The row in front of the base is split at the base centre: the left arm works ``x
 (base frame). Both arms sweep their half in the direction the base travels (+x): the left arm starts at its
 outer end while the right starts at the centre, so the two work about half a window apart; and neither takes
 a fruit nearer than ``min_separation`` [m] along the row to the other arm's current target (two forearms
-reaching for the centre would cross). Each harvested fruit also says where the eye-in-hand camera saw it: the
-median of the recent ``seen - estimated`` offsets corrects the next targets (:attr:`Planner.correction`).
-No MuJoCo here.
+reaching for the centre would cross). Each harvested fruit also says where it was: where the cup sealed on it
+(the arm's kinematics, no camera); the pairs of estimate and seal teach an affine correction of the fixed camera
+(:class:`~harvestvs.harvest.correction.FixedCameraCorrection`, in the base frame the camera is bolted to), which
+moves every estimate, known and new (:attr:`Planner.correction`). No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 
+from harvestvs.harvest.correction import FixedCameraCorrection
 from harvestvs.transforms import Array
 
 FruitStatus = Literal["pending", "active", "harvested", "skipped"]
@@ -26,11 +28,18 @@ FruitStatus = Literal["pending", "active", "harvested", "skipped"]
 
 @dataclass
 class Fruit:
-    """A fruit the planner knows: ``p_row`` [m] its estimated centre in the row (odometry) frame."""
+    """A fruit the planner knows: ``p_row`` [m] its estimated centre in the row (odometry) frame, the fixed camera's
+    look ``p_look`` [m, the base frame of that look] corrected by what the planner has learnt, put in the row with
+    ``T_look`` (row frame <- base at that look, odometry)."""
 
     id: int
     p_row: Array
     seen_at_stop: int
+    p_look: Array = field(default_factory=lambda: np.full(3, np.nan))
+    T_look: Array = field(default_factory=lambda: np.eye(4))
+    found: bool = False
+    """Its ``p_row`` is where an eye-in-hand search found it (handed over to the other arm): no look or correction
+    moves it again."""
     status: FruitStatus = "pending"
     updated_at_stop: int = -1
     """The stop whose look ``p_row`` is from (the first look's stop until a later one moves it)."""
@@ -43,54 +52,64 @@ class Fruit:
 class Planner:
     """Fruit bookkeeping and assignment (module docstring)."""
 
-    def __init__(
-        self, min_separation: float, same_fruit_m: float = 0.08, learn_window: int = 5, learn_max_m: float = 0.25
-    ) -> None:
+    def __init__(self, min_separation: float, same_fruit_m: float = 0.08, learn: bool = True) -> None:
         self.fruits: list[Fruit] = []
         self.min_separation = min_separation
         self.same_fruit_m = same_fruit_m
-        self.learn_window, self.learn_max_m = learn_window, learn_max_m
-        self.offsets: list[Array] = []
-        """``seen - estimated`` [m, row frame] of each harvested fruit (newest last)."""
-
-    @property
-    def correction(self) -> Array:
-        """What to add to a fixed-camera estimate [m, row frame]: the per-axis median of the last ``learn_window``
-        offsets (zero before the first). The fixed camera's calibration error moves neighbouring fruit alike
-        (rendered seed 1, stop 0: two apples 12 cm apart were both off by (-0.10, 0.07, -0.03) m), so what the
-        eye-in-hand camera saw of one fruit corrects the next; the median ignores a pick of the wrong apple."""
-        if not self.offsets:
-            return np.zeros(3)
-        return np.asarray(np.median(np.array(self.offsets[-self.learn_window :]), axis=0))
+        self.learns = learn
+        """Whether harvested fruit correct the estimates (``HarvestConfig.learn_offsets``)."""
+        self.correction = FixedCameraCorrection()
+        """The fixed camera's correction learnt so far (identity before the first harvested fruit)."""
 
     def estimate(self, f: Fruit) -> Array:
-        """The fruit's corrected centre [m, row frame]: its fixed-camera estimate plus :attr:`correction`."""
-        return f.p_row + self.correction
+        """The fruit's corrected centre [m, row frame] (``f.p_row``)."""
+        return f.p_row
 
-    def learn(self, f: Fruit, p_row_seen: Array) -> None:
-        """The eye-in-hand camera saw fruit ``f`` (harvested) at ``p_row_seen`` [m, row frame]: remember the fixed
-        camera's error there (offsets over ``learn_max_m``, or not finite, are ignored)."""
-        offset = np.asarray(p_row_seen, float) - f.p_row
-        if np.all(np.isfinite(offset)) and float(np.linalg.norm(offset)) <= self.learn_max_m:
-            self.offsets.append(offset)
+    def _place(self, p_look: Array, T_look: Array) -> Array:
+        """A look ``p_look`` [m, base frame] corrected and put in the row frame with ``T_look``."""
+        p = self.correction(p_look)
+        return np.asarray(T_look[:3, :3] @ p + T_look[:3, 3])
 
-    def add_detections(self, p_row: Array, stop: int) -> list[Fruit | None]:
-        """Register detections (n, 3) [m, row frame]; returns, per detection, the fruit it created (None when it
-        is a fruit already known, or not finite)."""
+    def learn(self, f: Fruit, p_row_true: Array) -> bool:
+        """Fruit ``f`` was harvested where the cup sealed, ``p_row_true`` [m, row frame]: teach the correction the pair
+        (its look, the seal in that look's base frame) and move every estimate by the new correction; whether the pair
+        was taken (:meth:`~harvestvs.harvest.correction.FixedCameraCorrection.learn`)."""
+        if not self.learns or not np.all(np.isfinite(f.p_look)):
+            return False
+        T_inv = np.linalg.inv(f.T_look)
+        p_true = T_inv[:3, :3] @ np.asarray(p_row_true, float) + T_inv[:3, 3]
+        if not self.correction.learn(f.p_look, p_true):
+            return False
+        for g in self.fruits:
+            if np.all(np.isfinite(g.p_look)) and not g.found:
+                g.p_row = self._place(g.p_look, g.T_look)
+        return True
+
+    def hand_over(self, f: Fruit, p_row_found: Array) -> None:
+        """An arm's search found ``f`` at ``p_row_found`` [m, row frame], in the other arm's half: pending again there
+        (once: a fruit handed over is not handed back)."""
+        f.p_row, f.found, f.status, f.arm = np.asarray(p_row_found, float).copy(), True, "pending", None
+
+    def add_detections(self, p_look: Array, T_look: Array, stop: int) -> list[Fruit | None]:
+        """Register the fixed camera's detections (n, 3) [m, base frame of this look; ``T_look``: row <- that base];
+        returns, per detection, the fruit it created (None when it is a fruit already known, or not finite). A fruit
+        seen again (its corrected estimate within ``same_fruit_m``) takes the new look while it is pending."""
         out: list[Fruit | None] = []
-        for p in np.asarray(p_row, float).reshape(-1, 3):
-            if not np.all(np.isfinite(p)):
+        T_look = np.asarray(T_look, float)
+        for q in np.asarray(p_look, float).reshape(-1, 3):
+            if not np.all(np.isfinite(q)):
                 out.append(None)
                 continue
+            p = self._place(q, T_look)
             near = [f for f in self.fruits if np.linalg.norm(f.p_row - p) < self.same_fruit_m]
             if near:
                 f = min(near, key=lambda f: float(np.linalg.norm(f.p_row - p)))
-                if f.status == "pending":
-                    f.p_row = p.copy()  # the latest look is from nearer the middle of the image
+                if f.status == "pending" and not f.found:
+                    f.p_row, f.p_look, f.T_look = p, q.copy(), T_look.copy()  # the latest look is nearer the middle
                     f.updated_at_stop = stop
                 out.append(None)
                 continue
-            f = Fruit(len(self.fruits), p.copy(), stop, updated_at_stop=stop)
+            f = Fruit(len(self.fruits), p, stop, q.copy(), T_look.copy(), updated_at_stop=stop)
             self.fruits.append(f)
             out.append(f)
         return out

@@ -55,7 +55,8 @@ from harvestvs.validation import FieldError, bounded, check_fields
 class Measurement(NamedTuple):
     """One eye-in-hand frame as the image laws use it: features ``y`` (9,) [px, px, mm] measured at capture
     time ``t`` [s], the joint state ``q`` [rad], ``dq`` [rad/s] (6,) at that time, and the fixed camera's
-    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use)."""
+    estimates ``y_f``, ``dy_f`` (9,) then (None for eye-in-hand-only use). ``innovation`` (9,): the frame carried
+    forward to now minus the estimator's prediction of now (None on a first frame or after a loss)."""
 
     t: float
     q: Array
@@ -63,6 +64,7 @@ class Measurement(NamedTuple):
     y: Array
     y_f: Array | None = None
     dy_f: Array | None = None
+    innovation: Array | None = None
 
 
 class Observation(NamedTuple):
@@ -164,6 +166,14 @@ class ControllerConfig:
     """The camera-to-camera mapping law (eq19)."""
     dynamic: AdaptationConfig = field(default_factory=lambda: AdaptationConfig(gamma=0.5))
     """The dynamics law (eq17)."""
+    image_error: Literal["tracking", "blend"] = "blend"
+    """The error the gradient image laws (eq18-19) step on, per frame: ``tracking`` the frame's ``y(t_c) - y_d(t_c)``
+    (the paper's; ``controller = "paper"`` keeps it); ``blend`` ``w (y(t_c) - y_d(t_c)) + innovation`` with ``w = 1 /
+    (1 + (||q_dot|| / blend_speed)^2)``, the innovation (``Measurement.innovation``: measurement minus prediction at the
+    same time) being what the camera's latency does not bias: the tracking part fades as the arm moves fast. With
+    ``tracking`` a 1 Hz swing seen a frame late diverged on 5 of 10 seeds (docs/DECISIONS.md, record 30)."""
+    blend_speed: float = bounded(0.15, gt=0, le=10)
+    """``blend``: the joint speed [rad/s] at which the tracking error's weight is one half."""
     identify: bool = True
     """Kalman identification of the hybrid's image-law parameters from each frame's image motion, beside the paper's
     gradient laws (:mod:`harvestvs.servo.identification`); False: the paper's laws alone (``configs/paper.toml``)."""
@@ -174,6 +184,8 @@ class ControllerConfig:
         check_fields(self)
         if np.size(self.K1) not in (1, 9):
             raise FieldError("ControllerConfig", "K1", f"must be a scalar or 9 values, got {self.K1!r}")
+        if self.image_error not in ("tracking", "blend"):
+            raise FieldError("ControllerConfig", "image_error", f"must be tracking or blend, got {self.image_error!r}")
         for name in ("K2", "speed_limit", "torque_limit"):
             if len(getattr(self, name)) != 6:
                 raise FieldError(
@@ -356,7 +368,12 @@ class _ServoBase:
         e_c = np.asarray(m.y, float) - y_d  # the frame's measured error at its capture time
         if kernels.pixel_sq(e_c) <= 6.0 * self.cfg.deadzone_px**2:
             return None
-        return e_c, (m.t - prev) / self._norm(np.asarray(m.dq, float))
+        dq = np.asarray(m.dq, float)
+        if self.cfg.image_error == "blend":  # plus the innovation: measurement minus prediction at the same time
+            if m.innovation is None or not _finite9(m.innovation):
+                return None  # no innovation on this frame (the first, or after a loss)
+            e_c = e_c / (1.0 + float(dq @ dq) / self.cfg.blend_speed**2) + np.asarray(m.innovation, float)
+        return e_c, (m.t - prev) / self._norm(dq)
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
     def step(self, obs: Observation, ref: TrajectorySample) -> Command:

@@ -315,12 +315,27 @@ class ApproachSpiral:
         both through the controller's *estimated* camera: ``y_d(0)`` reproduces ``y0`` (its three points are
         back-projected and kept rigid). The point brought to the goal is the three points' centroid, or point
         ``anchor`` (the apple's features: 0, its centre)."""
+        goal = camera.project(np.asarray(goal_cam, float))
+        return cls.to_image(camera, y0, goal, duration_s, radius_px, period_s, anchor)
+
+    @classmethod
+    def to_image(
+        cls,
+        camera: RGBDCamera,
+        y0: Array,
+        goal: Array,
+        duration_s: float,
+        radius_px: float,
+        period_s: float,
+        anchor: int | None = None,
+    ) -> ApproachSpiral:
+        """:meth:`from_image` with the goal given as the image ``(u, v, depth)`` (3,) [px, px, camera units] of the
+        point brought there (a grasp image taught by showing: no calibration in it)."""
         x = camera.back_project(np.asarray(y0, float).reshape(3, 3))
         c = x.mean(axis=0) if anchor is None else x[anchor]
         cu, cv, cd = camera.project(c)
-        gu, gv, gd = camera.project(np.asarray(goal_cam, float))
-        return cls(camera, x - c, (float(cu), float(cv)), (float(gu), float(gv)), float(cd), float(gd),
-                   duration_s, radius_px, period_s)  # fmt: skip
+        gu, gv, gd = (float(g) for g in np.asarray(goal, float))
+        return cls(camera, x - c, (float(cu), float(cv)), (gu, gv), float(cd), gd, duration_s, radius_px, period_s)
 
 
 def offset_vector(start_offset_px: float) -> Array:

@@ -26,7 +26,7 @@ import numpy as np
 from harvestvs.camera import Intrinsics
 from harvestvs.estimation.estimator import EstimatorConfig
 from harvestvs.estimation.factory import believed_calibration, build_servo, initial_estimates, make_estimator
-from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target
+from harvestvs.harvest.agent import PHASES, ArmInput, PickAgent, PickRecord, Target, grasp_image
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.planner import Planner
 from harvestvs.harvest.reach import VIEW_POSTURE, cup_down
@@ -77,6 +77,8 @@ def harvest_scene() -> SceneConfig:
 NEIGHBOUR_M = 0.35
 """The planner's fruit within this of a target [m] are handed to the cameras with it (their predicted image points:
 the acquisition's constellation, :meth:`~harvestvs.perception.tracking.TargetTracker.acquire`)."""
+HALF_MARGIN_M = 0.05
+"""An arm's search may find its fruit this far [m] into the other arm's half and still take it (farther: handed over)."""
 HARVEST_CONTROLLERS = ("hybrid", "reference", "look_and_move", "oracle")
 """What a harvest's ``controller`` may be (:class:`HarvestConfig`)."""
 
@@ -105,8 +107,8 @@ class HarvestConfig:
     search_depth_m: float = bounded(2.5, gt=0, le=10)
     """Fixed-camera detections farther than this [m] are ignored (the next row)."""
     learn_offsets: bool = True
-    """The planner corrects the fixed camera's fruit estimates by where the eye-in-hand camera saw the harvested
-    ones (:attr:`~harvestvs.harvest.planner.Planner.correction`)."""
+    """The planner corrects the fixed camera's fruit estimates by where the cup sealed on the harvested ones (an affine
+    map in the base frame, :class:`~harvestvs.harvest.correction.FixedCameraCorrection`)."""
     max_duration: float = bounded(600.0, gt=0, le=36000)
     """Simulated-time limit of the episode [s] (it ends earlier when the last stop is done)."""
     substeps: int = bounded(1, ge=1, le=20)
@@ -134,10 +136,11 @@ class HarvestConfig:
     the control period 2 ms (500 Hz), the rate of the torque interface of the arm a lab drives (a UR e-Series'
     RTDE ``directTorque``), where the tracking experiments keep the paper's 1 kHz. The same harvest as at 1 ms on
     every seed measured, at twice the speed (docs/DECISIONS.md, record 24)."""
-    uncertainty: Uncertainty = field(default_factory=lambda: NOMINAL)
-    """What the arms believe about their cameras: datasheet intrinsics and CAD mounting (``NOMINAL``), not the
-    paper's deliberately bad guesses (``Uncertainty()``: 25 % intrinsics, 8 deg, 3 cm), with which the fixed
-    camera places fruit 0.2-0.5 m off and the eye-in-hand camera's view misses them."""
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    """What the arms believe about their cameras and arm: the tracking experiments' (and the paper's) uncertainty by
+    default, nothing calibrated (intrinsics and depth scale 25 %, rotations 8 deg, translations 3 cm, inertia 50 %;
+    the fixed camera then places fruit 0.2-0.5 m off until the harvested fruit correct it, and the eye-in-hand
+    camera searches for the first ones); ``NOMINAL`` is a datasheet-and-CAD belief (5 %, 3 deg, 2 cm)."""
     scene: SceneConfig = field(default_factory=harvest_scene)
 
     def __post_init__(self) -> None:
@@ -279,7 +282,7 @@ class HarvestEpisode:
         self.store = BinStore(o)
         """Apples at rest in the bin, out of the dynamics (truth; :mod:`harvestvs.sim.bin_store`)."""
         self.collisions = CollisionMonitor(o)
-        self.planner = Planner(cfg.pick.min_separation)
+        self.planner = Planner(cfg.pick.min_separation, learn=cfg.learn_offsets)
         self.arms: list[ArmRig] = []
         for k in range(2):
             eih_true, fixed_true = true_cameras(o, self.data, k)
@@ -296,6 +299,8 @@ class HarvestEpisode:
             agent = PickAgent(
                 k, ctrl, cal, self._estimator_factory(cal), cfg.pick, q_place, cfg.gains.dt, SUCTION_CUP, outward, drops,
                 look_and_move=cfg.controller == "look_and_move", features=cfg.sensor.feature_kind,
+                grasp=grasp_image(eih_true, cfg.pick.approach_depth_mm),  # taught by showing: the true camera's
+                mine=self._half_of(k),
             )  # fmt: skip
             rng_k = np.random.default_rng(cfg.seed + 10_000 + k)
             sensor = make_sensor(
@@ -384,6 +389,17 @@ class HarvestEpisode:
         pts = drop_points(b, -1.0 if arm == 0 else 1.0, self.cfg.pick.drop_spots, self.cfg.pick.fruit_radius)
         return np.array([self._place_pose(arm, p) for p in pts])
 
+    def _half_of(self, arm: int) -> Callable[[Array], bool]:
+        """Whether a point of arm ``arm``'s base frame [m] is in its half of the row (the planner's split at the
+        mobile base's centre, :meth:`~harvestvs.harvest.planner.Planner.side`), with ``HALF_MARGIN_M`` of slack."""
+        T_mb_b = inv_T(self._T_world_mobile()) @ self.orchard.T_world_base(self.data, arm)  # fixed on the base
+
+        def mine(p_b: Array) -> bool:
+            x = float(T_mb_b[0, :3] @ p_b + T_mb_b[0, 3])
+            return x >= -HALF_MARGIN_M if arm == 1 else x < HALF_MARGIN_M
+
+        return mine
+
     def _T_world_mobile(self) -> Array:
         """The mobile base's true pose [4x4, world] (the simulation's side)."""
         b = self.data.body(self.orchard.base_body)
@@ -411,18 +427,19 @@ class HarvestEpisode:
         ref = self.arms[1]  # the fruit's row position from one arm's estimated fixed camera
         T_w_b = self._T_row_base(1)  # odometry: the row frame the planner keeps its fruit in
         x0 = float(self._T_row_mobile()[0, 3])
-        pts = []
+        looks, pts = [], []
+        T_b_f = np.asarray(ref.calibration.fixed.T_parent_cam)
         for u, v, dmm in dets:
             x_c = ref.calibration.fixed.back_project(np.array([[u, v, dmm]]))[0]
-            T_b_f = np.asarray(ref.calibration.fixed.T_parent_cam)
-            p_b = T_b_f[:3, :3] @ x_c + T_b_f[:3, 3]
-            pts.append(T_w_b[:3, :3] @ p_b + T_w_b[:3, 3])
+            looks.append(T_b_f[:3, :3] @ x_c + T_b_f[:3, 3])
+            pts.append(self.planner._place(looks[-1], T_w_b))  # corrected by what the harvested fruit taught
         truth = self._truth_of(dets)
         # only fruit in this stop's window are registered: the view's edges are where the uncalibrated fixed
         # camera is least accurate, and those fruit are seen again nearer the middle from the next stop
         keep = [i for i, p in enumerate(pts) if abs(p[0] - x0) <= self.cfg.window_m]
-        pts_kept = np.array([pts[i] for i in keep]).reshape(-1, 3)
-        for f, i in zip(self.planner.add_detections(pts_kept, self.stop), [truth[i] for i in keep], strict=True):
+        looks_kept = np.array([looks[i] for i in keep]).reshape(-1, 3)
+        new = self.planner.add_detections(looks_kept, T_w_b, self.stop)
+        for f, i in zip(new, [truth[i] for i in keep], strict=True):
             if f is not None:
                 self.truth[f.id] = i
         self._in_reach = [
@@ -686,15 +703,19 @@ class HarvestEpisode:
             self._synced[k] = len(rig.agent.records)
             for rec in new:
                 f = self.planner.fruits[rec.fruit]
+                T_w_b = self._T_row_base(k)  # the base has not moved since the pick
+                if rec.outcome == "handed_over" and rec.p_b_found is not None and not f.found:
+                    self.planner.hand_over(f, T_w_b[:3, :3] @ rec.p_b_found + T_w_b[:3, 3])
+                    self._assigned_at = None
+                    continue
                 if f.status == "active":
                     f.status = "harvested" if rec.outcome == "harvested" else "skipped"
                     f.reason, f.attempts = rec.reason, rec.attempts
                 if rec.p_b_seen is not None:
-                    T_w_b = self._T_row_base(k)  # the base has not moved since the pick
                     seen = T_w_b[:3, :3] @ rec.p_b_seen + T_w_b[:3, 3]
                     self._seen[(rec.arm, rec.fruit, rec.t_start)] = self._to_world(seen, self.stop)
-                    if rec.outcome == "harvested" and self.cfg.learn_offsets:
-                        self.planner.learn(f, seen)
+                if rec.outcome == "harvested" and rec.p_b_sealed is not None:
+                    self.planner.learn(f, T_w_b[:3, :3] @ rec.p_b_sealed + T_w_b[:3, 3])
 
     def close(self) -> None:
         for rig in self.arms:
@@ -772,7 +793,7 @@ class HarvestEpisode:
         held = {r.cup.holding for r in self.arms if r.cup.holding is not None}
         off_stem = [i for i in range(len(attached)) if not attached[i]]
         dropped = [i for i in off_stem if i not in in_bin and i not in held]
-        tried = [r for r in records if r["attempts"] > 0]
+        tried = [r for r in records if r["attempts"] > 0 and r["outcome"] != "handed_over"]  # a fruit counts once
         harvested_rows = [r for r in records if r["outcome"] == "harvested"]
         failures: Counter[str] = Counter()
         for rig in self.arms:
