@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from harvestvs.servo import _kernels as kernels
 from harvestvs.servo.adaptation import AdaptationConfig
 from harvestvs.servo.controller import (
     ControllerConfig,
@@ -391,3 +392,44 @@ def test_the_step_is_chosen_once_by_the_laws_the_controller_is_given(rng, monkey
         stock.kinematic = Mine(est.theta_k, stock.cfg.kinematic)  # type: ignore[misc]
     with pytest.raises(ValueError, match="has no law 'mapping'"):
         make_controller("reference", est, laws={"mapping": Mine})
+
+
+def test_the_secondary_task_acts_in_the_image_tasks_null_space_and_keeps_joints_off_their_limits():
+    """``joint_reference``'s null-space task: the wrist's counter-rotation since the start posture (q4 - q6; planted as
+    the near-null direction, as at q5 ~ 0) is undone at ~``null_gain``; the image rate ``Q dq_r`` barely changes; a
+    joint past 85 % of its limit is pulled back only as far as the image lets it. A joint within 97 % of its limit is
+    never driven further out."""
+    rng = np.random.default_rng(5)
+    Q = rng.normal(size=(9, 6)) * 100.0
+    n = np.array([0.0, 0.0, 0.0, 1.0, 0.0, -1.0]) / np.sqrt(2)  # the counter-rotation
+    Q -= np.outer(Q @ n, n) * (1 - 1e-4)  # Q n ~ 1e-4 of what it was: a wrist at its singularity
+    y_dot_r = rng.normal(size=9) * 10.0
+    lim, vlim = np.full(6, 2 * np.pi), np.full(6, 10.0)
+
+    def ref(q, q_rest, gain):
+        dq_r, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), True, 1e-3, 0.01, q, q_rest.copy(),
+                                             gain, 0.05, lim)  # fmt: skip
+        return dq_r
+
+    rest = np.zeros(6)
+    base = ref(0.5 * n, rest, 0.0)
+    with_task = ref(0.5 * n, rest, 2.0)
+    # init=True sets q_rest to q: the drift is measured from a rest given by hand
+    dq_r, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), False, 1e-3, 0.01, 0.5 * n, rest.copy(),
+                                         2.0, 0.05, lim)  # fmt: skip
+    pull = dq_r - base
+    assert pull @ n == pytest.approx(-2.0 * 0.5, rel=0.02)  # back toward the rest at null_gain
+    assert np.linalg.norm(Q @ pull) < 1e-3 * np.linalg.norm(Q @ base)  # the image does not feel it
+    near = np.array([0.9 * lim[0], 0, 0, 0, 0, 0])  # joint 1 past 85 %: a direction the image sees
+    dq_near, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), False, 1e-3, 0.01, near, near.copy(),
+                                            2.0, 0.05, lim)  # fmt: skip
+    assert abs(dq_near[0] - base[0]) < 0.05 * 2.0 * 10 * 0.05 * lim[0]  # hardly: the image task wins
+    np.testing.assert_allclose(with_task, base, atol=1e-9)  # on init the rest is the posture itself: no pull
+    # at the stop: the joint's reference never goes further out (the others unchanged)
+    q = np.zeros(6)
+    q[2] = 0.98 * lim[2] * np.sign(base[2])  # where the image task drives it outward
+    out = ref(q, q, 0.0)
+    assert abs(base[2]) > 1e-3 and out[2] == 0.0
+    np.testing.assert_allclose(np.delete(out, 2), np.delete(base, 2), rtol=1e-12)
+    q[2] = -q[2]  # at the other stop the same reference drives it inward: left alone
+    assert ref(q, q, 0.0)[2] == pytest.approx(base[2], rel=1e-12)

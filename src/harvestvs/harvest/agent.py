@@ -436,15 +436,22 @@ class PickAgent:
         return ArmOutput(cmd.tau, False, err)
 
     def _search(self, t: float, q: Array) -> bool:
-        """The fruit is not in view: look for it from ``search_distance`` along the attempt's direction (once per
-        attempt). Whether a search move started."""
+        """The fruit is not in view: look for it from ``search_distance`` along the fixed camera's line of sight through
+        its estimate, or where that is out of reach along the attempt's direction (once per attempt). Whether a search
+        move started."""
         cfg = self.cfg
         if self._search_state or cfg.search_distance <= 0 or self.target is None:
             return False
         self._search_state = "done"
-        q_far = aim_camera(
-            self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, self._direction
-        )
+        # along the fixed camera's line of sight through the estimate first: what its calibration gets most wrong is
+        # the distance along that line (the depth scale), which this view sees as depth, always in its field
+        ray = self.target.p_b - np.asarray(self.cal.fixed.T_parent_cam)[:3, 3]
+        q_far = None
+        for d in (ray, self._direction):
+            q_far = aim_camera(self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, d)
+            if q_far is not None and (self.mine is None or self.mine(flange_pose(q_far)[:3, 3])):
+                break  # (a search pose whose flange is in the other arm's half would reach across it)
+            q_far = None
         if q_far is None:
             return False
         self._search_state = "far"

@@ -249,10 +249,21 @@ def _cholesky_solve(A, b):
 
 
 @njit(cache=True)
-def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
+def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q, q_rest, null_gain, null_damping,
+                    q_lim):  # fmt: skip
     """Damped least squares ``q_dot_r = (Q^T Q + eps^2 I)^-1 Q^T y_dot_r`` (eps^2 = damping^2 trace; Cholesky,
-    LU if ``Q`` is degenerate), speed-limited by uniform scaling, and its dirty derivative; updates the filter
-    ``dq_r_f`` in place. Returns ``(dq_r, ddq_r, Q^T Q)``."""
+    LU if ``Q`` is degenerate) plus the secondary task in the image task's null space,
+
+        q_dot_r += N z,   N = eps_n^2 (Q^T Q + eps_n^2 I)^-1  (eps_n^2 = null_damping^2 trace: ~I where the image
+                                                                does not see, ~0 where it does)
+        z_i = -null_gain LIMIT_PULL max(0, |q_i| - LIMIT_FROM q_lim_i) sign q_i
+        z_4 -= null_gain w,  z_6 += null_gain w,  w = ((q_4 - q_rest_4) - (q_6 - q_rest_6)) / 2 max(0, 1 - |sin q_5| / WRIST_NEAR)
+
+    (a joint nearing its limit ``q_lim`` is pulled back, and the wrist's counter-rotation since the posture the task
+    started in, ``q_rest``, set to ``q`` on ``init``, is undone: at the wrist singularity ``q5 ~ 0`` it is invisible
+    to the image and winds up); then no joint within ``LIMIT_STOP`` of its limit is driven further out, the speed is limited
+    by uniform scaling, and its dirty derivative; updates the filter ``dq_r_f`` (and ``q_rest``) in place. Returns
+    ``(dq_r, ddq_r, Q^T Q)``."""
     m, n = Q.shape
     A = np.empty((n, n))
     b = np.empty(n)
@@ -274,6 +285,30 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f):
     dq_r, ok = _cholesky_solve(Ad, b)
     if not ok:
         dq_r = np.linalg.solve(Ad, b)
+    if init:
+        q_rest[:] = q
+    if null_gain > 0.0:
+        en2 = null_damping * null_damping * tr
+        z = np.zeros(n)
+        for j in range(n):
+            over = abs(q[j]) - LIMIT_FROM * q_lim[j]
+            if over > 0.0:
+                z[j] = -null_gain * LIMIT_PULL * over * np.sign(q[j])
+        near = 1.0 - abs(np.sin(q[4])) / WRIST_NEAR  # 1 at the wrist singularity, 0 from WRIST_NEAR on
+        wind = 0.5 * ((q[3] - q_rest[3]) - (q[5] - q_rest[5])) * max(near, 0.0)  # its counter-rotation since the start
+        z[3] -= null_gain * wind
+        z[5] += null_gain * wind
+        An = A.copy()
+        for j in range(n):
+            An[j, j] += en2
+        w, ok = _cholesky_solve(An, z)
+        if not ok:
+            w = np.linalg.solve(An, z)
+        for j in range(n):
+            dq_r[j] += en2 * w[j]
+    for j in range(n):
+        if abs(q[j]) >= LIMIT_STOP * q_lim[j] and dq_r[j] * q[j] > 0.0:
+            dq_r[j] = 0.0  # at the stop: never further out
     over = 0.0
     for j in range(n):
         r = abs(dq_r[j]) / v_lim[j]
@@ -330,9 +365,18 @@ def pixel_sq(dy):
 # ---------------------------------------------------------------- the compiled control step (controller.py)
 
 HYBRID, REFERENCE = 0, 1
+LIMIT_FROM = 0.85
+"""The null-space task pulls a joint back from beyond this fraction of its limit (:func:`joint_reference`)."""
+LIMIT_PULL = 10.0
+"""How much harder than the pull toward the start posture [per rad beyond ``LIMIT_FROM``]."""
+WRIST_NEAR = 0.26
+"""``|sin q5|`` below which the wrist counts as near its singularity (15 deg): there, and only there, the null-space task
+undoes the counter-rotation of ``q4`` and ``q6`` (elsewhere the image sees it and needs it)."""
+LIMIT_STOP = 0.97
+"""Within this fraction of its limit a joint's reference never moves further out."""
 # layout of ``consts`` (the controller's gains, packed once)
-C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, N_CONSTS = (
-    0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34
+C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, C_NGAIN, C_NDAMP, C_QLIM, N_CONSTS = (
+    0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34, 35, 36, 42
 )  # fmt: skip
 # ``placements`` (the arm's fixed joint placements, packed once by robot.fast.Placements.packed): P_R (6,3,3) at 0,
 # P_p (6,3) at 54, F_R (3,3) at 72, F_p at 81, gravity at 84
@@ -386,11 +430,11 @@ def frame_step(kind, q, dq, y, y_f, dy_f, e, dt, P_img, P_m, consts, placements)
 
 @njit(cache=True)
 def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, slot, P_img, P_m, P_d, dq_r_f,
-               init, may_adapt, image_now, diag_now, consts, placements, ws):  # fmt: skip
+               q_rest, init, may_adapt, image_now, diag_now, consts, placements, ws):  # fmt: skip
     """The control law of :meth:`harvestvs.servo.controller._ServoBase.step` in one call (the same
     kernels in the same order as the readable step, tested equal):
 
-        eq15  e = y - y_d,  y_dot_r = y_dot_d - lam e - J_hat y_f_dot,  q_dot_r = Q_hat^# y_dot_r,  s = dq - q_dot_r
+        eq15  e = y - y_d,  y_dot_r = y_dot_d - lam e - J_hat y_f_dot,  q_dot_r = Q_hat^# y_dot_r + N z,  s = dq - q_dot_r
         eq16  tau = Y_d theta_d - Q_hat^T K1 e - K2 s  (saturated)
         eq17  theta_d += dt Psi_d^-1 (-Y_d^T s)                       while adapting (not saturated, or not frozen)
         eq18/19 (or spec 6): the image laws on this observation, if ``image_now`` and above the dead-zone
@@ -429,7 +473,10 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
         J_dyf = np.zeros(n9)
     y_dot_r = dy_d - consts[C_LAM] * e - J_dyf  # eq15
     v_lim = consts[C_VLIM : C_VLIM + 6]
-    dq_r, ddq_r, A = joint_reference(Q, y_dot_r, consts[C_DAMP], v_lim, dq_r_f, init, consts[C_DT], consts[C_TAU_F])
+    dq_r, ddq_r, A = joint_reference(
+        Q, y_dot_r, consts[C_DAMP], v_lim, dq_r_f, init, consts[C_DT], consts[C_TAU_F], q, q_rest, consts[C_NGAIN],
+        consts[C_NDAMP], consts[C_QLIM : C_QLIM + 6],
+    )  # fmt: skip
     s = dq - dq_r
     Yd = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, gravity)
     K1_e = consts[C_K1 : C_K1 + 9] * e

@@ -155,6 +155,15 @@ class ControllerConfig:
     """Torque saturation per joint [N m] (``inf``: none)."""
     deadzone_px: float = bounded(0.5, ge=0, le=100)
     """No kinematic adaptation while the RMS pixel error is below this [px]."""
+    null_gain: float = bounded(1.0, ge=0, le=100)
+    """The secondary task in the image task's null space [1/s]: ``q_dot_r += N z``; ``z`` pulls a joint back from
+    beyond 85 % of its limit and undoes the wrist's counter-rotation ``((q4 - q4_0) - (q6 - q6_0)) / 2`` since the task
+    started while the wrist is within 15 deg of its singularity ``q5 ~ 0`` (where the image does not see it, and it winds
+    up). Within 97 % of its
+    limit a joint's reference never moves further out (whatever this gain). 0: no secondary task."""
+    null_damping: float = bounded(0.02, gt=0, lt=1)
+    """Which directions the secondary task may use: ``N = eps_n^2 (Q_hat^T Q_hat + eps_n^2 I)^-1`` with
+    ``eps_n = null_damping ||Q_hat||_F``: those whose singular value is well below this fraction of the largest."""
     freeze_when_saturated: bool = True
     """Freeze every adaptive law while a torque saturates (spec 5)."""
     normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
@@ -238,6 +247,10 @@ class _ServoBase:
         self.K2 = np.asarray(config.K2, float)
         self.tau_lim = np.asarray(config.torque_limit, float)
         self.v_lim = np.asarray(config.speed_limit, float)
+        self.q_lim = np.asarray(params.position_limit, float)
+        """Joint limits [rad] the reference respects (:attr:`ControllerConfig.null_gain`)."""
+        self._q_rest = np.zeros(6)
+        """The posture the current task started in (set at the first step after a reset)."""
         self._dynamic = dynamic(estimates.theta_d, config.dynamic, _spread(estimates, "theta_d"))
         self._dq_r_f: Array | None = None
         self._steps = 0
@@ -405,8 +418,8 @@ class _ServoBase:
             self._dq_r_f = np.zeros(6)
         dq_r, ddq_r, A = kernels.joint_reference(
             np.ascontiguousarray(Q_hat), np.ascontiguousarray(y_dot_r, dtype=float), cfg.pinv_damping, self.v_lim,
-            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau,
-        )  # eq15: q_dot_r = Q_hat^# y_dot_r (damped, speed-limited); q_ddot_r by dirty derivative (spec 4)  # fmt: skip
+            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau, q, self._q_rest, cfg.null_gain, cfg.null_damping, self.q_lim,
+        )  # eq15: q_dot_r = Q_hat^# y_dot_r + N z (damped, limits, speed-limited); q_ddot_r by dirty derivative  # fmt: skip
         s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
         Yd = self.Yd.at(chain.R_rel, chain.R, chain.p, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
         tau, saturated = kernels.torque(
@@ -450,7 +463,8 @@ class _ServoBase:
         out, flags = k.servo_step(
             self._kind_id, obs.t, q, dq, y, y_f, dy_f, valid, c(ref.y, dtype=float), c(ref.dy, dtype=float),
             self._yd_t, self._yd, steps % len(self._yd_t), P_img, P_m, self.dynamic.param.packed,
-            self._dq_r_f, init, self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed, self._ws,
+            self._dq_r_f, self._q_rest, init, self.adapt, image_now, diag_now, self._consts, self.fk.placements.packed,
+            self._ws,
         )  # fmt: skip
         if flags & k.F_BAD_JOINTS:
             self._steps -= 1
@@ -500,6 +514,8 @@ class _ServoBase:
         consts[k.C_SPEED2] = cfg.normalize_speed**2
         consts[k.C_K1 : k.C_K1 + 9], consts[k.C_K2 : k.C_K2 + 6] = self.K1, self.K2
         consts[k.C_VLIM : k.C_VLIM + 6], consts[k.C_TLIM : k.C_TLIM + 6] = self.v_lim, self.tau_lim
+        consts[k.C_NGAIN], consts[k.C_NDAMP] = cfg.null_gain, cfg.null_damping
+        consts[k.C_QLIM : k.C_QLIM + 6] = self.q_lim
         self._consts = consts
         self._ws = np.zeros(k.N_WS)
 

@@ -130,12 +130,15 @@ class HarvestConfig:
     averages the fixed camera's depth noise at 1.6-2 m (the two-model filter: 1.68 / 1.49 px approach error against
     1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
     2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
-    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4, dt=2e-3))
+    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4, dt=2e-3, null_gain=0.0))
     """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
     ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge;
     the control period 2 ms (500 Hz), the rate of the torque interface of the arm a lab drives (a UR e-Series'
     RTDE ``directTorque``), where the tracking experiments keep the paper's 1 kHz. The same harvest as at 1 ms on
-    every seed measured, at twice the speed (docs/DECISIONS.md, record 24)."""
+    every seed measured, at twice the speed (docs/DECISIONS.md, record 24). No secondary task in the null space
+    (``null_gain`` 0; the joint-limit stop stays): the approach starts from a view posture whose wrist passes near its
+    singularity, where the uncalibrated ``Q_hat``'s null direction is not the image's, and the task fought the
+    approach (breeze seed 0: 12 of 43 in the bin with it, 28 of 31 without; record 32)."""
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     """What the arms believe about their cameras and arm: the tracking experiments' (and the paper's) uncertainty by
     default, nothing calibrated (intrinsics and depth scale 25 %, rotations 8 deg, translations 3 cm, inertia 50 %;
