@@ -108,6 +108,10 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "built"),  # above these runs' errors: no image steps
     "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "built"),
     "gains.identify": ({"gains.identify": False}, {}, "built"),
+    "gains.image_error": ({"gains.image_error": "tracking"}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.blend_speed": ({"gains.blend_speed": 0.01}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.null_gain": ({"gains.null_gain": 0.0}, {}, "built"),
+    "gains.null_damping": ({"gains.null_damping": 0.5}, {}, "built"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "built"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "built"),
     "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "built"),

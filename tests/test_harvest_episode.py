@@ -148,6 +148,7 @@ CHANGES: dict[str, dict[str, Any]] = {
     "substeps": {"substeps": 2, "scene.timestep": 1e-3},
     "log_every": {"log_every": 7},
     "pick.view_distance": {"pick.view_distance": 0.45},
+    "pick.search_distance": {"pick.search_distance": 0.0},
     "pick.joint_speed": {"pick.joint_speed": 1.5},
     "pick.approach_s": {"pick.approach_s": 2.5},
     "pick.spiral_radius_px": {"pick.spiral_radius_px": 5.0},

@@ -383,3 +383,83 @@ def test_joint_path_through_waypoints_spends_time_by_length():
     ts = np.linspace(0.0, via.duration, 300)
     assert np.max(np.abs([via(t)[1] for t in ts])) <= 2.0 + 1e-9
     np.testing.assert_allclose(via(via.duration)[0], c)
+
+
+# -- the uncalibrated harvest: taught grasp image, seal, search, hand-over -------------------------------------------
+def test_the_grasp_image_is_a_point_on_the_flange_axis_at_the_approach_depth():
+    """``grasp_image``: back-projected through the same camera, the image is on the flange's z axis, ``flange_z`` out,
+    at the approach depth; through a camera believed 8 deg off, the point it means is centimetres beside the axis (why
+    the harvest teaches it with the true camera)."""
+    from harvestvs.harvest.agent import grasp_image
+
+    cam = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(Rotation.from_euler("x", 4, degrees=True).as_matrix(),
+                                                        np.array([0.0, -0.065, 0.025])))  # fmt: skip
+    g = grasp_image(cam, 320.0)
+    assert g.image[2] == pytest.approx(320.0)
+    x_c = cam.back_project(g.image.reshape(1, 3))[0]
+    T = np.asarray(cam.T_parent_cam)
+    p_e = T[:3, :3] @ x_c + T[:3, 3]
+    np.testing.assert_allclose(p_e[:2], 0.0, atol=1e-9)
+    assert p_e[2] == pytest.approx(g.flange_z, abs=1e-9)
+    wrong = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(Rotation.from_euler("x", 12, degrees=True).as_matrix(),
+                                                          np.array([0.0, -0.065, 0.025])))  # fmt: skip
+    x_w = cam.back_project(grasp_image(wrong, 320.0).image.reshape(1, 3))[
+        0
+    ]  # what the wrong belief aims the true camera at
+    assert np.linalg.norm((T[:3, :3] @ x_w + T[:3, 3])[:2]) > 0.03
+
+
+def test_the_approach_spiral_ends_on_a_given_goal_image():
+    from harvestvs.servo.trajectories import ApproachSpiral
+
+    y0 = CAM.project(np.array([[0.02, 0.01, 0.45], [0.03, 0.0, 0.46], [0.01, 0.0, 0.46]])).ravel()
+    goal = np.array([330.0, 250.0, 320.0])
+    traj = ApproachSpiral.to_image(CAM, y0, goal, 2.0, 12.0, 1.5)
+    np.testing.assert_allclose(traj(0.0).y, y0, atol=1e-6)  # it starts where the fruit is seen
+    c = CAM.back_project(traj(2.0).y.reshape(3, 3)).mean(axis=0)
+    np.testing.assert_allclose(CAM.project(c), goal, atol=1e-6)  # the centroid ends on the goal image
+
+
+def test_a_seal_records_where_the_fruit_is_from_the_kinematics_alone():
+    agent = _agent()
+    agent.target = Target(5, np.array([0.05, 0.78, 0.1]))
+    agent.record = PickRecord(5, 1, 0.0, attempts=1)
+    q = aim_camera(agent.target.p_b, 0.42, np.asarray(CAM.T_parent_cam), VIEW_POSTURE)
+    agent._enter(Phase.GRASP, 0.0, JointPath(np.vstack([q, q]), 0.0, 0.5))
+    agent.step(ArmInput(0.01, q, np.zeros(6), None, True))  # the vacuum sensor reports a seal
+    T = flange_pose(q) @ agent.tool.T_flange_lip
+    np.testing.assert_allclose(agent.record.p_b_sealed, T[:3, 3] + agent.cfg.fruit_radius * T[:3, 2])
+    assert agent.phase is Phase.PULL
+
+
+def test_the_search_looks_along_the_fixed_cameras_line_of_sight_and_hands_over_a_fruit_in_the_other_half():
+    """Not in view from the view pose: the arm looks from ``search_distance`` along the fixed camera's ray through the
+    estimate; seen there in its own half, the target moves to where that image puts it and the view is aimed again;
+    seen in the other arm's half, the fruit is handed over and the arm goes idle."""
+    p = np.array([0.05, 0.78, 0.1])
+    d = np.array([0.1, 1.0, -0.15]) / np.linalg.norm([0.1, 1.0, -0.15])  # a line of sight the arm can look along
+    fixed = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), p - 2.0 * d))
+    assert aim_camera(p, 0.85, np.asarray(CAM.T_parent_cam), VIEW_POSTURE, d) is not None
+    for mine in (None, lambda p: p[0] < 0.1):  # the other arm's half beyond x = 0.1 (the flange stays this side)
+        agent = _agent(lost_s=0.2)
+        agent.cal = Calibration(CAM, fixed)
+        agent.mine = mine
+        assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
+        t = _follow(agent, 0.0, 4.0)
+        assert [e[3] for e in agent.events].count("search") == 1
+        q_far = agent._path.waypoints[-1]
+        T_c = flange_pose(q_far) @ np.asarray(CAM.T_parent_cam)
+        ray = p - np.asarray(agent.cal.fixed.T_parent_cam)[:3, 3]
+        np.testing.assert_allclose(T_c[:3, 2], ray / np.linalg.norm(ray), atol=2e-3)  # looking along the ray
+        assert np.linalg.norm(T_c[:3, 3] - p) == pytest.approx(agent.cfg.search_distance, abs=2e-3)
+        # the fruit shows 10 cm from where it was thought to be
+        truth = p + np.array([0.10, 0.0, -0.03])
+        x_c = np.linalg.inv(T_c) @ np.append(truth, 1.0)
+        y = CAM.project(np.array([x_c[:3] + d for d in ([0, 0, 0], [0.01, 0, 0], [0, 0.01, 0])])).ravel()
+        agent._aim_again(t, q_far, y)
+        if mine is None:
+            assert agent.phase is Phase.VIEW and np.linalg.norm(agent.target.p_b - truth) < 0.03
+        else:
+            (rec,) = agent.records
+            assert rec.outcome == "handed_over" and agent.phase is Phase.IDLE
+            assert np.linalg.norm(rec.p_b_found - truth) < 0.03
