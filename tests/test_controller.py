@@ -428,8 +428,9 @@ def test_the_secondary_task_acts_in_the_image_tasks_null_space_and_keeps_joints_
     # at the stop: the joint's reference never goes further out (the others unchanged)
     q = np.zeros(6)
     q[2] = 0.98 * lim[2] * np.sign(base[2])  # where the image task drives it outward
-    out = ref(q, q, 0.0)
+    assert ref(q, q, 0.0)[2] == pytest.approx(base[2], rel=1e-12)  # no secondary task: no stop either
+    out = ref(q, q, 1e-9)
     assert abs(base[2]) > 1e-3 and out[2] == 0.0
-    np.testing.assert_allclose(np.delete(out, 2), np.delete(base, 2), rtol=1e-12)
+    np.testing.assert_allclose(np.delete(out, 2), np.delete(base, 2), rtol=1e-6)
     q[2] = -q[2]  # at the other stop the same reference drives it inward: left alone
-    assert ref(q, q, 0.0)[2] == pytest.approx(base[2], rel=1e-12)
+    assert ref(q, q, 1e-9)[2] == pytest.approx(base[2], rel=1e-6)

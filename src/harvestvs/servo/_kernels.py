@@ -261,7 +261,8 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q,
 
     (a joint nearing its limit ``q_lim`` is pulled back, and the wrist's counter-rotation since the posture the task
     started in, ``q_rest``, set to ``q`` on ``init``, is undone: at the wrist singularity ``q5 ~ 0`` it is invisible
-    to the image and winds up); then no joint within ``LIMIT_STOP`` of its limit is driven further out, the speed is limited
+    to the image and winds up), and no joint within ``LIMIT_STOP`` of its limit is driven further out (all of it only
+    with ``null_gain > 0``); then the speed is limited
     by uniform scaling, and its dirty derivative; updates the filter ``dq_r_f`` (and ``q_rest``) in place. Returns
     ``(dq_r, ddq_r, Q^T Q)``."""
     m, n = Q.shape
@@ -306,9 +307,9 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q,
             w = np.linalg.solve(An, z)
         for j in range(n):
             dq_r[j] += en2 * w[j]
-    for j in range(n):
-        if abs(q[j]) >= LIMIT_STOP * q_lim[j] and dq_r[j] * q[j] > 0.0:
-            dq_r[j] = 0.0  # at the stop: never further out
+        for j in range(n):
+            if abs(q[j]) >= LIMIT_STOP * q_lim[j] and dq_r[j] * q[j] > 0.0:
+                dq_r[j] = 0.0  # at the stop: never further out
     over = 0.0
     for j in range(n):
         r = abs(dq_r[j]) / v_lim[j]

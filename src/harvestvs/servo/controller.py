@@ -159,8 +159,7 @@ class ControllerConfig:
     """The secondary task in the image task's null space [1/s]: ``q_dot_r += N z``; ``z`` pulls a joint back from
     beyond 85 % of its limit and undoes the wrist's counter-rotation ``((q4 - q4_0) - (q6 - q6_0)) / 2`` since the task
     started while the wrist is within 15 deg of its singularity ``q5 ~ 0`` (where the image does not see it, and it winds
-    up). Within 97 % of its
-    limit a joint's reference never moves further out (whatever this gain). 0: no secondary task."""
+    up); and within 97 % of its limit a joint's reference never moves further out. 0: none of it."""
     null_damping: float = bounded(0.02, gt=0, lt=1)
     """Which directions the secondary task may use: ``N = eps_n^2 (Q_hat^T Q_hat + eps_n^2 I)^-1`` with
     ``eps_n = null_damping ||Q_hat||_F``: those whose singular value is well below this fraction of the largest."""

@@ -136,9 +136,10 @@ class HarvestConfig:
     the control period 2 ms (500 Hz), the rate of the torque interface of the arm a lab drives (a UR e-Series'
     RTDE ``directTorque``), where the tracking experiments keep the paper's 1 kHz. The same harvest as at 1 ms on
     every seed measured, at twice the speed (docs/DECISIONS.md, record 24). No secondary task in the null space
-    (``null_gain`` 0; the joint-limit stop stays): the approach starts from a view posture whose wrist passes near its
-    singularity, where the uncalibrated ``Q_hat``'s null direction is not the image's, and the task fought the
-    approach (breeze seed 0: 12 of 43 in the bin with it, 28 of 31 without; record 32)."""
+    (``null_gain`` 0): the approach starts from a view posture whose wrist passes near its singularity, where the
+    uncalibrated ``Q_hat``'s null direction is not the image's, and the task fought the approach (breeze seed 0: 12 of
+    43 in the bin with it, 28 of 31 without); and the approach folds the elbow past 97 % of the model's +-pi and turns
+    q4 past 97 % of 2 pi, where the limit stop held it (breeze seeds 0-4: 130 of 146; record 32)."""
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     """What the arms believe about their cameras and arm: the tracking experiments' (and the paper's) uncertainty by
     default, nothing calibrated (intrinsics and depth scale 25 %, rotations 8 deg, translations 3 cm, inertia 50 %;
