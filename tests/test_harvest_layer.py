@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from harvestvs.camera import CameraSpec, Intrinsics, RGBDCamera
 from harvestvs.estimation.estimator import EstimatorConfig
 from harvestvs.estimation.factory import make_estimator
-from harvestvs.harvest.agent import ArmInput, Phase, PickAgent, PickRecord, Target, retry_views
+from harvestvs.harvest.agent import STRAIGHT, ArmInput, Phase, PickAgent, PickRecord, Target, retry_views
 from harvestvs.harvest.config import PickConfig
 from harvestvs.harvest.correction import FixedCameraCorrection
 from harvestvs.harvest.motion import JointPath, JointTracker
@@ -432,25 +432,20 @@ def test_a_seal_records_where_the_fruit_is_from_the_kinematics_alone():
     assert agent.phase is Phase.PULL
 
 
-def test_the_search_looks_along_the_fixed_cameras_line_of_sight_and_hands_over_a_fruit_in_the_other_half():
-    """Not in view from the view pose: the arm looks from ``search_distance`` along the fixed camera's ray through the
-    estimate; seen there in its own half, the target moves to where that image puts it and the view is aimed again;
-    seen in the other arm's half, the fruit is handed over and the arm goes idle."""
+def test_the_search_looks_from_farther_and_hands_over_a_fruit_in_the_other_half():
+    """Not in view from the view pose: the arm looks from ``search_distance`` along the attempt's direction; seen there
+    in its own half, the target moves to where that image puts it and the view is aimed again; seen in the other arm's
+    half, the fruit is handed over and the arm goes idle; no search where the flange would be in the other half."""
     p = np.array([0.05, 0.78, 0.1])
-    d = np.array([0.1, 1.0, -0.15]) / np.linalg.norm([0.1, 1.0, -0.15])  # a line of sight the arm can look along
-    fixed = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), p - 2.0 * d))
-    assert aim_camera(p, 0.85, np.asarray(CAM.T_parent_cam), VIEW_POSTURE, d) is not None
     for mine in (None, lambda p: p[0] < 0.1):  # the other arm's half beyond x = 0.1 (the flange stays this side)
         agent = _agent(lost_s=0.2)
-        agent.cal = Calibration(CAM, fixed)
         agent.mine = mine
         assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
         t = _follow(agent, 0.0, 4.0)
         assert [e[3] for e in agent.events].count("search") == 1
         q_far = agent._path.waypoints[-1]
         T_c = flange_pose(q_far) @ np.asarray(CAM.T_parent_cam)
-        ray = p - np.asarray(agent.cal.fixed.T_parent_cam)[:3, 3]
-        np.testing.assert_allclose(T_c[:3, 2], ray / np.linalg.norm(ray), atol=2e-3)  # looking along the ray
+        np.testing.assert_allclose(T_c[:3, 2], STRAIGHT, atol=2e-3)  # the first attempt's direction
         assert np.linalg.norm(T_c[:3, 3] - p) == pytest.approx(agent.cfg.search_distance, abs=2e-3)
         # the fruit shows 10 cm from where it was thought to be
         truth = p + np.array([0.10, 0.0, -0.03])
@@ -463,3 +458,8 @@ def test_the_search_looks_along_the_fixed_cameras_line_of_sight_and_hands_over_a
             (rec,) = agent.records
             assert rec.outcome == "handed_over" and agent.phase is Phase.IDLE
             assert np.linalg.norm(rec.p_b_found - truth) < 0.03
+    agent = _agent(lost_s=0.2)
+    agent.mine = lambda p: False  # every search pose's flange in the other half: no search
+    assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
+    _follow(agent, 0.0, 4.0)
+    assert "search" not in [e[3] for e in agent.events]

@@ -436,24 +436,17 @@ class PickAgent:
         return ArmOutput(cmd.tau, False, err)
 
     def _search(self, t: float, q: Array) -> bool:
-        """The fruit is not in view: look for it from ``search_distance`` along the fixed camera's line of sight through
-        its estimate, or where that is out of reach along the attempt's direction (once per attempt). Whether a search
-        move started."""
+        """The fruit is not in view: look for it from ``search_distance`` along the attempt's direction (once per
+        attempt; not where the flange would be in the other arm's half). Whether a search move started."""
         cfg = self.cfg
         if self._search_state or cfg.search_distance <= 0 or self.target is None:
             return False
         self._search_state = "done"
-        # along the fixed camera's line of sight through the estimate first: what its calibration gets most wrong is
-        # the distance along that line (the depth scale), which this view sees as depth, always in its field
-        ray = self.target.p_b - np.asarray(self.cal.fixed.T_parent_cam)[:3, 3]
-        q_far = None
-        for d in (ray, self._direction):
-            q_far = aim_camera(self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, d)
-            if q_far is not None and (self.mine is None or self.mine(flange_pose(q_far)[:3, 3])):
-                break  # (a search pose whose flange is in the other arm's half would reach across it)
-            q_far = None
-        if q_far is None:
-            return False
+        q_far = aim_camera(
+            self.target.p_b, cfg.search_distance, self.cal.eih.T_parent_cam, VIEW_POSTURE, self._direction
+        )
+        if q_far is None or (self.mine is not None and not self.mine(flange_pose(q_far)[:3, 3])):
+            return False  # (a search pose whose flange is in the other arm's half would reach across it)
         self._search_state = "far"
         self._event(t, "search", f"{cfg.search_distance:g} m")
         self._enter(Phase.VIEW, t, JointPath.plan(np.vstack([q, q_far]), t, cfg.joint_speed))
