@@ -463,3 +463,34 @@ def test_the_search_looks_from_farther_and_hands_over_a_fruit_in_the_other_half(
     assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
     _follow(agent, 0.0, 4.0)
     assert "search" not in [e[3] for e in agent.events]
+
+
+def test_an_arm_that_keeps_losing_its_fruit_restores_its_servo():
+    """``SERVO_FAILURES`` approaches in a row lost from view: the servo's estimates go back to ``theta0`` (the
+    identification to its prior), logged as ``servo_restored``; a failure of another kind starts the count again."""
+    from harvestvs.harvest.agent import SERVO_FAILURES
+
+    agent = _agent()
+    ctrl = agent.ctrl
+    start = [p.theta.copy() for p in ctrl._params()]
+    for p in ctrl._params():
+        p.packed[0] = p.packed[4] + 0.1 * p.packed[5]  # learnt something (wrong)
+    ctrl.identifier.P *= 0.01
+
+    def fail(t: float, reason: str) -> None:
+        agent.target = Target(5, np.array([0.05, 0.78, 0.1]))
+        agent.record = PickRecord(5, 1, 0.0, attempts=1)
+        agent._fail(t, VIEW_POSTURE, reason)
+
+    for k in range(SERVO_FAILURES - 1):
+        fail(float(k), "lost_from_view")
+    fail(10.0, "missed_grasp")  # another kind: the count starts again
+    for k in range(SERVO_FAILURES - 1):
+        fail(20.0 + k, "approach_not_converged")
+    assert "servo_restored" not in [e[3] for e in agent.events]
+    assert not np.allclose(ctrl.theta_k.theta, start[0])
+    fail(30.0, "lost_from_view")
+    assert [e[3] for e in agent.events].count("servo_restored") == 1
+    for p, before in zip(ctrl._params(), start, strict=True):
+        np.testing.assert_array_equal(p.theta, before)  # theta0: what it was built with
+    np.testing.assert_array_equal(ctrl.identifier.P, ctrl.identifier._P0)

@@ -54,6 +54,10 @@ LOOK_AND_MOVE_STANDOFF_M = 0.10
 STRAIGHT = np.array([0.0, 1.0, 0.0])
 """The first look: straight at the fruit wall (base +y)."""
 RETRY_ANGLE_DEG = 20.0
+SERVO_REASONS = ("lost_from_view", "approach_not_converged")
+"""Failures of the visual approach itself (not of the view, the grasp or the pull)."""
+SERVO_FAILURES = 4
+"""That many in a row and the servo's estimates are restored to their start (:meth:`PickAgent._fail`)."""
 
 
 def retry_views(outward: float) -> tuple[Array, Array, Array]:
@@ -243,6 +247,8 @@ class PickAgent:
         self._direction = STRAIGHT
         self._search_state = ""
         """This attempt's search: "" (none yet), "far" (looking from ``search_distance``), "done"."""
+        self._servo_failures = 0
+        """Visual approaches in a row that failed as :data:`SERVO_REASONS` (reset by another failure or a harvest)."""
         self._handlers: dict[Phase, Callable[[ArmInput], ArmOutput]] = {
             Phase.IDLE: self._idle, Phase.VIEW: self._view, Phase.APPROACH: self._approach, Phase.GRASP: self._grasp,
             Phase.PULL: self._pull, Phase.PLACE: self._place, Phase.RELEASE: self._release,
@@ -324,9 +330,16 @@ class PickAgent:
         return None
 
     def _fail(self, t: float, q: Array, reason: str) -> None:
-        """A failed attempt: retry from the view pose while attempts remain, else skip the fruit."""
+        """A failed attempt: retry from the view pose while attempts remain, else skip the fruit. After
+        :data:`SERVO_FAILURES` visual approaches in a row that lost the fruit or did not converge, the servo's estimates
+        go back to where they started (``servo_restored``): what it learnt has gone wrong."""
         assert self.record is not None
         self._event(t, "failed", reason)
+        self._servo_failures = self._servo_failures + 1 if reason in SERVO_REASONS else 0
+        if self._servo_failures >= SERVO_FAILURES and not self.look_and_move:
+            self.ctrl.restore()
+            self._servo_failures = 0
+            self._event(t, "servo_restored", f"after {SERVO_FAILURES} approaches lost")
         self._vacuum = False
         if self.record.attempts <= self.cfg.retries and t - self.record.t_start < self.cfg.apple_budget_s:
             if self._start_attempt(t, q) is not None:  # could not even plan the view again: skipped
@@ -337,6 +350,8 @@ class PickAgent:
 
     def _finish(self, t: float, outcome: str, reason: str = "") -> None:
         assert self.record is not None
+        if outcome == "harvested":
+            self._servo_failures = 0
         if self.phase is not Phase.IDLE:
             self._enter(self.phase, t, self._path)  # close the phase's time
         self.record.outcome, self.record.reason, self.record.t_end = outcome, reason, t

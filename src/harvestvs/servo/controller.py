@@ -323,6 +323,20 @@ class _ServoBase:
         if self.identifier is not None:
             self.identifier.reset()
 
+    def restore(self) -> None:
+        """Every estimate back to where it started (``theta0``) and the identification to its prior, then
+        :meth:`reset`: what a phase layer does when the estimates have gone wrong (a harvest arm that keeps losing its
+        fruit)."""
+        for param in self._params():
+            param.packed[0] = param.packed[4]
+        if self.identifier is not None:
+            self.identifier.restart()
+        self.reset()
+
+    def _params(self) -> tuple[AdaptiveParameter, ...]:
+        laws = ("kinematic", "mapping", "dynamic") if self.kind == "hybrid" else ("eye_in_hand", "dynamic")
+        return tuple(getattr(self, name).param for name in laws)
+
     def _desired_at(self, t: float) -> Array | None:
         """The desired image remembered nearest to time ``t`` [s] (None if older than the history)."""
         i = kernels.nearest(self._yd_t, t)

@@ -103,6 +103,7 @@ class FrameIdentifier:
         shortest pairing interval [s] (module constants by default)."""
         self.regressor = regressor
         self.P = base + np.diag(PRIOR_FLOOR * spread**2)
+        self._P0 = self.P.copy()
         self._recent: deque[tuple[float, Array, Array, Array]] = deque(maxlen=16)
         self.frames = 0
         """Frame pairs that updated the estimate."""
@@ -118,6 +119,12 @@ class FrameIdentifier:
     def reset(self) -> None:
         """Forget the earlier frames (after a loss the next frame starts a new pair); the estimate and P stay."""
         self._recent.clear()
+
+    def restart(self) -> None:
+        """Back to the prior: ``P`` as built, no frames, the noise factor 1 (the estimates are the laws' to restore)."""
+        self._recent.clear()
+        self.P = self._P0.copy()
+        self.noise_scale = 1.0
 
     def noise(self, y: Array, pixel_sigma: float, depth_coeff: float) -> Array:
         """``R`` (9,), the variance of a frame pair's image motion: ``2 sigma^2 + floor^2`` per coordinate."""
