@@ -108,8 +108,8 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.deadzone_px": ({"gains.deadzone_px": 5.0}, {}, "built"),  # above these runs' errors: no image steps
     "gains.normalize_speed": ({"gains.normalize_speed": 0.01}, {"gains.deadzone_px": 0.0}, "built"),
     "gains.identify": ({"gains.identify": False}, {}, "built"),
-    "gains.image_error": ({"gains.image_error": "tracking"}, {"gains.deadzone_px": 0.0}, "built"),
-    "gains.blend_speed": ({"gains.blend_speed": 0.01}, {"gains.deadzone_px": 0.0}, "built"),
+    "gains.image_error": ({"gains.image_error": "tracking"}, {"gains.deadzone_px": 0.0}, "series"),
+    "gains.blend_speed": ({"gains.blend_speed": 0.01}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.null_gain": ({"gains.null_gain": 0.0}, {}, "built"),
     "gains.null_damping": ({"gains.null_damping": 0.5}, {}, "built"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "built"),

@@ -19,7 +19,9 @@ from harvestvs.trials.harvest import HarvestConfig, HarvestEpisode, HarvestResul
 
 pytestmark = pytest.mark.slow
 
-SHORT = {"stops": 1, "max_duration": 9.5}
+NOMINAL_BELIEF = {"uncertainty.intrinsics": 0.05, "uncertainty.rotation_deg": 3.0, "uncertainty.translation_m": 0.02}
+"""A datasheet-and-CAD calibration (``NOMINAL``): the first fruit is in view from the view pose, no search needed."""
+SHORT = {"stops": 1, "max_duration": 9.5} | NOMINAL_BELIEF
 """One stop, long enough for each arm's first pick cycle (~8 s with the 0.5 s settle)."""
 
 
@@ -48,18 +50,29 @@ def test_a_pick_cycle_ends_with_the_apple_in_the_bin():
         i = seq.index("assigned")
         assert seq[i : i + 6] == ["assigned", "approach", "grasp", "sealed", "detached", "harvested"]
     assert all(0 < r["cycle_s"] < 10 and r["approach_rms_px"] < 5 for r in done)
-    # where the eye-in-hand camera saw each fruit (what the planner learns from) is nearer the truth than the
-    # fixed camera's estimate from 2 m
+    # where the eye-in-hand camera saw each fruit is within a cup's reach of the truth, and so are the fixed camera's
+    # estimates once the seals corrected them
     for r in done:
         seen, true = (np.array([r[f"{p}{c}_m"] for c in "xyz"]) for p in ("seen_", "true_"))
         assert np.linalg.norm(seen - true) < 0.05 and r["apple"] >= 0
-    assert m["eye_in_hand_error_m_median"] < m["fixed_camera_error_m_median"]
+    assert m["fixed_camera_error_m_median"] < 0.05
+
+
+def test_an_uncalibrated_arm_finds_its_fruit_and_the_fixed_camera_is_corrected_by_the_seals():
+    """The default belief (the tracking experiments' errors): the fixed camera puts fruit tens of cm off, the arms find
+    them (from the view pose or the search) and every seal corrects the estimates; one stop."""
+    res = run({"stops": 1, "max_duration": 45.0})
+    m = res.metrics
+    assert m["apples_harvested"] >= 3 and m["dropped_outside_bin"] == 0
+    # the estimates, corrected by what was learnt (one stop: the median offset of a few seals), against where the apples
+    # hung: below the smallest raw error of this draw (0.23-0.52 m, seed 0; 1.5 cm once a whole row has taught it)
+    assert m["fixed_camera_error_m_median"] < 0.2
 
 
 def test_an_apple_released_as_the_episode_ends_is_counted_once_it_lands():
     t_h = min(e[0] for e in run(SHORT).events if e[3] == "harvested")  # the first release's end
     release_s = HarvestConfig().pick.release_s
-    res = run({"stops": 1, "max_duration": round(t_h - release_s + 0.05, 3)})  # 50 ms after the vacuum went off
+    res = run(SHORT | {"max_duration": round(t_h - release_s + 0.05, 3)})  # 50 ms after the vacuum went off
     m = res.metrics
     assert m["dropped_outside_bin"] == 0 and m["apples_harvested"] >= 1  # it fell into the bin
 
@@ -209,7 +222,9 @@ def _source_without_config_classes(rel: str) -> str:
 def test_a_harvest_study_on_ray_gives_the_process_pools_results_and_summary(tmp_path):
     pytest.importorskip("ray")
     cfg = tmp_path / "h.toml"
-    cfg.write_text("stops = 1\nmax_duration = 9.0\n")
+    cfg.write_text(
+        "stops = 1\nmax_duration = 9.0\n[uncertainty]\nintrinsics = 0.05\nrotation_deg = 3.0\ntranslation_m = 0.02\n"
+    )
     out = {}
     for backend in ("local", "ray"):
         out[backend] = tmp_path / backend
@@ -302,7 +317,7 @@ def test_shared_tables_are_wired_into_the_episode():
     finally:
         a.close()
         b.close()
-    assert Uncertainty().rotation_deg > HarvestConfig().uncertainty.rotation_deg  # the harvest default is CAD-grade
+    assert HarvestConfig().uncertainty == Uncertainty()  # the harvest starts uncalibrated, as the tracking experiments
 
 
 def test_harvest_video(tmp_path):

@@ -111,9 +111,11 @@ def initial_estimates(
     controller: str, cal: Calibration, unc: Uncertainty, gains: ControllerConfig, rng: np.random.Generator
 ) -> tuple[Estimates, ControllerConfig]:
     """The controller's starting estimates and gains: ``oracle`` packs ``cal`` (the truth) and does not adapt;
-    otherwise the estimates are drawn around ``cal`` within ``unc``, and ``paper`` runs without the identification and with
-    the paper's tracking error in its image laws (``image_error = "tracking"``)."""
+    otherwise the estimates are drawn around ``cal`` within ``unc``, and ``paper`` runs as published: without the
+    identification, with the tracking error in its image laws (``image_error = "tracking"``) and without the secondary
+    task (``null_gain = 0``)."""
     if controller == "oracle":
         return pack_estimates(cal.eih, cal.fixed, cal.params), replace(gains, adapt=False)
     est = estimates_for(cal, unc, rng)
-    return est, replace(gains, identify=False, image_error="tracking") if controller == "paper" else gains
+    paper = replace(gains, identify=False, image_error="tracking", null_gain=0.0)
+    return est, paper if controller == "paper" else gains
