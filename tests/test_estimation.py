@@ -467,33 +467,14 @@ def test_imm_config_errors_are_clear():
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.066])
-def test_a_late_frame_is_carried_forward_to_now_through_the_predicted_rate(latency):
+def test_a_late_frame_is_carried_forward_and_its_innovation_is_unbiased_by_the_latency(latency):
     """At a frame's arrival the eye-in-hand estimate is the frame carried forward from its capture time through the
     controller's predicted rate: with that rate off by ``delta`` the estimate is off by ``delta * latency`` (not by
-    ``delta`` times the time since the last frame), whatever the latency (latency compensation)."""
+    ``delta`` times the time since the last frame), whatever the latency (latency compensation). Its
+    ``Measurement.innovation`` (None on the first frame) is the carried-forward frame minus the prediction: ``-delta``
+    times the time between captures, the same for any latency (what ``gains.image_error`` steps on)."""
     est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
     delta = np.linspace(-30.0, 30.0, 9)  # px/s (and mm/s) the controller's image rate is off
-    arrivals = 0
-    for k in range(400):
-        t = k * DT
-        frame = None
-        if k >= 70 and (k - 70) % 33 == 0:
-            tc = t - latency
-            frame = _frame(tc, t, Y0 + V * tc)
-        obs = est.update(t, np.zeros(6), np.zeros(6), frame, V + delta)
-        if obs.measurement is not None:
-            arrivals += 1
-            np.testing.assert_allclose(obs.y, Y0 + V * t + delta * latency, atol=1e-9)
-    assert arrivals == 10
-
-
-@pytest.mark.parametrize("latency", [0.0, 0.066])
-def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(latency):
-    """``Measurement.innovation``: None on the first frame; then the carried-forward frame minus the prediction. With
-    the controller's rate off by ``delta`` the prediction drifts ``delta`` per second, so each frame's innovation is
-    ``-delta`` times the time between captures, the same for any latency (what ``gains.image_error`` steps on)."""
-    est = PredictingEstimator(EstimatorConfig(), _filter(), DT)
-    delta = np.linspace(-30.0, 30.0, 9)
     innovations = []
     for k in range(400):
         t = k * DT
@@ -504,6 +485,7 @@ def test_the_innovation_is_measurement_minus_prediction_whatever_the_latency(lat
         obs = est.update(t, np.zeros(6), np.zeros(6), frame, V + delta)
         if obs.measurement is not None:
             innovations.append(obs.measurement.innovation)
+            np.testing.assert_allclose(obs.y, Y0 + V * t + delta * latency, atol=1e-9)
     assert innovations[0] is None and len(innovations) == 10
     for inn in innovations[1:]:
         np.testing.assert_allclose(inn, -delta * 33 * DT, atol=1e-9)
