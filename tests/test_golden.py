@@ -1,5 +1,5 @@
 """Golden runs: seed 0 of the README's headline conditions (20 s, the configs the headline table runs), each steady
-RMS image error pinned within 3 % of the value in docs/results.md (measured 2026-12-21), and the ordering the
+RMS image error pinned within 3 % of the value in docs/results.md (measured 2026-12-22, with the blend of DECISIONS 30), and the ordering the
 headline claims (the hybrid below the paper's laws, both well below the eye-in-hand reference).
 
 A change that moves one of these changes the method's numbers: re-run ``harvestvs report docs/results.toml --run``
@@ -21,11 +21,11 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TOLERANCE = 0.03
 """Relative: the runs are deterministic; this leaves room for another BLAS or numpy, not for a changed method."""
 PINNED = {
-    ("reproduce.toml", "circle", "hybrid"): 0.2025,
+    ("reproduce.toml", "circle", "hybrid"): 0.2164,
     ("reproduce.toml", "circle", "paper"): 1.147,
-    ("reproduce.toml", "circle", "reference"): 2.8756,
-    ("reproduce.toml", "rectangle", "hybrid"): 0.2390,
-    ("reproduce_realsense.toml", "circle", "hybrid"): 3.128,
+    ("reproduce.toml", "circle", "reference"): 3.0455,
+    ("reproduce.toml", "rectangle", "hybrid"): 0.2413,
+    ("reproduce_realsense.toml", "circle", "hybrid"): 3.0457,
 }
 """Steady RMS image error [px] of seed 0 (``runs/results/*/runs/<motion>_<controller>_s0/metrics.json``)."""
 

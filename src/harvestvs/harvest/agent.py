@@ -4,13 +4,17 @@
              ^________ retry (missed grasp, lost seal, lost target, no convergence) ____|
 
 - **view**: a joint move that puts the eye-in-hand camera ``view_distance`` in front of the fruit's
-  estimated position (from the fixed camera, through the estimated calibration); a retry looks from another
-  side (:func:`retry_views`: a leaf that hid the markers from the front may not from above);
+  estimated position (from the fixed camera, through the estimated calibration and the planner's correction); a
+  retry looks from another side (:func:`retry_views`: a leaf that hid the markers from the front may not from
+  above). Not in view: once per attempt the arm looks from ``search_distance`` along the same direction and, seen
+  there, aims the view again (:meth:`PickAgent._search`); a fruit found in the other arm's half is handed over;
 - **approach**: the visual servo (hybrid or reference controller, its estimator fed by the camera frames)
   along an :class:`~harvestvs.servo.trajectories.ApproachSpiral` from where the fruit is first seen to the
-  *grasp image* (the fruit on the tool axis at ``approach_depth_mm``, through the estimated camera: the
-  markers' centroid, or the apple's centre with ``features = "apple"``); converged when the RMS image error stays below ``approach_tol_px``;
-- **grasp**: vacuum on, a blind move along the tool axis by the distance the last image says, plus
+  *grasp image* (:class:`GraspImage`, taught by showing: the fruit on the tool axis at ``approach_depth_mm``; the
+  markers' centroid, or the apple's centre with ``features = "apple"``); converged when the RMS image error stays
+  below ``approach_tol_px``; four failed approaches in a row restore the servo's estimates;
+- **grasp**: vacuum on, a blind move along the tool axis by the taught distance and what the last image's depth
+  still differs from the grasp image's, plus
   ``grasp_overshoot``; it stops when the vacuum sensor reports a seal, and misses when the move ends without;
 - **pull**: back along the tool axis by ``pull_distance``; the stem let go when the flange follows the pull
   to ``pull_tol`` with the seal held; a lost seal means the stem held harder than the cup;
