@@ -65,7 +65,7 @@ class Planner:
         """The fruit's corrected centre [m, row frame] (``f.p_row``)."""
         return f.p_row
 
-    def _place(self, p_look: Array, T_look: Array) -> Array:
+    def place(self, p_look: Array, T_look: Array) -> Array:
         """A look ``p_look`` [m, base frame] corrected and put in the row frame with ``T_look``."""
         p = self.correction(p_look)
         return np.asarray(T_look[:3, :3] @ p + T_look[:3, 3])
@@ -82,7 +82,7 @@ class Planner:
             return False
         for g in self.fruits:
             if np.all(np.isfinite(g.p_look)) and not g.found:
-                g.p_row = self._place(g.p_look, g.T_look)
+                g.p_row = self.place(g.p_look, g.T_look)
         return True
 
     def hand_over(self, f: Fruit, p_row_found: Array) -> None:
@@ -100,7 +100,7 @@ class Planner:
             if not np.all(np.isfinite(q)):
                 out.append(None)
                 continue
-            p = self._place(q, T_look)
+            p = self.place(q, T_look)
             near = [f for f in self.fruits if np.linalg.norm(f.p_row - p) < self.same_fruit_m]
             if near:
                 f = min(near, key=lambda f: float(np.linalg.norm(f.p_row - p)))

@@ -436,7 +436,7 @@ class HarvestEpisode:
         for u, v, dmm in dets:
             x_c = ref.calibration.fixed.back_project(np.array([[u, v, dmm]]))[0]
             looks.append(T_b_f[:3, :3] @ x_c + T_b_f[:3, 3])
-            pts.append(self.planner._place(looks[-1], T_w_b))  # corrected by what the harvested fruit taught
+            pts.append(self.planner.place(looks[-1], T_w_b))  # corrected by what the harvested fruit taught
         truth = self._truth_of(dets)
         # only fruit in this stop's window are registered: the view's edges are where the uncalibrated fixed
         # camera is least accurate, and those fruit are seen again nearer the middle from the next stop
