@@ -176,10 +176,17 @@ def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_a_ur_that_does_not_answer_fails_in_one_line_within_5_s() -> None:
+def test_a_ur_that_does_not_answer_fails_in_one_line_within_its_timeout() -> None:
+    """The probe gives up within its timeout (timed in this process: a subprocess's start-up on a loaded machine took
+    5.4 s alone), and the command says so in one line with exit 4, without hanging."""
+    from harvestvs.hardware.interfaces import HardwareError
+    from harvestvs.hardware.ur import CONNECT_TIMEOUT_S, check_reachable
+
     t0 = time.perf_counter()
+    with pytest.raises(HardwareError, match=r"no UR controller answers at 127\.0\.0\.1"):
+        check_reachable("127.0.0.1")
+    assert time.perf_counter() - t0 < CONNECT_TIMEOUT_S + 0.5
     p = _cli("drive", "--arm", "ur:127.0.0.1", "--dry-run")
-    assert time.perf_counter() - t0 < 5.0
     assert p.returncode == 4 and p.stderr.strip().count("\n") == 0
     assert "no UR controller answers at 127.0.0.1" in p.stderr
 
