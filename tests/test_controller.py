@@ -196,13 +196,13 @@ def test_frames_law_steps_once_per_frame_with_the_capture_time_state(rng):
 
 def test_the_blend_steps_the_image_laws_on_the_faded_tracking_error_plus_the_innovation(rng):
     """``gains.image_error = "blend"`` (the default): a frame steps theta_k / theta_m as the tracking law does, with
-    ``w (y_c - y_d(t_c)) + innovation`` (``w = 1 / (1 + |q_dot_c|^2 / blend_speed^2)``) for ``y_c - y_d(t_c)``; a
+    ``w (y_c - y_d(t_c)) + innovation`` (``w = 1 / (1 + |q_dot_c|^2 / BLEND_SPEED^2)``) for ``y_c - y_d(t_c)``; a
     frame without an innovation does not step them."""
     from harvestvs.robot.fast import FastKinematics
     from harvestvs.servo import parameterization as par
-    from harvestvs.servo.controller import Measurement
+    from harvestvs.servo.controller import BLEND_SPEED, Measurement
 
-    setup, ctrl, y, y_f = _frames_setup(rng, blend_speed=0.2)
+    setup, ctrl, y, y_f = _frames_setup(rng)
     dt = ctrl.cfg.dt
     q_c, dq_c = setup.q0 - 0.004, np.array([0.05, -0.1, 0.2, 0.0, 0.1, -0.2])
     refs = {k: TrajectorySample(y + 3.0 + 0.1 * k, np.zeros(9), np.zeros(9)) for k in range(90)}
@@ -219,7 +219,7 @@ def test_the_blend_steps_the_image_laws_on_the_faded_tracking_error_plus_the_inn
             th_k0, th_m0 = ctrl.theta_k.theta.copy(), ctrl.theta_m.theta.copy()
         ctrl.step(_predicted(k * dt, setup.q0, np.full(6, 0.3), y + 5.0, y_f, frames.get(k)), refs[k])
     assert ctrl.frames_used == 1 and th_k0 is not None and th_m0 is not None
-    w = 1.0 / (1.0 + dq_c @ dq_c / 0.2**2)
+    w = 1.0 / (1.0 + dq_c @ dq_c / BLEND_SPEED**2)
     e = w * (y + 1.0 - refs[76].y) + inn  # y_d at the capture time 0.076 s = step 76
     arm_c = par.ArmState.from_jacobian(*FastKinematics()(q_c))
     dk, dm = par.hybrid_adaptation_directions(arm_c, y + 1.0, y_f, dq_c, np.zeros(9), ctrl.K1 * e)

@@ -33,7 +33,7 @@ CAM = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), np.array([0.0, -0
 def _spiral() -> tuple[ApproachSpiral, np.ndarray]:
     x = np.array([[0.01, 0.02, 0.40], [-0.02, 0.0, 0.41], [0.015, -0.02, 0.405]])
     y0 = CAM.project(x).ravel()
-    return ApproachSpiral.from_image(CAM, y0, np.array([0.0, 0.06, 0.3]), 2.0, 12.0, 1.5), y0
+    return ApproachSpiral.to_image(CAM, y0, CAM.project(np.array([0.0, 0.06, 0.3])), 2.0, 12.0, 1.5), y0
 
 
 def test_approach_spiral_starts_on_the_first_image_and_ends_on_the_goal():
@@ -407,17 +407,6 @@ def test_the_grasp_image_is_a_point_on_the_flange_axis_at_the_approach_depth():
         0
     ]  # what the wrong belief aims the true camera at
     assert np.linalg.norm((T[:3, :3] @ x_w + T[:3, 3])[:2]) > 0.03
-
-
-def test_the_approach_spiral_ends_on_a_given_goal_image():
-    from harvestvs.servo.trajectories import ApproachSpiral
-
-    y0 = CAM.project(np.array([[0.02, 0.01, 0.45], [0.03, 0.0, 0.46], [0.01, 0.0, 0.46]])).ravel()
-    goal = np.array([330.0, 250.0, 320.0])
-    traj = ApproachSpiral.to_image(CAM, y0, goal, 2.0, 12.0, 1.5)
-    np.testing.assert_allclose(traj(0.0).y, y0, atol=1e-6)  # it starts where the fruit is seen
-    c = CAM.back_project(traj(2.0).y.reshape(3, 3)).mean(axis=0)
-    np.testing.assert_allclose(CAM.project(c), goal, atol=1e-6)  # the centroid ends on the goal image
 
 
 def test_a_seal_records_where_the_fruit_is_from_the_kinematics_alone():

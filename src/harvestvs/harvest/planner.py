@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 
 from harvestvs.harvest.correction import FixedCameraCorrection
-from harvestvs.transforms import Array
+from harvestvs.transforms import Array, inv_T
 
 FruitStatus = Literal["pending", "active", "harvested", "skipped"]
 
@@ -76,7 +76,7 @@ class Planner:
         was taken (:meth:`~harvestvs.harvest.correction.FixedCameraCorrection.learn`)."""
         if not self.learns or not np.all(np.isfinite(f.p_look)):
             return False
-        T_inv = np.linalg.inv(f.T_look)
+        T_inv = inv_T(f.T_look)
         p_true = T_inv[:3, :3] @ np.asarray(p_row_true, float) + T_inv[:3, 3]
         if not self.correction.learn(f.p_look, p_true):
             return False

@@ -289,24 +289,29 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q,
     if init:
         q_rest[:] = q
     if null_gain > 0.0:
-        en2 = null_damping * null_damping * tr
         z = np.zeros(n)
+        active = False
         for j in range(n):
             over = abs(q[j]) - LIMIT_FROM * q_lim[j]
             if over > 0.0:
                 z[j] = -null_gain * LIMIT_PULL * over * np.sign(q[j])
+                active = True
         near = 1.0 - abs(np.sin(q[4])) / WRIST_NEAR  # 1 at the wrist singularity, 0 from WRIST_NEAR on
-        wind = 0.5 * ((q[3] - q_rest[3]) - (q[5] - q_rest[5])) * max(near, 0.0)  # its counter-rotation since the start
-        z[3] -= null_gain * wind
-        z[5] += null_gain * wind
-        An = A.copy()
-        for j in range(n):
-            An[j, j] += en2
-        w, ok = _cholesky_solve(An, z)
-        if not ok:
-            w = np.linalg.solve(An, z)
-        for j in range(n):
-            dq_r[j] += en2 * w[j]
+        if near > 0.0:
+            wind = 0.5 * ((q[3] - q_rest[3]) - (q[5] - q_rest[5])) * near  # its counter-rotation since the start
+            z[3] -= null_gain * wind
+            z[5] += null_gain * wind
+            active = True
+        if active:  # (most steps: nothing to do, no second solve)
+            en2 = null_damping * null_damping * tr
+            An = A.copy()
+            for j in range(n):
+                An[j, j] += en2
+            w, ok = _cholesky_solve(An, z)
+            if not ok:
+                w = np.linalg.solve(An, z)
+            for j in range(n):
+                dq_r[j] += en2 * w[j]
         for j in range(n):
             if abs(q[j]) >= LIMIT_STOP * q_lim[j] and dq_r[j] * q[j] > 0.0:
                 dq_r[j] = 0.0  # at the stop: never further out
@@ -366,6 +371,10 @@ def pixel_sq(dy):
 # ---------------------------------------------------------------- the compiled control step (controller.py)
 
 HYBRID, REFERENCE = 0, 1
+NULL_DAMPING = 0.02
+"""Which directions the secondary task may use (:func:`joint_reference`): ``N = eps_n^2 (Q^T Q + eps_n^2 I)^-1``,
+``eps_n = NULL_DAMPING ||Q||_F``, so those whose singular value is well below 2 % of the largest (0.05 and 0.02 both
+leaked into the image task when the task acted everywhere; docs/DECISIONS.md, record 32)."""
 LIMIT_FROM = 0.85
 """The null-space task pulls a joint back from beyond this fraction of its limit (:func:`joint_reference`)."""
 LIMIT_PULL = 10.0
@@ -376,8 +385,8 @@ undoes the counter-rotation of ``q4`` and ``q6`` (elsewhere the image sees it an
 LIMIT_STOP = 0.97
 """Within this fraction of its limit a joint's reference never moves further out."""
 # layout of ``consts`` (the controller's gains, packed once)
-C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, C_NGAIN, C_NDAMP, C_QLIM, N_CONSTS = (
-    0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34, 35, 36, 42
+C_LAM, C_DAMP, C_DT, C_TAU_F, C_FREEZE, C_DEADZONE, C_SPEED2, C_K1, C_K2, C_VLIM, C_TLIM, C_NGAIN, C_QLIM, N_CONSTS = (
+    0, 1, 2, 3, 4, 5, 6, 7, 16, 22, 28, 34, 35, 41
 )  # fmt: skip
 # ``placements`` (the arm's fixed joint placements, packed once by robot.fast.Placements.packed): P_R (6,3,3) at 0,
 # P_p (6,3) at 54, F_R (3,3) at 72, F_p at 81, gravity at 84
@@ -476,7 +485,7 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
     v_lim = consts[C_VLIM : C_VLIM + 6]
     dq_r, ddq_r, A = joint_reference(
         Q, y_dot_r, consts[C_DAMP], v_lim, dq_r_f, init, consts[C_DT], consts[C_TAU_F], q, q_rest, consts[C_NGAIN],
-        consts[C_NDAMP], consts[C_QLIM : C_QLIM + 6],
+        NULL_DAMPING, consts[C_QLIM : C_QLIM + 6],
     )  # fmt: skip
     s = dq - dq_r
     Yd = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, gravity)

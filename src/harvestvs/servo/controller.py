@@ -124,6 +124,9 @@ MAX_FRAME_GAP_S = 0.1
 DESIRED_HISTORY_S = 2.0
 """How long the desired image is remembered [s], to compare a late frame with ``y_d`` at its capture time (longer
 than any camera latency; an older frame does not step the image laws)."""
+BLEND_SPEED = 0.15
+"""``image_error = "blend"``: the joint speed [rad/s] at which the tracking error's weight is one half (0.3 gave the same
+1 Hz rows: 3.06 px ideal, 5.86 with a frame of latency; docs/DECISIONS.md, record 30)."""
 DIAG_EVERY = 10
 """Control steps between updates of the logged ``cond(Q_hat)``, ``V`` and estimate norms."""
 
@@ -160,9 +163,6 @@ class ControllerConfig:
     beyond 85 % of its limit and undoes the wrist's counter-rotation ``((q4 - q4_0) - (q6 - q6_0)) / 2`` since the task
     started while the wrist is within 15 deg of its singularity ``q5 ~ 0`` (where the image does not see it, and it winds
     up); and within 97 % of its limit a joint's reference never moves further out. 0: none of it."""
-    null_damping: float = bounded(0.02, gt=0, lt=1)
-    """Which directions the secondary task may use: ``N = eps_n^2 (Q_hat^T Q_hat + eps_n^2 I)^-1`` with
-    ``eps_n = null_damping ||Q_hat||_F``: those whose singular value is well below this fraction of the largest."""
     freeze_when_saturated: bool = True
     """Freeze every adaptive law while a torque saturates (spec 5)."""
     normalize_speed: float = bounded(0.5, gt=0, allow_inf=True)
@@ -177,11 +177,9 @@ class ControllerConfig:
     image_error: Literal["tracking", "blend"] = "blend"
     """The error the gradient image laws (eq18-19) step on, per frame: ``tracking`` the frame's ``y(t_c) - y_d(t_c)``
     (the paper's; ``controller = "paper"`` keeps it); ``blend`` ``w (y(t_c) - y_d(t_c)) + innovation`` with ``w = 1 /
-    (1 + (||q_dot|| / blend_speed)^2)``, the innovation (``Measurement.innovation``: measurement minus prediction at the
+    (1 + (||q_dot|| / BLEND_SPEED)^2)``, the innovation (``Measurement.innovation``: measurement minus prediction at the
     same time) being what the camera's latency does not bias: the tracking part fades as the arm moves fast. With
     ``tracking`` a 1 Hz swing seen a frame late diverged on 5 of 10 seeds (docs/DECISIONS.md, record 30)."""
-    blend_speed: float = bounded(0.15, gt=0, le=10)
-    """``blend``: the joint speed [rad/s] at which the tracking error's weight is one half."""
     identify: bool = True
     """Kalman identification of the hybrid's image-law parameters from each frame's image motion, beside the paper's
     gradient laws (:mod:`harvestvs.servo.identification`); False: the paper's laws alone (``configs/paper.toml``)."""
@@ -398,7 +396,7 @@ class _ServoBase:
         if self.cfg.image_error == "blend":  # plus the innovation: measurement minus prediction at the same time
             if m.innovation is None or not _finite9(m.innovation):
                 return None  # no innovation on this frame (the first, or after a loss)
-            e_c = e_c / (1.0 + float(dq @ dq) / self.cfg.blend_speed**2) + np.asarray(m.innovation, float)
+            e_c = e_c / (1.0 + float(dq @ dq) / BLEND_SPEED**2) + np.asarray(m.innovation, float)
         return e_c, (m.t - prev) / self._norm(dq)
 
     # the control law (paper eq15-eq20, spec 5) ------------------------------------------------
@@ -431,7 +429,7 @@ class _ServoBase:
             self._dq_r_f = np.zeros(6)
         dq_r, ddq_r, A = kernels.joint_reference(
             np.ascontiguousarray(Q_hat), np.ascontiguousarray(y_dot_r, dtype=float), cfg.pinv_damping, self.v_lim,
-            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau, q, self._q_rest, cfg.null_gain, cfg.null_damping, self.q_lim,
+            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau, q, self._q_rest, cfg.null_gain, kernels.NULL_DAMPING, self.q_lim,
         )  # eq15: q_dot_r = Q_hat^# y_dot_r + N z (damped, limits, speed-limited); q_ddot_r by dirty derivative  # fmt: skip
         s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
         Yd = self.Yd.at(chain.R_rel, chain.R, chain.p, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
@@ -527,7 +525,7 @@ class _ServoBase:
         consts[k.C_SPEED2] = cfg.normalize_speed**2
         consts[k.C_K1 : k.C_K1 + 9], consts[k.C_K2 : k.C_K2 + 6] = self.K1, self.K2
         consts[k.C_VLIM : k.C_VLIM + 6], consts[k.C_TLIM : k.C_TLIM + 6] = self.v_lim, self.tau_lim
-        consts[k.C_NGAIN], consts[k.C_NDAMP] = cfg.null_gain, cfg.null_damping
+        consts[k.C_NGAIN] = cfg.null_gain
         consts[k.C_QLIM : k.C_QLIM + 6] = self.q_lim
         self._consts = consts
         self._ws = np.zeros(k.N_WS)

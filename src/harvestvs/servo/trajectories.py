@@ -301,24 +301,6 @@ class ApproachSpiral:
         return TrajectorySample(y[0], dy[0], ddy[0])
 
     @classmethod
-    def from_image(
-        cls,
-        camera: RGBDCamera,
-        y0: Array,
-        goal_cam: Array,
-        duration_s: float,
-        radius_px: float,
-        period_s: float,
-        anchor: int | None = None,
-    ) -> ApproachSpiral:
-        """From the first measured image ``y0`` (9,) and a goal point ``goal_cam`` (3,) [m] in the optical frame,
-        both through the controller's *estimated* camera: ``y_d(0)`` reproduces ``y0`` (its three points are
-        back-projected and kept rigid). The point brought to the goal is the three points' centroid, or point
-        ``anchor`` (the apple's features: 0, its centre)."""
-        goal = camera.project(np.asarray(goal_cam, float))
-        return cls.to_image(camera, y0, goal, duration_s, radius_px, period_s, anchor)
-
-    @classmethod
     def to_image(
         cls,
         camera: RGBDCamera,
@@ -329,8 +311,10 @@ class ApproachSpiral:
         period_s: float,
         anchor: int | None = None,
     ) -> ApproachSpiral:
-        """:meth:`from_image` with the goal given as the image ``(u, v, depth)`` (3,) [px, px, camera units] of the
-        point brought there (a grasp image taught by showing: no calibration in it)."""
+        """From the first measured image ``y0`` (9,) through the controller's *estimated* camera (``y_d(0)`` reproduces
+        it: its three points are back-projected and kept rigid) to the goal image ``(u, v, depth)`` (3,) [px, px,
+        camera units] of the point brought there: the three points' centroid, or point ``anchor`` (the apple's
+        features: 0, its centre). A grasp image taught by showing has no calibration in it."""
         x = camera.back_project(np.asarray(y0, float).reshape(3, 3))
         c = x.mean(axis=0) if anchor is None else x[anchor]
         cu, cv, cd = camera.project(c)
