@@ -110,6 +110,7 @@ CHANGES: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "gains.identify": ({"gains.identify": False}, {}, "built"),
     "gains.image_error": ({"gains.image_error": "tracking"}, {"gains.deadzone_px": 0.0}, "series"),
     "gains.null_gain": ({"gains.null_gain": 0.0}, {}, "built"),
+    "gains.fruit_rate_error": ({"gains.fruit_rate_error": 0.5}, {}, "built"),
     "gains.freeze_when_saturated": ({"gains.freeze_when_saturated": False}, SATURATED, "built"),
     "gains.kinematic.gamma": ({"gains.kinematic.gamma": 50.0}, {"gains.deadzone_px": 0.0}, "built"),
     "gains.kinematic.box": ({"gains.kinematic.box": 0.0}, {"gains.deadzone_px": 0.0}, "built"),

@@ -86,6 +86,34 @@ def test_the_noise_adapts_to_what_the_innovations_show(rng):
     assert calm.noise_scale == 1.0  # never below the declared noise
 
 
+def test_a_frame_of_fast_fruit_motion_weighs_less(rng):
+    """With ``fruit_rate_error`` rho, a pair's noise holds ``(rho W theta_m)^2``: the same frame pair shrinks the
+    covariance less the more of its image motion the fixed camera's fruit motion explains;
+    with rho = 0, or a still fruit (``W theta_m = 0``), it is the plain filter's update."""
+    nk, nm = 3, 2
+    Y, W = rng.normal(size=(9, nk)), rng.normal(size=(9, nm))
+
+    def run(rho, fruit_moves):
+        pk = AdaptiveParameter(np.ones(nk), np.zeros(nk, int), AdaptationConfig(box=np.inf))
+        pm = AdaptiveParameter(np.ones(nm), np.zeros(nm, int), AdaptationConfig(box=np.inf))
+        phi = np.hstack([Y, W if fruit_moves else np.zeros((9, nm))])
+        ident = FrameIdentifier((pk, pm), None, np.ones(nk + nm), lambda *a: phi, fruit_rate_error=rho, **KALMAN)
+        z = np.zeros(9)
+        ident.update(0.0, np.zeros(6), z, z, 0.1, True, 0.3, 0.0)
+        ident.update(0.04, np.zeros(6), z + 5.0, z, 0.1, True, 0.3, 0.0)
+        return np.trace(ident.P), np.concatenate([pk.theta, pm.theta])
+
+    plain, th_plain = run(0.0, True)
+    weighted, th_weighted = run(0.5, True)
+    assert weighted > 1.05 * plain and not np.allclose(th_weighted, th_plain)
+    still0, th0 = run(0.0, False)
+    still, th = run(0.5, False)
+    assert still == pytest.approx(still0) and np.allclose(th, th0)
+    with pytest.raises(ValueError, match="fruit_rate_error"):
+        FrameIdentifier((AdaptiveParameter(np.ones(2), np.zeros(2, int), AdaptationConfig()),), None, np.ones(2), lambda *a: None,
+                        fruit_rate_error=-1.0)  # fmt: skip
+
+
 def test_a_pair_needs_two_close_frames_and_adapt(rng):
     n = 4
     param = AdaptiveParameter(np.ones(n), np.zeros(n, int), AdaptationConfig(box=np.inf))

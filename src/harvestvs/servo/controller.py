@@ -183,6 +183,11 @@ class ControllerConfig:
     identify: bool = True
     """Kalman identification of the hybrid's image-law parameters from each frame's image motion, beside the paper's
     gradient laws (:mod:`harvestvs.servo.identification`); False: the paper's laws alone (``configs/paper.toml``)."""
+    fruit_rate_error: float = bounded(0.0, ge=0, le=10)
+    """Relative error of the fixed camera's fruit motion between two frames, in the identification's frame noise
+    (:class:`~harvestvs.servo.identification.FrameIdentifier`): frames where the fruit moves fast weigh less. 0 in the
+    tracking experiments (a 0.2 Hz fruit seen well: 0.5 took the ideal circle from 0.240 to 0.269 px); 0.5 in the
+    harvest, where gusts swing the fruit (docs/DECISIONS.md, record 33)."""
     adapt: bool = True
     """False: fixed estimates (e.g. the calibrated oracle)."""
 
@@ -594,7 +599,8 @@ class HybridController(_ServoBase):
                 [law.param.scale if sp is None else sp for law, sp in zip(laws, (sk, sm), strict=True)]
             )
             self.identifier = FrameIdentifier(
-                (self._kinematic.param, self._mapping.param), estimates.covariance_km, spread, self._frame_regressor
+                (self._kinematic.param, self._mapping.param), estimates.covariance_km, spread, self._frame_regressor,
+                fruit_rate_error=cfg.fruit_rate_error,
             )
         self._choose_step((self._kinematic, self._mapping, self._dynamic), (KinematicLaw, MappingLaw, DynamicLaw))
 

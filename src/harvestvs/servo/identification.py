@@ -20,6 +20,8 @@ measurement ``z = Phi theta + noise`` of the constant ``theta`` (``theta_k`` and
   ``depth_coeff z^2`` [mm, z in m], from the :class:`~harvestvs.camera.CameraSpec`) plus the squares of
   :data:`FLOOR_PX` / :data:`FLOOR_MM` for what the model leaves out (the midpoint
   rule, the fruit filter's error in ``dy_f``);
+- with ``fruit_rate_error`` ``rho`` (``gains.fruit_rate_error``), ``R`` also holds ``(rho W(dy_f) theta_m)^2``: the
+  fixed camera's estimate of the fruit's motion lags and jitters with the fruit's speed, so a gust's frames weigh less;
 - ``R`` is scaled by ``r >= 1``, learnt from the normalized innovations squared ``NIS = nu^T S^-1 nu`` (chi^2, 9
   dof when the model is right) over :data:`NOISE_ADAPT_FRAMES` frames, and a frame whose NIS exceeds the 99.9 %
   chi^2 quantile is rejected.
@@ -88,6 +90,7 @@ class FrameIdentifier:
         gate: float = CHI2_9DOF_999,
         noise_adapt: float = NOISE_ADAPT_FRAMES,
         min_pair_s: float = MIN_PAIR_S,
+        fruit_rate_error: float = 0.0,
     ) -> None:
         self.params = params
         self.sizes = [p.theta.size for p in params]
@@ -102,6 +105,12 @@ class FrameIdentifier:
         """The chi^2 gate on a frame pair's NIS, the frames of the noise adaptation (0: ``R`` as declared) and the
         shortest pairing interval [s] (module constants by default)."""
         self.regressor = regressor
+        if not (math.isfinite(fruit_rate_error) and fruit_rate_error >= 0):
+            raise ValueError(f"fruit_rate_error must be finite and >= 0, got {fruit_rate_error}")
+        self.fruit_rate_error = float(fruit_rate_error)
+        """``rho``: the relative error of the fixed camera's fruit motion ``dy_f`` between two frames (its filter's lag
+        and noise); the part of a pair's image motion it explains, ``W(dy_f) theta_m`` (the second parameter's
+        columns), adds ``(rho W theta_m)^2`` to ``R``, so frames of a fast-moving fruit weigh less."""
         self.P = base + np.diag(PRIOR_FLOOR * spread**2)
         self._P0 = self.P.copy()
         self._recent: deque[tuple[float, Array, Array, Array]] = deque(maxlen=16)
@@ -156,10 +165,11 @@ class FrameIdentifier:
         theta = np.concatenate([p.theta for p in self.params])
         nu = (y - y0) - Phi @ theta
         PH = self.P @ Phi.T
-        G, w, nis, ok = kernels.innovation_factor(
-            np.ascontiguousarray(Phi), np.ascontiguousarray(PH),
-            self.noise_scale * self.noise(0.5 * (y + y0), pixel_sigma, depth_coeff), nu,
-        )  # fmt: skip
+        var = self.noise_scale * self.noise(0.5 * (y + y0), pixel_sigma, depth_coeff)
+        if self.fruit_rate_error > 0 and len(self.sizes) == 2:  # the fruit's part, through the fixed camera's rate
+            n_k = self.sizes[0]
+            var = var + (self.fruit_rate_error * (Phi[:, n_k:] @ theta[n_k:])) ** 2
+        G, w, nis, ok = kernels.innovation_factor(np.ascontiguousarray(Phi), np.ascontiguousarray(PH), var, nu)
         if not ok:
             self.rejected += 1
             return False

@@ -122,15 +122,15 @@ class HarvestConfig:
     """How the base's pose along the row is known (:mod:`harvestvs.sim.odometry`): 1 % of the distance and
     0.5 deg per metre of drift by default; whatever the planner derives from the base pose carries it."""
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    estimator: EstimatorConfig = field(
-        default_factory=lambda: EstimatorConfig(fruit_model="cv", fruit_accel=0.02, complete_markers=True)
+    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(complete_markers=True))
+    """The camera estimator: the tracking experiments' two-model fruit filter (``imm``: a calm model and swinging
+    ones), since wind swings the fruit (the calm model alone, ``cv`` at 0.02 m/s^2, lagged a gust: gusty seeds 0-4, 94
+    of 130 attempted in the bin against 110 of 127; docs/DECISIONS.md, record 33); a marker one camera lost is filled
+    from the other (``complete_markers``: from the 2.4 m stand the fixed camera sees a fruit's lower markers at a
+    grazing angle and often loses one)."""
+    gains: ControllerConfig = field(
+        default_factory=lambda: ControllerConfig(K1=1e-4, dt=2e-3, null_gain=0.0, fruit_rate_error=0.5)
     )
-    """The camera estimator; its fruit filter expects a fruit that hangs still until touched (one calm model,
-    ``fruit_accel`` 0.02 m/s^2, not the 0.1 of the moving-fruit experiments, and its markers' one rate), which
-    averages the fixed camera's depth noise at 1.6-2 m (the two-model filter: 1.68 / 1.49 px approach error against
-    1.23 / 0.94, seeds 0 / 1); a marker one camera lost is filled from the other (``complete_markers``: from the
-    2.4 m stand the fixed camera sees a fruit's lower markers at a grazing angle and often loses one)."""
-    gains: ControllerConfig = field(default_factory=lambda: ControllerConfig(K1=1e-4, dt=2e-3, null_gain=0.0))
     """The visual servo's gains: half the tracking experiments' image stiffness ``K1``, since the approach ends at
     ~0.3 m, where the image gain is highest and a 30 Hz camera with a frame of latency is near its stability edge;
     the control period 2 ms (500 Hz), the rate of the torque interface of the arm a lab drives (a UR e-Series'
@@ -139,7 +139,9 @@ class HarvestConfig:
     (``null_gain`` 0): the approach starts from a view posture whose wrist passes near its singularity, where the
     uncalibrated ``Q_hat``'s null direction is not the image's, and the task fought the approach (breeze seed 0: 12 of
     43 in the bin with it, 28 of 31 without); and the approach folds the elbow past 97 % of the model's +-pi and turns
-    q4 past 97 % of 2 pi, where the limit stop held it (breeze seeds 0-4: 130 of 146; record 32)."""
+    q4 past 97 % of 2 pi, where the limit stop held it (breeze seeds 0-4: 130 of 146; record 32). The identification
+    weighs a frame by how fast the fruit moved in it (``fruit_rate_error`` 0.5: gusty seeds 0-4, 120 of 132 in the bin
+    against 110 of 127; record 33)."""
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     """What the arms believe about their cameras and arm: the tracking experiments' (and the paper's) uncertainty by
     default, nothing calibrated (intrinsics and depth scale 25 %, rotations 8 deg, translations 3 cm, inertia 50 %;
