@@ -246,10 +246,11 @@ def _agent(**pick: float) -> PickAgent:
     return PickAgent(1, ctrl, cal, new_estimator, cfg, VIEW_POSTURE, 1e-3)
 
 
-def _follow(agent: PickAgent, t0: float, t1: float, holding: bool = False) -> float:
-    """Step the machine with the arm exactly on its path and no camera frames."""
+def _follow(agent: PickAgent, t0: float, t1: float, holding: bool = False, until: str | None = None) -> float:
+    """Step the machine with the arm exactly on its path and no camera frames (to ``t1``, or until an event named
+    ``until`` is logged)."""
     t = t0
-    while t < t1:
+    while t < t1 and not (until is not None and agent.events and agent.events[-1][3] == until):
         path = agent._path
         q, dq, _ = path(t) if path is not None else (VIEW_POSTURE, np.zeros(6), None)
         agent.step(ArmInput(t, q, dq, None, holding))
@@ -430,7 +431,7 @@ def test_the_search_looks_from_farther_and_hands_over_a_fruit_in_the_other_half(
         agent = _agent(lost_s=0.2)
         agent.mine = mine
         assert agent.assign(Target(3, p), 0.0, VIEW_POSTURE) is None
-        t = _follow(agent, 0.0, 4.0)
+        t = _follow(agent, 0.0, 4.0, until="search")
         assert [e[3] for e in agent.events].count("search") == 1
         q_far = agent._path.waypoints[-1]
         T_c = flange_pose(q_far) @ np.asarray(CAM.T_parent_cam)
