@@ -83,3 +83,36 @@ def test_wind_keys_are_checked():
     with pytest.raises(FieldError, match="mean_speed"):
         WindConfig(mean_speed=-1.0)
     assert WindConfig(preset="breeze", twig_hz=(0.5, 0.6)).twig_range == (0.5, 0.6)
+
+
+def test_an_apple_on_its_stem_does_not_touch_the_wood_while_the_wind_blows():
+    """In wind a hanging apple's mesh touches the arms and cups but not the wall's structure (a twig that moves while
+    its branch stays put pinned apples on branches: 20-78 N on the stem); off its stem it touches it again; in calm
+    nothing changes. Gusty wind alone, seed 2, 10 s near the base: two apples came off before, none now."""
+    from harvestvs.sim.scene import APPLE_BITS, WORLD_BITS
+
+    calm = build_orchard(replace(harvest_scene(), n_trees=4))
+    Wind(WindConfig(), calm, DT, np.random.default_rng(0))
+    gusty = build_orchard(replace(harvest_scene(), n_trees=4))
+    w = Wind(WindConfig(preset="gusty"), gusty, DT, np.random.default_rng(0))
+    for o, touches in ((calm, True), (gusty, False)):
+        aff = o.model.geom_conaffinity[w.meshes[3]]
+        assert len(aff) and bool(np.all(aff & WORLD_BITS[0])) is touches and np.all(aff & 2)  # the cups: always
+    w.detached(3)
+    assert np.all(gusty.model.geom_conaffinity[w.meshes[3]] == APPLE_BITS[1])
+
+
+def test_gusts_alone_shake_no_apple_off():
+    from harvestvs.harvest.agent import ArmInput
+    from harvestvs.trials.harvest import HarvestEpisode
+
+    ep = HarvestEpisode(HarvestConfig(seed=2, wind=WindConfig(preset="gusty")))
+    d = ep.data
+    for k in range(round(10.0 / ep.cfg.gains.dt)):
+        for rig in ep.arms:
+            d.ctrl[rig.act] = rig.agent.hold(
+                ArmInput(k * ep.cfg.gains.dt, d.qpos[rig.qadr], d.qvel[rig.vadr], None, False)
+            )
+        ep.wind.apply(d, float(d.xpos[ep._base_body, 0]), ep.breaker.attached(d))
+        ep._physics()
+    assert ep.breaker.attached(d).all()

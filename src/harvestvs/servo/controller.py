@@ -599,7 +599,10 @@ class HybridController(_ServoBase):
                 [law.param.scale if sp is None else sp for law, sp in zip(laws, (sk, sm), strict=True)]
             )
             self.identifier = FrameIdentifier(
-                (self._kinematic.param, self._mapping.param), estimates.covariance_km, spread, self._frame_regressor,
+                (self._kinematic.param, self._mapping.param),
+                estimates.covariance_km,
+                spread,
+                self._frame_regressor,
                 fruit_rate_error=cfg.fruit_rate_error,
             )
         self._choose_step((self._kinematic, self._mapping, self._dynamic), (KinematicLaw, MappingLaw, DynamicLaw))

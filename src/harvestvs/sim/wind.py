@@ -13,8 +13,17 @@ down. The twig is each apple's MuJoCo anchor (a mocap body), so the apple swings
 frequency on top of the twig's. Only twigs within ``ACTIVE_M`` of the base move (fading out over ``FADE_M``): the
 apples farther away keep hanging still and asleep, which costs nothing and changes nothing at the stops.
 
+While the wind blows, an apple on its stem does not touch the wall's structure (branches, wires, posts, trunks):
+in the twin a twig moves while the wood around it stays put, where a real twig and its branch sway together, and a
+twig pressing its apple into a branch that does not give loaded the stem to 20-78 N (gusty wind alone shook 13
+apples off in 4 x 60 s near the base, 4 without these contacts; docs/DECISIONS.md, record 33). Once off its stem
+(picked, or shaken off) it touches them again (:meth:`Wind.detached`).
+
 Not modelled: the branches bend as one (each twig moves on its own, and a pull does not shake the neighbours), and
-direct drag on the fruit (at 3 m/s a 0.2 kg apple feels ~0.01 N, nothing beside its twig's motion).
+direct drag on the fruit (at 3 m/s a 0.2 kg apple feels ~0.01 N, nothing beside its twig's motion). A twig is a mocap
+body, whose velocity MuJoCo takes as zero, so the stem's weld damps the apple's motion with its twig as if the apple
+slid off the stem (~2 m v / 5 ms: 20-25 N at a strong gust's peak speed); that shakes off the rest (a twig as a body
+on springs would not).
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from harvestvs.sim.scene import Orchard
+from harvestvs.sim.scene import APPLE_BITS, WORLD_BITS, Orchard
 from harvestvs.transforms import Array
 from harvestvs.validation import FieldError, bounded, check_fields
 
@@ -131,6 +140,19 @@ class Wind:
         self.x = np.zeros((n, 2))
         """Each twig's sway (along the wind, vertical) [m]."""
         self.v = np.zeros((n, 2))
+        self.model = m
+        self.meshes = [
+            [g for g in range(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]) if m.geom_contype[g] == APPLE_BITS[0]]
+            for b in (m.body(a.body).id for a in orchard.apples)
+        ]  # fmt: skip
+        """Per apple, its geoms that touch the wall's structure (module docstring)."""
+        if not cfg.still:
+            for geoms in self.meshes:
+                m.geom_conaffinity[geoms] = APPLE_BITS[1] & ~WORLD_BITS[0]  # on the stem: the arms and cups only
+
+    def detached(self, apple: int) -> None:
+        """Apple ``apple`` came off its stem: it touches the wall's structure again."""
+        self.model.geom_conaffinity[self.meshes[apple]] = APPLE_BITS[1]
 
     def speed_direction(self) -> tuple[Array, float]:
         """The gust speed each twig feels now [m/s] (n,) and the wind's direction [rad, row frame]."""

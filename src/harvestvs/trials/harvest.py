@@ -693,7 +693,8 @@ class HarvestEpisode:
         for _ in range(self.cfg.substeps):
             mujoco.mj_step(m, d)
             lap("physics")
-            self.breaker.update(d)
+            for i in self.breaker.update(d):
+                self.wind.detached(i)
             for rig in self.arms:
                 rig.cup.update(d)
             lap("stems, cups and the bin")
