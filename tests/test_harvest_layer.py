@@ -236,6 +236,31 @@ def test_the_planner_moves_every_estimate_by_what_a_harvested_fruit_taught():
     assert not off.learn(f, truth_b[0] + T[:3, 3])
 
 
+def test_a_fruit_registered_twice_is_merged_once_the_correction_brings_its_looks_together():
+    """The uncorrected camera's error depends on where in its view a fruit is, so the looks of one apple from two stops
+    land apart and it is registered twice; once the seals teach the affine correction, the two lie within
+    ``same_fruit_m`` and the later one is a ``duplicate``, whatever became of the first (harvested, active or pending),
+    never attempted; a neighbour 9 cm away stays."""
+    rng = np.random.default_rng(4)
+    train = np.column_stack([rng.uniform(-0.6, 0.6, 6), rng.uniform(0.55, 0.8, 6), rng.uniform(0.85, 1.3, 6)])
+    apple, neighbour = np.array([0.5, 0.6, 1.0]), np.array([0.59, 0.6, 1.0])
+    T1 = np.eye(4)
+    T1[0, 3] = 1.2  # the next stop: the base 1.2 m further along the row
+    for status in ("harvested", "active", "pending"):
+        pl = Planner(min_separation=0.3)
+        fruits = pl.add_detections(_affine_camera_error(np.vstack([train, apple, neighbour])), np.eye(4), stop=0)
+        twin = pl.add_detections(_affine_camera_error(apple[None] - T1[:3, 3]), T1, stop=1)[0]
+        assert twin is not None and twin.status == "pending"  # the two looks: more than same_fruit_m apart
+        first, near = fruits[6], fruits[7]
+        first.status = status
+        for f, p in zip(fruits[:6], train, strict=True):
+            assert pl.learn(f, p)
+            f.status = "harvested"
+        assert np.linalg.norm(twin.p_row - first.p_row) < pl.same_fruit_m
+        assert twin.status == "skipped" and twin.reason == "duplicate"
+        assert near.status == "pending" and first.status == status
+
+
 # -- the phase machine --------------------------------------------------------------------------------
 def _agent(**pick: float) -> PickAgent:
     fixed = RGBDCamera(Intrinsics.d435i(), 1000.0, make_T(np.eye(3), np.array([0.0, -0.5, 1.0])))

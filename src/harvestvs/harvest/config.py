@@ -19,7 +19,8 @@ class PickConfig:
     same direction (a wider field: ~0.9 x 0.7 m at 0.85 m); seen there, the view is aimed again at where that image
     puts it (through the believed camera) and the approach starts from ``view_distance``. 0: no search."""
     joint_speed: float = bounded(3.0, gt=0, le=3.0)
-    """Peak joint speed of point-to-point moves [rad/s] (the UR5 allows pi; 2.2 until record 33: 0.5 s more a fruit)."""
+    """Peak joint speed of point-to-point moves [rad/s] (the UR5 allows pi; 2.2 until record 33: breeze seeds 0-4, 7.94 s
+    a fruit against 7.12 s at 3)."""
     approach_s: float = bounded(2.5, gt=0, le=60)
     """Duration of the visual approach [s] (the desired image converges to the grasp image; 3 s until record 33: breeze
     seeds 0-4 put 146 of 150 in the bin at 7.12 s a fruit with 3 s, 148 of 151 at 6.67 s with 2.5 s)."""

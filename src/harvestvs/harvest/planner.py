@@ -10,7 +10,8 @@ a fruit nearer than ``min_separation`` [m] along the row to the other arm's curr
 reaching for the centre would cross). Each harvested fruit also says where it was: where the cup sealed on it
 (the arm's kinematics, no camera); the pairs of estimate and seal teach an affine correction of the fixed camera
 (:class:`~harvestvs.harvest.correction.FixedCameraCorrection`, in the base frame the camera is bolted to), which
-moves every estimate, known and new (:attr:`Planner.correction`). No MuJoCo here.
+moves every estimate, known and new (:attr:`Planner.correction`); a pending fruit the move puts on top of another is
+that fruit seen twice, and is dropped (``duplicate``). No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -83,7 +84,23 @@ class Planner:
         for g in self.fruits:
             if np.all(np.isfinite(g.p_look)) and not g.found:
                 g.p_row = self.place(g.p_look, g.T_look)
+        self._merge()
         return True
+
+    def _merge(self) -> None:
+        """The estimates moved: a pending fruit now within ``same_fruit_m`` of another one not skipped (active,
+        harvested, or pending and registered before it) is that fruit, registered twice from two looks the correction
+        of the time put further apart; it is skipped as a ``duplicate``, never attempted. (Two apples' centres are at
+        least a diameter, ~8 cm, apart.)"""
+        for g in self.fruits:
+            if g.status != "pending" or g.found:
+                continue
+            for f in self.fruits:
+                if f is g or f.status == "skipped" or (f.status == "pending" and f.id > g.id):
+                    continue
+                if float(np.linalg.norm(f.p_row - g.p_row)) < self.same_fruit_m:
+                    g.status, g.reason = "skipped", "duplicate"
+                    break
 
     def hand_over(self, f: Fruit, p_row_found: Array) -> None:
         """An arm's search found ``f`` at ``p_row_found`` [m, row frame], in the other arm's half: pending again there
