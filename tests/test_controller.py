@@ -408,7 +408,7 @@ def test_the_secondary_task_acts_in_the_image_tasks_null_space_and_keeps_joints_
 
     def ref(q, q_rest, gain):
         dq_r, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), True, 1e-3, 0.01, q, q_rest.copy(),
-                                             gain, 0.05, lim)  # fmt: skip
+                                             gain, lim)  # fmt: skip
         return dq_r
 
     rest = np.zeros(6)
@@ -416,13 +416,13 @@ def test_the_secondary_task_acts_in_the_image_tasks_null_space_and_keeps_joints_
     with_task = ref(0.5 * n, rest, 2.0)
     # init=True sets q_rest to q: the drift is measured from a rest given by hand
     dq_r, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), False, 1e-3, 0.01, 0.5 * n, rest.copy(),
-                                         2.0, 0.05, lim)  # fmt: skip
+                                         2.0, lim)  # fmt: skip
     pull = dq_r - base
     assert pull @ n == pytest.approx(-2.0 * 0.5, rel=0.02)  # back toward the rest at null_gain
     assert np.linalg.norm(Q @ pull) < 1e-3 * np.linalg.norm(Q @ base)  # the image does not feel it
     near = np.array([0.9 * lim[0], 0, 0, 0, 0, 0])  # joint 1 past 85 %: a direction the image sees
     dq_near, _, _ = kernels.joint_reference(Q, y_dot_r, 1e-3, vlim, np.zeros(6), False, 1e-3, 0.01, near, near.copy(),
-                                            2.0, 0.05, lim)  # fmt: skip
+                                            2.0, lim)  # fmt: skip
     assert abs(dq_near[0] - base[0]) < 0.05 * 2.0 * 10 * 0.05 * lim[0]  # hardly: the image task wins
     np.testing.assert_allclose(with_task, base, atol=1e-9)  # on init the rest is the posture itself: no pull
     # at the stop: the joint's reference never goes further out (the others unchanged)

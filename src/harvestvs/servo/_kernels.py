@@ -249,12 +249,11 @@ def _cholesky_solve(A, b):
 
 
 @njit(cache=True)
-def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q, q_rest, null_gain, null_damping,
-                    q_lim):  # fmt: skip
+def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q, q_rest, null_gain, q_lim):
     """Damped least squares ``q_dot_r = (Q^T Q + eps^2 I)^-1 Q^T y_dot_r`` (eps^2 = damping^2 trace; Cholesky,
     LU if ``Q`` is degenerate) plus the secondary task in the image task's null space,
 
-        q_dot_r += N z,   N = eps_n^2 (Q^T Q + eps_n^2 I)^-1  (eps_n^2 = null_damping^2 trace: ~I where the image
+        q_dot_r += N z,   N = eps_n^2 (Q^T Q + eps_n^2 I)^-1  (eps_n^2 = NULL_DAMPING^2 trace: ~I where the image
                                                                 does not see, ~0 where it does)
         z_i = -null_gain LIMIT_PULL max(0, |q_i| - LIMIT_FROM q_lim_i) sign q_i
         z_4 -= null_gain w,  z_6 += null_gain w,  w = ((q_4 - q_rest_4) - (q_6 - q_rest_6)) / 2 max(0, 1 - |sin q_5| / WRIST_NEAR)
@@ -303,7 +302,7 @@ def joint_reference(Q, y_dot_r, pinv_damping, v_lim, dq_r_f, init, dt, tau_f, q,
             z[5] += null_gain * wind
             active = True
         if active:  # (most steps: nothing to do, no second solve)
-            en2 = null_damping * null_damping * tr
+            en2 = NULL_DAMPING * NULL_DAMPING * tr
             An = A.copy()
             for j in range(n):
                 An[j, j] += en2
@@ -378,7 +377,7 @@ leaked into the image task when the task acted everywhere; docs/DECISIONS.md, re
 LIMIT_FROM = 0.85
 """The null-space task pulls a joint back from beyond this fraction of its limit (:func:`joint_reference`)."""
 LIMIT_PULL = 10.0
-"""How much harder than the pull toward the start posture [per rad beyond ``LIMIT_FROM``]."""
+"""Gain of the pull back from a limit [per rad beyond ``LIMIT_FROM``, times ``null_gain``]."""
 WRIST_NEAR = 0.26
 """``|sin q5|`` below which the wrist counts as near its singularity (15 deg): there, and only there, the null-space task
 undoes the counter-rotation of ``q4`` and ``q6`` (elsewhere the image sees it and needs it)."""
@@ -485,7 +484,7 @@ def servo_step(kind, t, q, dq, y, y_f, dy_f, valid, y_d, dy_d, ring_t, ring_y, s
     v_lim = consts[C_VLIM : C_VLIM + 6]
     dq_r, ddq_r, A = joint_reference(
         Q, y_dot_r, consts[C_DAMP], v_lim, dq_r_f, init, consts[C_DT], consts[C_TAU_F], q, q_rest, consts[C_NGAIN],
-        NULL_DAMPING, consts[C_QLIM : C_QLIM + 6],
+        consts[C_QLIM : C_QLIM + 6],
     )  # fmt: skip
     s = dq - dq_r
     Yd = robot_kernels.slotine_li_regressor(R_rel, P_p, R, p, dq, dq_r, ddq_r, gravity)

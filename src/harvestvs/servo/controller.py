@@ -331,7 +331,7 @@ class _ServoBase:
         :meth:`reset`: what a phase layer does when the estimates have gone wrong (a harvest arm that keeps losing its
         fruit)."""
         for param in self._params():
-            param.packed[0] = param.packed[4]
+            param.theta[:] = param.theta0
         if self.identifier is not None:
             self.identifier.restart()
         self.reset()
@@ -434,7 +434,7 @@ class _ServoBase:
             self._dq_r_f = np.zeros(6)
         dq_r, ddq_r, A = kernels.joint_reference(
             np.ascontiguousarray(Q_hat), np.ascontiguousarray(y_dot_r, dtype=float), cfg.pinv_damping, self.v_lim,
-            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau, q, self._q_rest, cfg.null_gain, kernels.NULL_DAMPING, self.q_lim,
+            self._dq_r_f, init, cfg.dt, cfg.ddq_r_tau, q, self._q_rest, cfg.null_gain, self.q_lim,
         )  # eq15: q_dot_r = Q_hat^# y_dot_r + N z (damped, limits, speed-limited); q_ddot_r by dirty derivative  # fmt: skip
         s = dq - dq_r  # eq15: sliding vector s = q_dot - q_dot_r
         Yd = self.Yd.at(chain.R_rel, chain.R, chain.p, dq, dq_r, ddq_r)  # spec 4: Y_d(q, q_dot, q_dot_r, q_ddot_r)
